@@ -1,0 +1,245 @@
+"""Every tunable, as frozen dataclasses with the paper's value or a documented source as default.
+
+A :class:`Config` is stored with each trial. Named profiles (``paper``, ``fast``) are functions
+of the defaults; a researcher overrides any field with ``section.field=value`` strings, e.g.
+``execution.max_step_m=0.05`` or ``sim.cables.hysteresis_rad=[0.004,0.004,0.0005,0.01,0.01,0.01]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+from typing import Any
+
+import numpy as np
+
+Vec6 = tuple[float, float, float, float, float, float]
+
+
+@dataclass(frozen=True)
+class ServoConfig:
+    """Arm motion limits (Raven II software: 3 rad/s, 1 rad/s^2 on rotary joints).
+
+    Insertion limits are in m/s and m/s^2. ``tip_speed_mps`` caps the gripper origin speed.
+    ``corner_blend_s``: at a waypoint the path may turn only as fast as the acceleration limit
+    allows within this time (the servo's corner smoothing). ``step_s``: simulation step.
+    """
+
+    velocity_max: Vec6 = (3.0, 3.0, 0.15, 3.0, 3.0, 3.0)
+    accel_max: Vec6 = (1.0, 1.0, 0.2, 1.0, 1.0, 1.0)
+    tip_speed_mps: float = 0.05
+    grasp_speed_rps: float = 3.0
+    corner_blend_s: float = 0.05
+    step_s: float = 0.005
+
+
+@dataclass(frozen=True)
+class CableConfig:
+    """Cable-driven kinematic error of a Raven arm (preset ``raven``).
+
+    Magnitudes are chosen so that raw forward kinematics is off by 1-2.5 cm at the tip (Mahler
+    et al. 2014 measured 2.6 cm and 20.6 deg before calibration), with an error that varies
+    smoothly over the workspace (learnable), direction-dependent backlash (1-2 mm at the tip),
+    a per-trial offset and a slow drift (so offline calibration alone never suffices), and a
+    small per-reading encoder noise. Joint order: shoulder, elbow, insertion, roll, wrist, jaw.
+    """
+
+    systematic_rad: Vec6 = (0.045, 0.045, 0.005, 0.20, 0.16, 0.12)
+    systematic_features: int = 4
+    systematic_frequency: float = 0.15  # spatial frequency scale per joint range (smoothness)
+    hysteresis_rad: Vec6 = (0.0035, 0.0035, 0.0004, 0.008, 0.008, 0.008)
+    trial_offset_rad: Vec6 = (0.012, 0.012, 0.002, 0.03, 0.03, 0.03)
+    drift_rad: Vec6 = (0.003, 0.003, 0.0005, 0.01, 0.01, 0.01)
+    drift_timescale_s: float = 120.0
+    reading_noise_rad: Vec6 = (2e-5, 2e-5, 5e-6, 1e-4, 1e-4, 1e-4)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The stereo pair of the paper: Prosilica GC1290C, 6 mm lenses, 4.68 cm baseline.
+
+    1280x960 pixels of 3.75 um: focal length 6 mm / 3.75 um = 1600 px. Misalignment,
+    principal-point offset and lens distortion are drawn once per rig and must be recovered by
+    calibration. ``noise_sigma`` is the sensor noise in grey levels.
+    """
+
+    width: int = 1280
+    height: int = 960
+    focal_mm: float = 6.0
+    pixel_um: float = 3.75
+    baseline_m: float = 0.0468
+    height_m: float = 0.29
+    centre_xy_m: tuple[float, float] = (0.0, -0.008)
+    misalignment_deg: float = 0.5
+    principal_offset_px: float = 8.0
+    distortion_k1: float = -0.08
+    distortion_k2: float = 0.05
+    distortion_p: float = 0.0005
+    noise_sigma: float = 2.0
+    frame_rate_hz: float = 10.0
+    latency_s: float = 0.03
+
+    @property
+    def focal_px(self) -> float:
+        return self.focal_mm * 1e-3 / (self.pixel_um * 1e-6)
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """The physical set-up, fixed across trials: arm mounts and their imprecision.
+
+    ``rcm_left_m`` and ``rcm_left_rotvec`` give the nominal pose of the left arm's RCM frame in
+    the world (found by maximising the joint-limit margin over the fragment area and the
+    receptacle; see tests/test_kinematics.py). The right arm is the mirror image in x.
+    The true mounts differ by ``mount_error_m`` and ``mount_error_deg`` (standard deviations),
+    drawn from ``seed``: the bases are not precisely placed relative to each other.
+    """
+
+    seed: int = 2014
+    rcm_left_m: tuple[float, float, float] = (-0.10634, 0.06595, 0.09)
+    rcm_left_rotvec: tuple[float, float, float] = (-0.02376, -2.76807, -0.01731)
+    mount_error_m: float = 0.003
+    mount_error_deg: float = 1.5
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Worksurface, receptacle and the seeded fragment layout (the paper: six foam fragments).
+
+    ``layout``: ``random`` (separated), ``packed`` (some touching pairs: the paper's lumping
+    case) or ``edge`` (some fragments at the border of the fragment area).
+    """
+
+    fragments: int = 6
+    layout: str = "random"
+    fragment_area_m: tuple[float, float, float, float] = (-0.06, 0.06, 0.005, 0.06)
+    size_range_m: tuple[float, float] = (0.008, 0.020)
+    height_range_m: tuple[float, float] = (0.003, 0.008)
+    min_gap_m: float = 0.004
+    receptacle_centre_m: tuple[float, float] = (0.0, -0.05)
+    receptacle_size_m: tuple[float, float] = (0.11, 0.07)
+    receptacle_wall_height_m: float = 0.012
+    receptacle_wall_thickness_m: float = 0.003
+    worksurface_m: tuple[float, float, float, float] = (-0.15, 0.15, -0.12, 0.12)
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    """Grasp physics decided by geometry at the true jaw pose.
+
+    A fragment is captured when at least ``capture_fraction`` of its volume lies in the region
+    the closing jaws sweep; below ``lift_fraction`` it slips out on lifting (pickup failure);
+    below ``secure_fraction`` its grip wears off with carried distance, ``slip_m_per_fraction``
+    metres of travel per unit of fraction above ``lift_fraction`` (drop en route). Static cling
+    (the paper saw it) holds a released fragment for ``cling_distance_m`` of travel, with
+    probability ``cling_probability`` per release.
+    """
+
+    capture_fraction: float = 0.02
+    lift_fraction: float = 0.12
+    secure_fraction: float = 0.30
+    slip_m_per_fraction: float = 0.8
+    lift_height_m: float = 0.004
+    cling_probability: float = 0.01
+    cling_distance_m: float = 0.02
+    sample_spacing_m: float = 0.0008
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The simulated world."""
+
+    servo: ServoConfig = field(default_factory=ServoConfig)
+    cables: CableConfig = field(default_factory=CableConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    rig: RigConfig = field(default_factory=RigConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    grasp: GraspConfig = field(default_factory=GraspConfig)
+
+
+@dataclass(frozen=True)
+class ExecutionConfig:
+    """Model predictive control as in the paper: replan after at most 2.5 cm, 1 mm margin."""
+
+    max_step_m: float = 0.025
+    safety_margin_m: float = 0.001
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything a trial depends on besides its seed."""
+
+    profile: str = "paper"
+    sim: SimConfig = field(default_factory=SimConfig)
+    execution: ExecutionConfig = field(default_factory=ExecutionConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+
+def profile(name: str) -> Config:
+    """A named profile: ``paper`` (the paper's settings, 1 cm/s tip speed) or ``fast`` (ours)."""
+    base = Config()
+    if name == "paper":
+        return replace(base, sim=replace(base.sim, servo=replace(base.sim.servo, tip_speed_mps=0.01)))
+    if name == "fast":
+        return replace(base, profile="fast")
+    raise ValueError(f"unknown profile {name!r}: choose 'paper' or 'fast'")
+
+
+def _coerce(current: Any, text: str, path: str) -> Any:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        value = text
+    if isinstance(current, bool):
+        if not isinstance(value, bool):
+            raise ValueError(f"{path}: expected true or false, got {text!r}")
+        return value
+    if isinstance(current, (int, float)) and not isinstance(current, bool):
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise ValueError(f"{path}: expected a number, got {text!r}")
+        if isinstance(current, int) and not isinstance(current, bool):
+            if float(value) != int(value):
+                raise ValueError(f"{path}: expected an integer, got {text!r}")
+            return int(value)
+        if not np.isfinite(value):
+            raise ValueError(f"{path}: expected a finite number, got {text!r}")
+        return float(value)
+    if isinstance(current, tuple):
+        if not isinstance(value, list) or len(value) != len(current):
+            raise ValueError(f"{path}: expected a list of {len(current)} numbers, got {text!r}")
+        return tuple(_coerce(c, json.dumps(v), path) for c, v in zip(current, value))
+    if isinstance(current, str):
+        return str(value)
+    raise ValueError(f"{path}: cannot be set from the command line")
+
+
+def with_overrides(config: Config, overrides: list[str]) -> Config:
+    """Apply ``section.field=value`` overrides (values in JSON, or bare strings)."""
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"override {item!r} must look like section.field=value")
+        key, text = item.split("=", 1)
+        parts = key.strip().split(".")
+        config = _set(config, parts, text.strip(), key)
+    return config
+
+
+def _set(obj: Any, parts: list[str], text: str, full: str) -> Any:
+    names = {f.name for f in fields(obj)}
+    head = parts[0]
+    if head not in names:
+        raise ValueError(f"unknown setting {full!r}: {type(obj).__name__} has {sorted(names)}")
+    current = getattr(obj, head)
+    if len(parts) == 1:
+        if is_dataclass(current):
+            raise ValueError(f"{full!r} is a section; name one of its fields")
+        return replace(obj, **{head: _coerce(current, text, full)})
+    if not is_dataclass(current):
+        raise ValueError(f"unknown setting {full!r}: {head!r} has no fields")
+    return replace(obj, **{head: _set(current, parts[1:], text, full)})

@@ -1,0 +1,85 @@
+"""The boundary between the robot's brain and a world: the sim, or a real Raven II.
+
+Perception, estimation, planning and execution see the world only through these protocols.
+The simulated world (``autonomy.sim.world``) implements them; a real driver would too. The
+Supervisor and EventSink ports join these when execution is built.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from autonomy.geometry import Array
+from autonomy.kinematics import ArmSide
+
+
+@dataclass(frozen=True)
+class StereoFrame:
+    """A stereo pair: left and right images (H, W, 3) uint8 BGR, exposed at time t [s]."""
+
+    left: np.ndarray
+    right: np.ndarray
+    t: float
+
+
+@runtime_checkable
+class ArmDriver(Protocol):
+    """One arm ("left" or "right"). Poses are T_world_gripper with the driver's nominal mount."""
+
+    name: ArmSide
+    T_world_rcm: Array  # the mount the robot's software assumes (nominal, not measured)
+
+    def calculated_pose(self) -> Array:
+        """T_world_gripper from the encoders and nominal forward kinematics."""
+        ...
+
+    def joints(self) -> Array:
+        """Encoder joint vector (6,): shoulder, elbow [rad], insertion [m], roll, wrist, jaw yaw [rad]."""
+        ...
+
+    def grasp(self) -> float:
+        """Encoder grasp opening [rad]."""
+        ...
+
+    def move(self, q: Array) -> None:
+        """Servo towards joint vector q under the speed limits (replaces any motion under way)."""
+        ...
+
+    def follow(self, path: Array) -> None:
+        """Servo along the piecewise-linear joint path (N, 6), ending at rest at its last point."""
+        ...
+
+    def set_grasp(self, closed: bool) -> None:
+        """Close or open the jaws."""
+        ...
+
+    def is_moving(self) -> bool:
+        """True while a motion or a jaw action is under way."""
+        ...
+
+
+@runtime_checkable
+class StereoCamera(Protocol):
+    def capture(self) -> StereoFrame:
+        """The next stereo pair (waits for the next frame and its transfer latency)."""
+        ...
+
+
+@runtime_checkable
+class Clock(Protocol):
+    """Time as the robot lives it: wall time on hardware, simulated time in the sim."""
+
+    def now(self) -> float:
+        """Seconds since the start of the trial."""
+        ...
+
+    def sleep(self, seconds: float) -> None:
+        """Let time pass (the arms keep moving meanwhile)."""
+        ...
+
+    def wait_until_still(self, timeout_s: float = 60.0) -> float:
+        """Let time pass until no arm moves; returns the time waited [s]."""
+        ...

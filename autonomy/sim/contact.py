@@ -1,0 +1,111 @@
+"""Contact between the arms and the world: worksurface, each other, the receptacle walls.
+
+Capsule-capsule and capsule-plane distances are closed-form; capsule-box distances use fcl.
+A contact is a penetration (depth > 0); clearances (distance when apart) are reported too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+
+from autonomy.geometry import Array
+from autonomy.kinematics import Capsule
+
+
+def segment_distance(p1: Array, q1: Array, p2: Array, q2: Array) -> float:
+    """Closest distance [m] between segments p1-q1 and p2-q2."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e, f = float(d1 @ d1), float(d2 @ d2), float(d2 @ r)
+    if a <= 1e-18 and e <= 1e-18:
+        return float(np.linalg.norm(r))
+    if a <= 1e-18:
+        s, t = 0.0, float(np.clip(f / e, 0.0, 1.0))
+    else:
+        c = float(d1 @ r)
+        if e <= 1e-18:
+            t, s = 0.0, float(np.clip(-c / a, 0.0, 1.0))
+        else:
+            b = float(d1 @ d2)
+            denom = a * e - b * b
+            s = float(np.clip((b * f - c * e) / denom, 0.0, 1.0)) if denom > 1e-18 else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                t, s = 0.0, float(np.clip(-c / a, 0.0, 1.0))
+            elif t > 1.0:
+                t, s = 1.0, float(np.clip((b - c) / a, 0.0, 1.0))
+    return float(np.linalg.norm((p1 + d1 * s) - (p2 + d2 * t)))
+
+
+def _fcl_capsule(c: Capsule) -> fcl.CollisionObject:
+    axis = c.b - c.a
+    length = float(np.linalg.norm(axis))
+    z = axis / length if length > 1e-12 else np.array([0.0, 0.0, 1.0])
+    # Rotation taking +z to the capsule axis.
+    v = np.cross([0.0, 0.0, 1.0], z)
+    s, cth = np.linalg.norm(v), z[2]
+    if s < 1e-12:
+        R = np.eye(3) if cth > 0 else np.diag([1.0, -1.0, -1.0])
+    else:
+        K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+        R = np.eye(3) + K + K @ K * ((1 - cth) / s**2)
+    return fcl.CollisionObject(fcl.Capsule(c.radius, length), fcl.Transform(R, 0.5 * (c.a + c.b)))
+
+
+@dataclass(frozen=True)
+class Proximity:
+    """Signed distance between two bodies [m]: negative means penetration by -distance."""
+
+    a: str
+    b: str
+    kind: str  # "surface", "arm" or "receptacle"
+    distance: float
+
+
+class ContactChecker:
+    """Distances between the arms' capsules and the static world (surface plane z=0, wall boxes)."""
+
+    def __init__(self, walls: list[tuple[Array, Array]]) -> None:
+        self._walls = [fcl.CollisionObject(fcl.Box(*size), fcl.Transform(np.eye(3), centre)) for centre, size in walls]
+        self._wall_top = max((c[2] + s[2] / 2 for c, s in walls), default=-np.inf)
+        self._wall_lo = np.min([c - s / 2 for c, s in walls], axis=0) if walls else None
+        self._wall_hi = np.max([c + s / 2 for c, s in walls], axis=0) if walls else None
+
+    def proximities(self, arms: dict[str, list[Capsule]]) -> list[Proximity]:
+        out: list[Proximity] = []
+        names = sorted(arms)
+        for arm in names:
+            for c in arms[arm]:
+                out.append(Proximity(c.name, "worksurface", "surface", min(c.a[2], c.b[2]) - c.radius))
+                out.extend(self._walls_vs(c))
+        for i, a in enumerate(names):
+            for b in names[i + 1 :]:
+                for ca in arms[a]:
+                    for cb in arms[b]:
+                        d = segment_distance(ca.a, ca.b, cb.a, cb.b) - ca.radius - cb.radius
+                        out.append(Proximity(ca.name, cb.name, "arm", d))
+        return out
+
+    def _walls_vs(self, c: Capsule) -> list[Proximity]:
+        if self._wall_lo is None:
+            return []
+        lo = np.minimum(c.a, c.b) - c.radius
+        hi = np.maximum(c.a, c.b) + c.radius
+        margin = 0.01
+        if (lo > self._wall_hi + margin).any() or (hi < self._wall_lo - margin).any():
+            return []
+        obj = _fcl_capsule(c)
+        best = np.inf
+        for wall in self._walls:
+            res = fcl.DistanceResult()
+            d = fcl.distance(obj, wall, fcl.DistanceRequest(), res)
+            if d <= 0.0:
+                req = fcl.CollisionRequest(num_max_contacts=4, enable_contact=True)
+                cres = fcl.CollisionResult()
+                fcl.collide(obj, wall, req, cres)
+                depth = max((ct.penetration_depth for ct in cres.contacts), default=0.0)
+                d = -abs(depth)
+            best = min(best, d)
+        return [Proximity(c.name, "receptacle", "receptacle", float(best))]

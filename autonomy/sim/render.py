@@ -1,0 +1,407 @@
+"""Stereo image rendering: real pixels from the sim's true state, no ground-truth shortcuts.
+
+Everything is drawn as polygons projected through the full camera model (pinhole + lens
+distortion), with anti-aliased sub-pixel edges (``cv2.fillPoly`` with 4 fractional bits), in
+back-to-front order of depth (painter's algorithm), with back faces culled. Long edges are
+subdivided so that lens distortion bends them as it would. The fiducial marks are drawn only
+when their face turns towards the camera and the ray to them is not blocked by a tool or a
+carried fragment. Sensor noise is added last.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from autonomy.camera import CameraModel
+from autonomy.config import CameraConfig
+from autonomy.geometry import Array, exp_so3, make
+from autonomy.kinematics import JAW_LENGTH, JAW_RADIUS, SHAFT_RADIUS, WRIST_RADIUS, ArmSide, finger_angles
+from autonomy.scene import Receptacle, points_in_polygon
+from autonomy.sim.contact import segment_distance
+
+BGR = tuple[int, int, int]
+
+# Colours (BGR). The fragments are the only red; the four mark colours are far from red in hue.
+FRAGMENT_TOP: BGR = (38, 36, 196)
+FRAGMENT_SIDE: BGR = (28, 26, 150)
+SHAFT: BGR = (150, 148, 145)
+WRIST: BGR = (112, 110, 108)
+JAW: BGR = (78, 76, 74)
+RECEPTACLE_FLOOR: BGR = (196, 182, 165)
+RECEPTACLE_WALL: BGR = (170, 154, 136)
+RECEPTACLE_TOP: BGR = (150, 134, 118)
+BOARD_WHITE: BGR = (245, 245, 245)
+BOARD_BLACK: BGR = (22, 22, 22)
+MARK_COLOURS: dict[tuple[ArmSide, int], BGR] = {
+    ("left", 0): (40, 170, 30),  # green
+    ("left", 1): (200, 70, 10),  # blue
+    ("right", 0): (20, 200, 225),  # yellow
+    ("right", 1): (200, 185, 10),  # cyan
+}
+MARK_RADIUS = 0.0009  # m
+MARK_POSITIONS = (0.0045, 0.0085)  # m along each finger from the jaw axis
+MARK_FACING_COS = 0.2  # a mark is visible only when its face is turned this much to the camera
+
+_SHIFT = 4
+_SCALE = float(1 << _SHIFT)
+
+
+@dataclass(frozen=True)
+class StereoRig:
+    """The two cameras (left, right) of the stereo pair, as built (true parameters)."""
+
+    left: CameraModel
+    right: CameraModel
+
+
+def make_rig(cfg: CameraConfig, seed: int) -> StereoRig:
+    """The true stereo pair: nominally looking straight down over the workspace, side by side in x.
+
+    Each camera gets a seeded mounting misalignment, principal-point offset and lens distortion.
+    """
+    rng = np.random.default_rng([seed, 3])
+    f = cfg.focal_px
+    cx0, cy0 = cfg.centre_xy_m
+    # Nominal: camera x = world x, camera y = world -y (image down = towards the front), z down.
+    R_nom = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+    cams = []
+    for sign in (-1.0, 1.0):
+        mis = exp_so3(np.deg2rad(rng.normal(0.0, cfg.misalignment_deg, 3)))
+        T = make(R_nom @ mis, (cx0 + sign * cfg.baseline_m / 2, cy0, cfg.height_m))
+        K = np.array(
+            [
+                [f * (1 + rng.normal(0, 0.002)), 0.0, (cfg.width - 1) / 2 + rng.normal(0, cfg.principal_offset_px)],
+                [0.0, f * (1 + rng.normal(0, 0.002)), (cfg.height - 1) / 2 + rng.normal(0, cfg.principal_offset_px)],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+        dist = np.array(
+            [
+                cfg.distortion_k1 * (1 + rng.normal(0, 0.2)),
+                cfg.distortion_k2 * (1 + rng.normal(0, 0.2)),
+                rng.normal(0, cfg.distortion_p),
+                rng.normal(0, cfg.distortion_p),
+                0.0,
+            ]
+        )
+        cams.append(CameraModel(K, dist, T, cfg.width, cfg.height))
+    return StereoRig(cams[0], cams[1])
+
+
+@dataclass(frozen=True)
+class FragmentView:
+    """A fragment to draw: outline (N, 2, counter-clockwise) and height in its frame, and its pose."""
+
+    outline: Array
+    height: float
+    T_world_fragment: Array
+
+
+@dataclass(frozen=True)
+class ArmView:
+    """An arm to draw: RCM, wrist and gripper frames in the world, and the grasp opening [rad]."""
+
+    arm: ArmSide
+    rcm: Array
+    T_world_wrist: Array
+    T_world_gripper: Array
+    grasp: float
+
+
+@dataclass(frozen=True)
+class BoardView:
+    """A checkerboard: pose of its corner frame, squares (cols, rows) and square size [m]."""
+
+    T_world_board: Array
+    squares: tuple[int, int]
+    square_m: float
+
+
+@dataclass(frozen=True)
+class RenderView:
+    """Everything visible: what the sim hands the renderer."""
+
+    fragments: tuple[FragmentView, ...]
+    receptacle: Receptacle | None
+    arms: tuple[ArmView, ...]
+    board: BoardView | None = None
+
+
+@dataclass
+class _Occluder:
+    capsules: list[tuple[Array, Array, float, str]] = field(default_factory=list)
+    prisms: list[FragmentView] = field(default_factory=list)
+
+
+def mark_points(view: ArmView) -> list[tuple[int, int, Array, Array]]:
+    """(finger, index, centre [world], face normal) of the four marks of an arm."""
+    T = view.T_world_gripper
+    R = T[:3, :3]
+    out = []
+    for finger, ang in enumerate(finger_angles(view.grasp)):
+        d = R @ np.array([np.cos(ang), np.sin(ang), 0.0])
+        n = R[:, 2]
+        for k, s in enumerate(MARK_POSITIONS):
+            out.append((finger, k, T[:3, 3] + s * d + JAW_RADIUS * n, n))
+    return out
+
+
+def _densify(poly: Array, max_len: float) -> Array:
+    """Insert vertices so that no edge of the closed 3D polygon is longer than max_len."""
+    out = []
+    n = len(poly)
+    for i in range(n):
+        a, b = poly[i], poly[(i + 1) % n]
+        k = max(1, int(np.ceil(np.linalg.norm(b - a) / max_len)))
+        for j in range(k):
+            out.append(a + (b - a) * (j / k))
+    return np.array(out)
+
+
+def _ray_hits_prism(origin: Array, target: Array, frag: FragmentView) -> bool:
+    """Whether the segment origin-target passes through the fragment's prism."""
+    T = np.linalg.inv(frag.T_world_fragment)
+    o = T[:3, :3] @ origin + T[:3, 3]
+    p = T[:3, :3] @ target + T[:3, 3]
+    ts = np.linspace(0.0, 0.995, 200)
+    pts = o[None, :] + ts[:, None] * (p - o)[None, :]
+    inside_z = (pts[:, 2] >= 0.0) & (pts[:, 2] <= frag.height)
+    if not inside_z.any():
+        return False
+    return bool(points_in_polygon(pts[inside_z, :2], frag.outline).any())
+
+
+def mark_visible(cam: CameraModel, centre: Array, normal: Array, occ: _Occluder, own: str) -> bool:
+    """A mark is seen when its face is turned to the camera and nothing lies on the ray to it."""
+    to_cam = cam.centre - centre
+    dist = np.linalg.norm(to_cam)
+    if normal @ to_cam / dist < MARK_FACING_COS:
+        return False
+    if cam.to_camera(centre[None])[0, 2] <= 0:
+        return False
+    uv = cam.project(centre[None])[0]
+    if not (0 <= uv[0] < cam.width and 0 <= uv[1] < cam.height):
+        return False
+    start = centre + to_cam / dist * 1e-4
+    for a, b, r, name in occ.capsules:
+        if name == own:
+            continue
+        if segment_distance(start, cam.centre, a, b) < r:
+            return False
+    return not any(_ray_hits_prism(start, cam.centre, frag) for frag in occ.prisms)
+
+
+class Renderer:
+    """Renders a stereo pair of a RenderView. Noise fields are drawn once; each frame shifts them."""
+
+    def __init__(self, rig: StereoRig, cfg: CameraConfig, seed: int) -> None:
+        self.rig = rig
+        self.cfg = cfg
+        rng = np.random.default_rng([seed, 5])
+        self._backgrounds = [self._background(cam) for cam in (rig.left, rig.right)]
+        self._noise = []
+        for _ in range(2):
+            n = np.empty((cfg.height + 64, cfg.width + 64, 3), np.int8)
+            cv2.setRNGSeed(int(rng.integers(2**31 - 1)))
+            cv2.randn(n, 0.0, cfg.noise_sigma)
+            self._noise.append(n)
+
+    def _background(self, cam: CameraModel) -> Array:
+        """The white worksurface, with mild vignetting towards the image corners."""
+        h, w = cam.height, cam.width
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        r2 = ((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / (h / 2)) ** 2
+        v = 236.0 - 18.0 * r2 / 2.0
+        img = np.repeat(v[:, :, None], 3, axis=2)
+        img[:, :, 0] -= 3.0  # slightly warm light
+        return np.clip(img, 0, 255).astype(np.uint8)
+
+    def render(self, view: RenderView, rng: np.random.Generator) -> tuple[Array, Array]:
+        """Left and right images (H, W, 3) uint8 BGR of the view."""
+        occ = _Occluder()
+        arm_caps = {arm.arm: _arm_capsules(arm) for arm in view.arms}
+        for caps in arm_caps.values():
+            occ.capsules.extend(caps)
+        occ.prisms = [f for f in view.fragments if f.T_world_fragment[2, 3] > 1e-4]
+        static = _Batch()
+        if view.receptacle is not None:
+            _receptacle_faces(view.receptacle, static.add)
+        for frag in view.fragments:
+            _fragment_faces(frag, static.add)
+        if view.board is not None:
+            _board_faces(view.board, static.add)
+        images = []
+        for i, cam in enumerate((self.rig.left, self.rig.right)):
+            batch = static.copy()
+            eye = cam.centre
+            for arm in view.arms:
+                for a, b, r, name in arm_caps[arm.arm]:
+                    colour = SHAFT if name.endswith("shaft") else WRIST if name.endswith("wrist") else JAW
+                    _capsule_polys(a, b, r, eye, colour, batch.add)
+                for finger, _, centre, normal in mark_points(arm):
+                    if mark_visible(cam, centre, normal, occ, f"{arm.arm}.jaw{finger + 1}"):
+                        batch.add(_disk(centre, normal, MARK_RADIUS), MARK_COLOURS[(arm.arm, finger)], None, -0.002, 0.0)
+            img = self._backgrounds[i].copy()
+            for pts, colour in batch.draw_list(cam):
+                cv2.fillPoly(img, [pts], colour, cv2.LINE_AA, _SHIFT)
+            dy, dx = rng.integers(0, 64, 2)
+            noise = self._noise[i][dy : dy + cam.height, dx : dx + cam.width]
+            cv2.add(img, noise, dst=img, dtype=cv2.CV_8U)
+            images.append(img)
+        return images[0], images[1]
+
+
+class _Batch:
+    """Polygons in the world, culled, projected and depth-sorted for one camera in one go."""
+
+    def __init__(self) -> None:
+        self.polys: list[Array] = []
+        self.colours: list[BGR] = []
+        self.normals: list[Array | None] = []
+        self.bias: list[float] = []
+
+    def copy(self) -> _Batch:
+        b = _Batch()
+        b.polys, b.colours, b.normals, b.bias = list(self.polys), list(self.colours), list(self.normals), list(self.bias)
+        return b
+
+    def add(self, poly3d: Array, colour: BGR, normal: Array | None = None, bias: float = 0.0, max_len: float = 0.004) -> None:
+        """A planar polygon (N, 3) [m]; with a normal it is drawn only when facing the camera."""
+        self.polys.append(_densify(poly3d, max_len) if max_len else poly3d)
+        self.colours.append(colour)
+        self.normals.append(normal)
+        self.bias.append(bias)
+
+    def draw_list(self, cam: CameraModel) -> list[tuple[Array, BGR]]:
+        """(pixel polygon in 1/16 px, colour) back to front, back faces and polygons behind the camera dropped."""
+        eye = cam.centre
+        keep = [
+            k for k, (P, n) in enumerate(zip(self.polys, self.normals)) if n is None or n @ (eye - P.mean(axis=0)) > 0
+        ]
+        if not keep:
+            return []
+        sizes = np.array([len(self.polys[k]) for k in keep])
+        V = np.concatenate([self.polys[k] for k in keep])
+        Tcw = cam.T_camera_world
+        Pc = V @ Tcw[:3, :3].T + Tcw[:3, 3]
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        depth = np.add.reduceat(Pc[:, 2], starts) / sizes + np.array([self.bias[k] for k in keep])
+        front = np.minimum.reduceat(Pc[:, 2], starts) > 1e-3
+        Pc[:, 2] = np.maximum(Pc[:, 2], 1e-3)
+        uv = np.round(cam.project_camera(Pc) * _SCALE).astype(np.int32)
+        order = np.argsort(-depth, kind="stable")
+        out = []
+        for j in order:
+            if front[j]:
+                out.append((uv[starts[j] : starts[j] + sizes[j]], self.colours[keep[j]]))
+        return out
+
+
+def _disk(centre: Array, normal: Array, radius: float, n: int = 16) -> Array:
+    """A disk of the given radius [m] about centre, facing along normal, as an n-gon."""
+    u = np.cross(normal, [1.0, 0.0, 0.0])
+    if np.linalg.norm(u) < 1e-6:
+        u = np.cross(normal, [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(normal, u)
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return centre + radius * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v)
+
+
+def _arm_capsules(arm: ArmView) -> list[tuple[Array, Array, float, str]]:
+    wrist = arm.T_world_wrist[:3, 3]
+    jaw = arm.T_world_gripper[:3, 3]
+    axis = wrist - arm.rcm
+    axis /= np.linalg.norm(axis)
+    caps = [
+        (arm.rcm - 0.03 * axis, wrist, SHAFT_RADIUS, f"{arm.arm}.shaft"),
+        (wrist, jaw, WRIST_RADIUS, f"{arm.arm}.wrist"),
+    ]
+    R = arm.T_world_gripper[:3, :3]
+    for k, ang in enumerate(finger_angles(arm.grasp)):
+        d = R @ np.array([np.cos(ang), np.sin(ang), 0.0])
+        caps.append((jaw, jaw + JAW_LENGTH * d, JAW_RADIUS, f"{arm.arm}.jaw{k + 1}"))
+    return caps
+
+
+def _capsule_polys(a: Array, b: Array, r: float, eye: Array, colour: BGR, face) -> None:  # type: ignore[no-untyped-def]
+    """A capsule's silhouette from the eye: quads along its length, disks at the ends."""
+    length = np.linalg.norm(b - a)
+    pieces = max(1, int(np.ceil(length / 0.008)))
+    axis = (b - a) / max(length, 1e-12)
+    for i in range(pieces):
+        p0 = a + (b - a) * (i / pieces)
+        p1 = a + (b - a) * ((i + 1) / pieces)
+        view = 0.5 * (p0 + p1) - eye
+        n = np.cross(axis, view)
+        n /= np.linalg.norm(n)
+        face(np.array([p0 + r * n, p1 + r * n, p1 - r * n, p0 - r * n]), colour, None, max_len=0.0)
+    for p in (a, b):
+        face(_disk(p, (p - eye) / np.linalg.norm(p - eye), r, 14), colour, None, max_len=0.0)
+
+
+def _fragment_faces(frag: FragmentView, face) -> None:  # type: ignore[no-untyped-def]
+    T = frag.T_world_fragment
+    R, t = T[:3, :3], T[:3, 3]
+    n = len(frag.outline)
+    bottom = np.column_stack([frag.outline, np.zeros(n)]) @ R.T + t
+    top = np.column_stack([frag.outline, np.full(n, frag.height)]) @ R.T + t
+    face(top, FRAGMENT_TOP, R[:, 2], max_len=0.003)
+    face(bottom[::-1], FRAGMENT_SIDE, -R[:, 2], max_len=0.003)
+    for i in range(n):
+        j = (i + 1) % n
+        e = frag.outline[j] - frag.outline[i]
+        normal = R @ np.array([e[1], -e[0], 0.0])
+        face(np.array([bottom[i], bottom[j], top[j], top[i]]), FRAGMENT_SIDE, normal, max_len=0.0)
+
+
+def _box_faces(centre: Array, size: Array, colour_top: BGR, colour_side: BGR, face) -> None:  # type: ignore[no-untyped-def]
+    h = size / 2
+    c = centre
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h + c
+    quads = {
+        (0, 0, 1): [1, 5, 7, 3],
+        (0, 0, -1): [0, 2, 6, 4],
+        (1, 0, 0): [4, 6, 7, 5],
+        (-1, 0, 0): [0, 1, 3, 2],
+        (0, 1, 0): [2, 3, 7, 6],
+        (0, -1, 0): [0, 4, 5, 1],
+    }
+    for normal, idx in quads.items():
+        colour = colour_top if normal[2] == 1 else colour_side
+        face(corners[idx], colour, np.array(normal, dtype=float), max_len=0.004)
+
+
+def _receptacle_faces(rec: Receptacle, face) -> None:  # type: ignore[no-untyped-def]
+    cx, cy = rec.centre
+    hx, hy = rec.size[0] / 2, rec.size[1] / 2
+    floor = np.array([[cx - hx, cy - hy, 0.0], [cx + hx, cy - hy, 0.0], [cx + hx, cy + hy, 0.0], [cx - hx, cy + hy, 0.0]])
+    face(floor, RECEPTACLE_FLOOR, np.array([0.0, 0.0, 1.0]), bias=0.05, max_len=0.005)
+    for centre, size in rec.walls():
+        _box_faces(centre, size, RECEPTACLE_TOP, RECEPTACLE_WALL, face)
+
+
+def _board_faces(board: BoardView, face) -> None:  # type: ignore[no-untyped-def]
+    T = board.T_world_board
+    cols, rows = board.squares
+    s = board.square_m
+    n = T[:3, 2]
+
+    def pt(x: float, y: float) -> Array:
+        return (T @ np.array([x, y, 0.0, 1.0]))[:3]
+
+    margin = s
+    face(
+        np.array([pt(-margin, -margin), pt(cols * s + margin, -margin), pt(cols * s + margin, rows * s + margin), pt(-margin, rows * s + margin)]),
+        BOARD_WHITE,
+        n,
+        bias=0.001,
+        max_len=0.005,
+    )
+    for i in range(cols):
+        for j in range(rows):
+            if (i + j) % 2 == 0:
+                face(np.array([pt(i * s, j * s), pt((i + 1) * s, j * s), pt((i + 1) * s, (j + 1) * s), pt(i * s, (j + 1) * s)]), BOARD_BLACK, n, max_len=0.0)

@@ -1,0 +1,507 @@
+"""The simulated world: true state, time, servo motion, grasp/carry/drop physics, contacts.
+
+``SimWorld`` implements the ports: one :class:`SimArm` (ArmDriver) per arm, a
+:class:`SimCamera` (StereoCamera) and a :class:`SimClock` (Clock). Ground truth is reachable
+only through ``world.truth`` (a :class:`Truth`), for failure labelling and tests.
+Time advances only when the clock sleeps, waits or a frame is captured.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from autonomy.config import SimConfig
+from autonomy.geometry import Array, invert, make, rot_y
+from autonomy.kinematics import ARMS, JointLimits, ArmSide, capsules, fk, frames, ik, jacobian
+from autonomy.ports import StereoFrame
+from autonomy.scene import Fragment, Scene, generate_scene, nominal_mount, true_mounts
+from autonomy.sim.cables import CableErrorModel
+from autonomy.sim.contact import ContactChecker
+from autonomy.sim.grasp import fragment_samples, grip_quality
+from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, RenderView, make_rig
+from autonomy.trajectory import JointTrajectory, corner_speed, time_parameterize, unit_direction
+
+GRASP_OPEN = np.deg2rad(80.0)
+MARK_TILT = 0.6  # rad: jaw tilt from vertical that turns the marks to the cameras
+HOME_LEFT = (-0.045, 0.035, 0.06)  # m, where each arm starts: jaws above the workspace
+
+
+@dataclass
+class Contact:
+    """A collision episode: bodies a and b touched from t_start to t_end, max depth [m]."""
+
+    t_start: float
+    a: str
+    b: str
+    kind: str
+    depth: float
+    t_end: float | None = None
+
+
+@dataclass
+class GraspEvent:
+    """What closing the jaws captured, decided by geometry at the true jaw pose."""
+
+    t: float
+    arm: ArmSide
+    captured: dict[int, float]  # fragment id -> grip quality
+
+
+@dataclass
+class FragmentState:
+    """A fragment's true state. status: surface, carried, receptacle."""
+
+    fragment: Fragment
+    T_world_fragment: Array
+    status: str = "surface"
+    carried_by: ArmSide | None = None
+    T_gripper_fragment: Array | None = None
+    quality: float = 0.0
+    lift_from_z: float | None = None  # slips out when the jaw rises lift_height above this
+    slip_budget_m: float | None = None  # falls after this much carried travel
+    cling_m: float | None = None  # clings to the open jaw for this much travel
+    history: list[tuple[float, str]] = field(default_factory=list)
+
+
+@dataclass
+class _ArmState:
+    q_motor: Array
+    cable: CableErrorModel
+    traj: JointTrajectory | None = None
+    traj_t0: float = 0.0
+    grasp: float = GRASP_OPEN
+    grasp_target: float = GRASP_OPEN
+    closing_on: dict[int, float] | None = None
+    carried: list[int] = field(default_factory=list)
+    last_tip: Array | None = None
+
+
+class SimArm:
+    """ArmDriver for one simulated arm."""
+
+    def __init__(self, world: SimWorld, name: ArmSide) -> None:
+        self._world = world
+        self.name: ArmSide = name
+        self.T_world_rcm = nominal_mount(world.config.rig, name)
+        self.limits = world.limits
+
+    def joints(self) -> Array:
+        st = self._world._arms[self.name]
+        return st.cable.encoder_reading(st.q_motor)
+
+    def grasp(self) -> float:
+        return float(self._world._arms[self.name].grasp)
+
+    def calculated_pose(self) -> Array:
+        return self.T_world_rcm @ fk(self.joints(), self.name)
+
+    def move(self, q: Array) -> None:
+        self.follow(np.atleast_2d(q))
+
+    def follow(self, path: Array) -> None:
+        P = np.atleast_2d(np.asarray(path, dtype=float))
+        if P.ndim != 2 or P.shape[1] != 6 or not np.isfinite(P).all():
+            raise ValueError(f"{self.name}: a joint path must be a finite (N, 6) array, got shape {P.shape}")
+        for k, q in enumerate(P):
+            bad = self.limits.violations(q)
+            if bad:
+                raise ValueError(f"{self.name}: waypoint {k} outside joint limits: " + "; ".join(bad))
+        self._world._start_path(self.name, P)
+
+    def set_grasp(self, closed: bool) -> None:
+        self._world._set_grasp(self.name, closed)
+
+    def is_moving(self) -> bool:
+        return self._world._arm_busy(self.name)
+
+
+class SimCamera:
+    """StereoCamera: renders the true scene at the next frame time, then waits the latency."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self._world = world
+
+    def capture(self) -> StereoFrame:
+        w = self._world
+        period = 1.0 / w.config.camera.frame_rate_hz
+        t_exp = np.ceil(w.t / period - 1e-9) * period
+        w.advance(t_exp - w.t)
+        left, right = w.render()
+        w.advance(w.config.camera.latency_s)
+        return StereoFrame(left, right, float(t_exp))
+
+
+class SimClock:
+    """Clock: simulated seconds."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self._world = world
+
+    def now(self) -> float:
+        return self._world.t
+
+    def sleep(self, seconds: float) -> None:
+        if seconds < 0:
+            raise ValueError("cannot sleep a negative time")
+        self._world.advance(seconds)
+
+    def wait_until_still(self, timeout_s: float = 60.0) -> float:
+        w = self._world
+        t0 = w.t
+        while any(w._arm_busy(a) for a in ARMS) and w.t - t0 < timeout_s:
+            remaining = max((w._remaining(a) for a in ARMS), default=0.0)
+            w.advance(min(max(remaining, w.config.servo.step_s), timeout_s - (w.t - t0)))
+        return w.t - t0
+
+
+class Truth:
+    """Read-only ground truth of the sim: for failure labelling, tests and benchmarks only."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self._w = world
+
+    @property
+    def scene(self) -> Scene:
+        return self._w.scene
+
+    @property
+    def rig(self):  # type: ignore[no-untyped-def]
+        return self._w.rig
+
+    def T_world_rcm(self, arm: ArmSide) -> Array:
+        return self._w.mounts[arm].copy()
+
+    def joints(self, arm: ArmSide) -> Array:
+        st = self._w._arms[arm]
+        return st.cable.true_joints(st.q_motor)
+
+    def motor_joints(self, arm: ArmSide) -> Array:
+        return self._w._arms[arm].q_motor.copy()
+
+    def T_world_gripper(self, arm: ArmSide) -> Array:
+        return self._w.mounts[arm] @ fk(self.joints(arm), arm)
+
+    def grasp(self, arm: ArmSide) -> float:
+        return float(self._w._arms[arm].grasp)
+
+    def fragments(self) -> list[FragmentState]:
+        return list(self._w.fragments.values())
+
+    def contacts(self) -> list[Contact]:
+        return list(self._w.contacts)
+
+    def min_clearance(self) -> dict[str, float]:
+        return dict(self._w.min_clearance)
+
+    def grasp_events(self) -> list[GraspEvent]:
+        return list(self._w.grasp_events)
+
+
+class SimWorld:
+    """The simulated two-arm Raven II over a planar worksurface."""
+
+    def __init__(self, config: SimConfig | None = None, seed: int = 0, scene: Scene | None = None) -> None:
+        self.config = config or SimConfig()
+        self.seed = seed
+        self.limits = JointLimits()
+        self.scene = scene if scene is not None else generate_scene(self.config.scene, seed)
+        self.rng = np.random.default_rng([seed, 11])
+        self.t = 0.0
+        self.mounts = true_mounts(self.config.rig)
+        self.rig = make_rig(self.config.camera, self.config.rig.seed)
+        self.renderer = Renderer(self.rig, self.config.camera, self.config.rig.seed)
+        self.fragments = {f.id: FragmentState(f, f.T_world_fragment) for f in self.scene.fragments}
+        self._samples = {f.id: fragment_samples(f.outline, f.height, self.config.grasp.sample_spacing_m) for f in self.scene.fragments}
+        self.contacts: list[Contact] = []
+        self._active: dict[tuple[str, str], Contact] = {}
+        self.min_clearance: dict[str, float] = {"surface": np.inf, "arm": np.inf, "receptacle": np.inf}
+        self.grasp_events: list[GraspEvent] = []
+        self.board: BoardView | None = None
+        self._spans: dict[int, float] = {}
+        self._checker = ContactChecker(self.scene.receptacle.walls())
+        self._arms: dict[ArmSide, _ArmState] = {}
+        for i, arm in enumerate(ARMS):
+            rig_rng = np.random.default_rng([self.config.rig.seed, 21 + i])
+            trial_rng = np.random.default_rng([seed, 31 + i])
+            cable = CableErrorModel(self.config.cables, rig_rng, trial_rng, self.limits)
+            q0 = home_joints(arm, self.config)
+            cable.reset_backlash(q0)
+            cable.update_motor(q0)
+            self._arms[arm] = _ArmState(q_motor=q0, cable=cable)
+        self.arms = {arm: SimArm(self, arm) for arm in ARMS}
+        self.camera = SimCamera(self)
+        self.clock = SimClock(self)
+        self.truth = Truth(self)
+        for arm in ARMS:
+            self._arms[arm].last_tip = self.truth.T_world_gripper(arm)[:3, 3]
+
+    # ---- checkerboard bracket -------------------------------------------------------------
+    def mount_bracket(self, arm: ArmSide | None, T_rcm_board: Array | None = None) -> None:
+        """Fix the checkerboard bracket to an arm's base (or remove it with None)."""
+        if arm is None:
+            self.board = None
+            return
+        T = bracket_pose(arm) if T_rcm_board is None else T_rcm_board
+        self.board = BoardView(self.mounts[arm] @ T, BRACKET_SQUARES, BRACKET_SQUARE_M)
+
+    def show_board(self, T_world_board: Array | None, squares: tuple[int, int] = (9, 7), square_m: float = 0.005) -> None:
+        """Hold a loose checkerboard in view (for stereo calibration), or remove it."""
+        self.board = None if T_world_board is None else BoardView(T_world_board, squares, square_m)
+
+    # ---- motion ---------------------------------------------------------------------------
+    def _tip_gain(self, arm: ArmSide):  # type: ignore[no-untyped-def]
+        def gain(q: Array, d: Array) -> float:
+            return float(np.linalg.norm(jacobian(q, arm)[:3] @ d))
+
+        return gain
+
+    def _start_path(self, arm: ArmSide, P: Array) -> None:
+        st = self._arms[arm]
+        sv = self.config.servo
+        v0 = 0.0
+        if st.traj is not None:
+            q_now, qd_now = st.traj.sample(self.t - st.traj_t0)
+            speed = float(np.linalg.norm(qd_now * np.array([1, 1, 5, 1, 1, 1.0])))
+            if speed > 1e-9 and len(P) > 0:
+                d_now = unit_direction(qd_now)
+                d_new = unit_direction(P[0] - q_now)
+                v0 = min(speed, corner_speed(d_now, d_new, np.asarray(sv.accel_max), sv.corner_blend_s))
+        path = np.vstack([st.q_motor[None, :], P])
+        st.traj = time_parameterize(path, np.asarray(sv.velocity_max), np.asarray(sv.accel_max), sv.tip_speed_mps,
+                                    self._tip_gain(arm), sv.corner_blend_s, v0)
+        st.traj_t0 = self.t
+
+    def _set_grasp(self, arm: ArmSide, closed: bool) -> None:
+        st = self._arms[arm]
+        if closed:
+            st.grasp_target = 0.0
+            st.closing_on = self._evaluate_grasp(arm)
+            # Jaws stop on the captured material (foam compresses by about a third).
+            spans = [self._spans[fid] for fid in st.closing_on]
+            st.grasp_target = 2 * 0.65 * max(spans) if spans else 0.0
+        else:
+            st.grasp_target = GRASP_OPEN
+            st.closing_on = None
+            self._release(arm)
+
+    def _arm_busy(self, arm: ArmSide) -> bool:
+        return self._remaining(arm) > 1e-12
+
+    def _remaining(self, arm: ArmSide) -> float:
+        st = self._arms[arm]
+        motion = 0.0 if st.traj is None else max(st.traj.duration - (self.t - st.traj_t0), 0.0)
+        jaw = abs(st.grasp - st.grasp_target) / self.config.servo.grasp_speed_rps
+        return max(motion, jaw)
+
+    def advance(self, dt: float) -> None:
+        """Let dt seconds pass: servo, cables, grasp, carried fragments, contacts."""
+        if dt < -1e-12:
+            raise ValueError("time cannot go backwards")
+        end = self.t + max(dt, 0.0)
+        h = self.config.servo.step_s
+        while self.t < end - 1e-12:
+            step = min(h, end - self.t)
+            if not any(self._arm_busy(a) for a in ARMS):
+                self.t = end  # nothing moves: skip ahead
+                break
+            self.t += step
+            self._step(step)
+        for a in ARMS:
+            self._arms[a].cable.advance_drift(self.t)
+
+    def _step(self, step: float) -> None:
+        caps = {}
+        for arm in ARMS:
+            st = self._arms[arm]
+            if st.traj is not None:
+                q, _ = st.traj.sample(self.t - st.traj_t0)
+                st.q_motor = q
+                st.cable.update_motor(q)
+                if self.t - st.traj_t0 >= st.traj.duration:
+                    st.traj = None
+            dg = self.config.servo.grasp_speed_rps * step
+            if st.grasp != st.grasp_target:
+                st.grasp = st.grasp_target if abs(st.grasp_target - st.grasp) <= dg else st.grasp + np.sign(st.grasp_target - st.grasp) * dg
+                if st.grasp == st.grasp_target and st.closing_on is not None:
+                    self._capture(arm, st.closing_on)
+                    st.closing_on = None
+            self._carry(arm)
+            caps[arm] = capsules(self.mounts[arm], st.cable.true_joints(st.q_motor), arm, st.grasp)
+        self._contacts(caps)
+
+    # ---- grasping -------------------------------------------------------------------------
+    def _evaluate_grasp(self, arm: ArmSide) -> dict[int, float]:
+        """Grip quality of every fragment on the surface, at the true jaw pose, jaws as they are now."""
+        T = self.truth.T_world_gripper(arm)
+        open_angle = self._arms[arm].grasp
+        out, spans = {}, {}
+        for fid, fs in self.fragments.items():
+            if fs.status != "surface":
+                continue
+            pts = self._samples[fid] @ fs.T_world_fragment[:3, :3].T + fs.T_world_fragment[:3, 3]
+            if np.min(np.linalg.norm(pts - T[:3, 3], axis=1)) > 0.03:
+                continue
+            quality, span = grip_quality(pts, T, open_angle)
+            if quality >= self.config.grasp.capture_fraction:
+                out[fid] = quality
+                spans[fid] = span
+        self._spans = spans
+        return out
+
+    def _capture(self, arm: ArmSide, captured: dict[int, float]) -> None:
+        cfg = self.config.grasp
+        T = self.truth.T_world_gripper(arm)
+        self.grasp_events.append(GraspEvent(self.t, arm, dict(captured)))
+        st = self._arms[arm]
+        for fid, q in captured.items():
+            fs = self.fragments[fid]
+            fs.status = "carried"
+            fs.carried_by = arm
+            fs.quality = q
+            fs.T_gripper_fragment = invert(T) @ fs.T_world_fragment
+            fs.lift_from_z = float(T[2, 3]) if q < cfg.lift_fraction else None
+            fs.slip_budget_m = (q - cfg.lift_fraction) * cfg.slip_m_per_fraction if cfg.lift_fraction <= q < cfg.secure_fraction else None
+            fs.history.append((self.t, f"grasped by {arm} (quality {q:.2f})"))
+            st.carried.append(fid)
+
+    def _release(self, arm: ArmSide) -> None:
+        st = self._arms[arm]
+        cfg = self.config.grasp
+        for fid in list(st.carried):
+            fs = self.fragments[fid]
+            if fs.cling_m is None and self.rng.random() < cfg.cling_probability:
+                fs.cling_m = cfg.cling_distance_m
+                fs.history.append((self.t, "clings to the open jaw"))
+                continue
+            if fs.cling_m is not None:
+                continue
+            self._drop(fid, "released")
+
+    def _drop(self, fid: int, why: str) -> None:
+        fs = self.fragments[fid]
+        arm = fs.carried_by
+        if arm is not None and fid in self._arms[arm].carried:
+            self._arms[arm].carried.remove(fid)
+        T = fs.T_world_fragment
+        x, y = float(T[0, 3]), float(T[1, 3])
+        # Centroid of the outline in the world, to decide where it lands.
+        c = (T @ np.array([0.0, 0.0, 0.0, 1.0]))[:3]
+        yaw = float(np.arctan2(T[1, 0], T[0, 0]))
+        rec = self.scene.receptacle
+        x, y = float(c[0]), float(c[1])
+        fs.T_world_fragment = make(_rz(yaw), (x, y, 0.0))
+        fs.status = "receptacle" if rec.contains_xy(x, y) else "surface"
+        fs.carried_by = None
+        fs.T_gripper_fragment = None
+        fs.lift_from_z = fs.slip_budget_m = fs.cling_m = None
+        fs.history.append((self.t, f"{why}: landed {'in the receptacle' if fs.status == 'receptacle' else 'on the worksurface'} at ({x*1e3:.1f}, {y*1e3:.1f}) mm"))
+
+    def _carry(self, arm: ArmSide) -> None:
+        st = self._arms[arm]
+        T = self.truth.T_world_gripper(arm)
+        tip = T[:3, 3]
+        travel = float(np.linalg.norm(tip - st.last_tip)) if st.last_tip is not None else 0.0
+        st.last_tip = tip
+        for fid in list(st.carried):
+            fs = self.fragments[fid]
+            assert fs.T_gripper_fragment is not None
+            fs.T_world_fragment = T @ fs.T_gripper_fragment
+            if fs.lift_from_z is not None and tip[2] > fs.lift_from_z + self.config.grasp.lift_height_m:
+                self._drop(fid, "slipped out on lifting")
+            elif fs.slip_budget_m is not None:
+                fs.slip_budget_m -= travel
+                if fs.slip_budget_m <= 0:
+                    self._drop(fid, "slipped out while carried")
+            elif fs.cling_m is not None:
+                fs.cling_m -= travel
+                if fs.cling_m <= 0:
+                    self._drop(fid, "fell off the open jaw")
+
+    # ---- contacts -------------------------------------------------------------------------
+    def _contacts(self, caps: dict[ArmSide, list]) -> None:  # type: ignore[type-arg]
+        seen = set()
+        for p in self._checker.proximities(caps):  # type: ignore[arg-type]
+            key = (p.a, p.b)
+            self.min_clearance[p.kind] = min(self.min_clearance[p.kind], p.distance)
+            if p.distance < 0:
+                seen.add(key)
+                if key in self._active:
+                    self._active[key].depth = max(self._active[key].depth, -p.distance)
+                else:
+                    c = Contact(self.t, p.a, p.b, p.kind, -p.distance)
+                    self._active[key] = c
+                    self.contacts.append(c)
+        for key in list(self._active):
+            if key not in seen:
+                self._active.pop(key).t_end = self.t
+
+    # ---- rendering ------------------------------------------------------------------------
+    def render_view(self) -> RenderView:
+        frags = tuple(FragmentView(fs.fragment.outline, fs.fragment.height, fs.T_world_fragment) for fs in self.fragments.values())
+        arms = []
+        for arm in ARMS:
+            Fs = frames(self.truth.joints(arm), arm)
+            M = self.mounts[arm]
+            arms.append(ArmView(arm, M[:3, 3].copy(), M @ Fs[4], M @ Fs[5], self._arms[arm].grasp))
+        return RenderView(frags, self.scene.receptacle, tuple(arms), self.board)
+
+    def render(self) -> tuple[Array, Array]:
+        """Left and right images of the current true state."""
+        return self.renderer.render(self.render_view(), self.rng)
+
+
+def _rz(a: float) -> Array:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+BRACKET_SQUARES = (6, 4)
+BRACKET_SQUARE_M = 0.005
+
+
+def bracket_pose(arm: ArmSide) -> Array:
+    """T_rcm_board of the removable checkerboard bracket: the board lies flat on the worksurface
+    beside the fragment area, facing up (the bracket's design drawing)."""
+    from autonomy.config import RigConfig
+
+    rig = RigConfig()
+    side = -1.0 if arm == "left" else 1.0
+    T_world_board = make(np.eye(3), (side * 0.085 - 0.015, 0.02, 0.0005))
+    return invert(nominal_mount(rig, arm)) @ T_world_board
+
+
+def grasp_orientation(jaw_angle: float, tilt: float = MARK_TILT) -> Array:
+    """A gripper orientation with the jaws pointing down, closing along the horizontal direction at
+    jaw_angle [rad] about world z, tilted by ``tilt`` [rad] about the closing line so that the
+    marks (on the +z face of the fingers) turn up towards the cameras."""
+    y = np.array([np.cos(jaw_angle), np.sin(jaw_angle), 0.0])
+    x = np.array([0.0, 0.0, -1.0])
+    z = np.cross(x, y)
+    return np.column_stack([x, y, z]) @ rot_y(-tilt)
+
+
+def reach(arm: ArmSide, T_world_rcm: Array, p_world: Array, jaw_angle: float, q_seed: Array | None = None,
+          limits: JointLimits | None = None) -> Array | None:
+    """Joint vector putting the gripper at p_world with the jaws down across jaw_angle, if any.
+
+    Tries a few mark-facing tilts and the jaw turned by pi (the fingers swapped), which closes
+    along the same line, so that an angle outside the wrist's range still finds a solution.
+    """
+    for tilt in (MARK_TILT, 0.4, 0.8, 0.25, 1.0):
+        for flip in (0.0, np.pi):
+            R = grasp_orientation(jaw_angle + flip, tilt)
+            res = ik(invert(T_world_rcm) @ make(R, p_world), arm, limits, q_seed)
+            if res.ok:
+                return res.q
+    return None
+
+
+def home_joints(arm: ArmSide, config: SimConfig) -> Array:
+    """Starting joints: jaws pointing down above the arm's side of the workspace."""
+    p = np.array(HOME_LEFT) * (np.array([-1.0, 1.0, 1.0]) if arm == "right" else 1.0)
+    q = reach(arm, nominal_mount(config.rig, arm), p, np.pi / 2)
+    if q is None:
+        raise RuntimeError(f"home pose of the {arm} arm is unreachable; the mount is misconfigured")
+    return q
