@@ -69,11 +69,7 @@ def exp_so3(w: ArrayLike) -> Array:
     K = skew(w)
     if theta < 1e-9:
         return np.eye(3) + K + 0.5 * K @ K
-    return (
-        np.eye(3)
-        + np.sin(theta) / theta * K
-        + (1.0 - np.cos(theta)) / theta**2 * K @ K
-    )
+    return np.eye(3) + np.sin(theta) / theta * K + (1.0 - np.cos(theta)) / theta**2 * K @ K
 
 
 def log_so3(R: Array) -> Array:

@@ -21,7 +21,7 @@ from typing import Literal
 
 import numpy as np
 
-from autonomy.geometry import Array, invert, make
+from autonomy.geometry import Array, invert, make, rot_y
 
 ArmSide = Literal["left", "right"]
 ARMS: tuple[ArmSide, ArmSide] = ("left", "right")
@@ -52,6 +52,7 @@ WRIST_RADIUS = 0.0025
 JAW_LENGTH = 0.010
 JAW_RADIUS = 0.0013
 JAW_WIDTH = 0.0026  # finger width along the jaw axis z6
+MARK_TILT = 0.6  # rad: jaw tilt from vertical that turns the marks (+z6 face) to the cameras
 
 
 @dataclass(frozen=True)
@@ -314,3 +315,47 @@ def capsules(T_world_rcm: Array, q: Array, arm: ArmSide, grasp: float) -> list[C
     caps.append(Capsule(f"{arm}.jaw1", jaw, jaw + JAW_LENGTH * d1, JAW_RADIUS))
     caps.append(Capsule(f"{arm}.jaw2", jaw, jaw + JAW_LENGTH * d2, JAW_RADIUS))
     return caps
+
+
+def grasp_orientation(jaw_angle: float, tilt: float = MARK_TILT) -> Array:
+    """A gripper orientation with the jaws pointing down, closing along the horizontal direction at
+    jaw_angle [rad] about world z, tilted by ``tilt`` [rad] about the closing line so that the
+    marks (on the +z face of the fingers) turn up towards the cameras."""
+    y = np.array([np.cos(jaw_angle), np.sin(jaw_angle), 0.0])
+    x = np.array([0.0, 0.0, -1.0])
+    z = np.cross(x, y)
+    return np.column_stack([x, y, z]) @ rot_y(-tilt)
+
+
+def reach(
+    arm: ArmSide,
+    T_world_rcm: Array,
+    p_world: Array,
+    jaw_angle: float,
+    q_seed: Array | None = None,
+    limits: JointLimits | None = None,
+) -> Array | None:
+    """Joint vector putting the gripper at p_world with the jaws down across jaw_angle, if any.
+
+    Tries a few mark-facing tilts and the jaw turned by pi (the fingers swapped), which closes
+    along the same line, so that an angle outside the wrist's range still finds a solution.
+    """
+    for tilt in (MARK_TILT, 0.4, 0.8, 0.25, 1.0):
+        for flip in (0.0, np.pi):
+            R = grasp_orientation(jaw_angle + flip, tilt)
+            res = ik(invert(T_world_rcm) @ make(R, p_world), arm, limits, q_seed)
+            if res.ok:
+                return res.q
+    return None
+
+
+def grasp_pose(x: float, y: float, jaw_angle: float, tip_z: float, tilt: float = MARK_TILT) -> Array:
+    """T_world_gripper that centres the jaws over (x, y) [m] with the finger tips at height tip_z.
+
+    The jaws point down, tilted by ``tilt`` so the marks face the cameras, and close along the
+    horizontal direction at jaw_angle [rad].
+    """
+    R = grasp_orientation(jaw_angle, tilt)
+    x6 = R[:, 0]
+    centre = np.array([x, y, tip_z - x6[2] * JAW_LENGTH / 2])
+    return make(R, centre - x6 * JAW_LENGTH / 2)

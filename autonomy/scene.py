@@ -86,16 +86,16 @@ class Scene:
     def describe(self) -> str:
         lines = [
             f"scene seed {self.seed}: {len(self.fragments)} fragments",
-            f"receptacle: centre ({self.receptacle.centre[0]*1e3:.1f}, {self.receptacle.centre[1]*1e3:.1f}) mm, "
-            f"inside {self.receptacle.size[0]*1e3:.0f} x {self.receptacle.size[1]*1e3:.0f} mm, "
-            f"walls {self.receptacle.wall_height*1e3:.0f} mm high",
+            f"receptacle: centre ({self.receptacle.centre[0] * 1e3:.1f}, {self.receptacle.centre[1] * 1e3:.1f}) mm, "
+            f"inside {self.receptacle.size[0] * 1e3:.0f} x {self.receptacle.size[1] * 1e3:.0f} mm, "
+            f"walls {self.receptacle.wall_height * 1e3:.0f} mm high",
             "  id      x mm     y mm   yaw deg   long mm  short mm  height mm",
         ]
         for f in self.fragments:
             long_, short = f.extent()
             lines.append(
-                f"  {f.id:2d}  {f.x*1e3:8.1f} {f.y*1e3:8.1f}  {np.degrees(f.yaw):8.1f}  "
-                f"{long_*1e3:8.1f}  {short*1e3:8.1f}  {f.height*1e3:9.1f}"
+                f"  {f.id:2d}  {f.x * 1e3:8.1f} {f.y * 1e3:8.1f}  {np.degrees(f.yaw):8.1f}  "
+                f"{long_ * 1e3:8.1f}  {short * 1e3:8.1f}  {f.height * 1e3:9.1f}"
             )
         return "\n".join(lines)
 
@@ -229,8 +229,18 @@ def generate_scene(cfg: SceneConfig, seed: int) -> Scene:
         else:
             if cfg.layout == "edge" and len(placed) % 2 == 0:
                 side = rng.integers(4)
-                xs = [x0 + margin, x1 - margin, rng.uniform(x0 + margin, x1 - margin), rng.uniform(x0 + margin, x1 - margin)][side]
-                ys = [rng.uniform(y0 + margin, y1 - margin), rng.uniform(y0 + margin, y1 - margin), y0 + margin, y1 - margin][side]
+                xs = [
+                    x0 + margin,
+                    x1 - margin,
+                    rng.uniform(x0 + margin, x1 - margin),
+                    rng.uniform(x0 + margin, x1 - margin),
+                ][side]
+                ys = [
+                    rng.uniform(y0 + margin, y1 - margin),
+                    rng.uniform(y0 + margin, y1 - margin),
+                    y0 + margin,
+                    y1 - margin,
+                ][side]
                 x, y = float(xs), float(ys)
             else:
                 x = rng.uniform(x0 + margin, x1 - margin)

@@ -27,8 +27,13 @@ from autonomy.kinematics import JointLimits
 class CableErrorModel:
     """Error model of one arm. Rig-level terms come from rig_rng, per-trial terms from trial_rng."""
 
-    def __init__(self, cfg: CableConfig, rig_rng: np.random.Generator, trial_rng: np.random.Generator,
-                 limits: JointLimits | None = None) -> None:
+    def __init__(
+        self,
+        cfg: CableConfig,
+        rig_rng: np.random.Generator,
+        trial_rng: np.random.Generator,
+        limits: JointLimits | None = None,
+    ) -> None:
         self.cfg = cfg
         limits = limits or JointLimits()
         self._lo = limits.lo()

@@ -15,28 +15,33 @@ from autonomy.geometry import Array
 from autonomy.kinematics import Capsule
 
 
+def _clamp01(x: float) -> float:
+    return 0.0 if x < 0.0 else 1.0 if x > 1.0 else x
+
+
 def segment_distance(p1: Array, q1: Array, p2: Array, q2: Array) -> float:
-    """Closest distance [m] between segments p1-q1 and p2-q2."""
+    """Closest distance [m] between segments p1-q1 and p2-q2 (Ericson, Real-Time Collision Detection 5.1.9)."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     a, e, f = float(d1 @ d1), float(d2 @ d2), float(d2 @ r)
     if a <= 1e-18 and e <= 1e-18:
-        return float(np.linalg.norm(r))
+        return float(np.sqrt(r @ r))
     if a <= 1e-18:
-        s, t = 0.0, float(np.clip(f / e, 0.0, 1.0))
+        s, t = 0.0, _clamp01(f / e)
     else:
         c = float(d1 @ r)
         if e <= 1e-18:
-            t, s = 0.0, float(np.clip(-c / a, 0.0, 1.0))
+            t, s = 0.0, _clamp01(-c / a)
         else:
             b = float(d1 @ d2)
             denom = a * e - b * b
-            s = float(np.clip((b * f - c * e) / denom, 0.0, 1.0)) if denom > 1e-18 else 0.0
+            s = _clamp01((b * f - c * e) / denom) if denom > 1e-18 else 0.0
             t = (b * s + f) / e
             if t < 0.0:
-                t, s = 0.0, float(np.clip(-c / a, 0.0, 1.0))
+                t, s = 0.0, _clamp01(-c / a)
             elif t > 1.0:
-                t, s = 1.0, float(np.clip((b - c) / a, 0.0, 1.0))
-    return float(np.linalg.norm((p1 + d1 * s) - (p2 + d2 * t)))
+                t, s = 1.0, _clamp01((b - c) / a)
+    v = (p1 + d1 * s) - (p2 + d2 * t)
+    return float(np.sqrt(v @ v))
 
 
 def _fcl_capsule(c: Capsule) -> fcl.CollisionObject:

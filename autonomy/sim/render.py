@@ -189,6 +189,9 @@ def mark_visible(cam: CameraModel, centre: Array, normal: Array, occ: _Occluder,
     for a, b, r, name in occ.capsules:
         if name == own:
             continue
+        # Cheap reject: the ray only matters where it passes above the capsule's lowest point.
+        if max(a[2], b[2]) + r < start[2]:
+            continue
         if segment_distance(start, cam.centre, a, b) < r:
             return False
     return not any(_ray_hits_prism(start, cam.centre, frag) for frag in occ.prisms)
@@ -243,10 +246,15 @@ class Renderer:
                     _capsule_polys(a, b, r, eye, colour, batch.add)
                 for finger, _, centre, normal in mark_points(arm):
                     if mark_visible(cam, centre, normal, occ, f"{arm.arm}.jaw{finger + 1}"):
-                        batch.add(_disk(centre, normal, MARK_RADIUS), MARK_COLOURS[(arm.arm, finger)], None, -0.002, 0.0)
+                        batch.add(
+                            _disk(centre, normal, MARK_RADIUS), MARK_COLOURS[(arm.arm, finger)], None, -0.002, 0.0, True
+                        )
             img = self._backgrounds[i].copy()
-            for pts, colour in batch.draw_list(cam):
-                cv2.fillPoly(img, [pts], colour, cv2.LINE_AA, _SHIFT)
+            for uv, colour, precise in batch.draw_list(cam):
+                if precise:
+                    fill_precise(img, uv, colour)
+                else:
+                    cv2.fillPoly(img, [np.round(uv * _SCALE).astype(np.int32)], colour, cv2.LINE_AA, _SHIFT)
             dy, dx = rng.integers(0, 64, 2)
             noise = self._noise[i][dy : dy + cam.height, dx : dx + cam.width]
             cv2.add(img, noise, dst=img, dtype=cv2.CV_8U)
@@ -262,21 +270,36 @@ class _Batch:
         self.colours: list[BGR] = []
         self.normals: list[Array | None] = []
         self.bias: list[float] = []
+        self.precise: list[bool] = []
 
     def copy(self) -> _Batch:
         b = _Batch()
-        b.polys, b.colours, b.normals, b.bias = list(self.polys), list(self.colours), list(self.normals), list(self.bias)
+        b.polys, b.colours, b.normals = list(self.polys), list(self.colours), list(self.normals)
+        b.bias, b.precise = list(self.bias), list(self.precise)
         return b
 
-    def add(self, poly3d: Array, colour: BGR, normal: Array | None = None, bias: float = 0.0, max_len: float = 0.004) -> None:
-        """A planar polygon (N, 3) [m]; with a normal it is drawn only when facing the camera."""
+    def add(
+        self,
+        poly3d: Array,
+        colour: BGR,
+        normal: Array | None = None,
+        bias: float = 0.0,
+        max_len: float = 0.004,
+        precise: bool = False,
+    ) -> None:
+        """A planar polygon (N, 3) [m]; with a normal it is drawn only when facing the camera.
+
+        ``precise`` polygons (what perception measures: fragment tops, marks, board squares) are
+        rasterised with exact sub-pixel placement in both axes; see :func:`fill_precise`.
+        """
         self.polys.append(_densify(poly3d, max_len) if max_len else poly3d)
         self.colours.append(colour)
         self.normals.append(normal)
         self.bias.append(bias)
+        self.precise.append(precise)
 
-    def draw_list(self, cam: CameraModel) -> list[tuple[Array, BGR]]:
-        """(pixel polygon in 1/16 px, colour) back to front, back faces and polygons behind the camera dropped."""
+    def draw_list(self, cam: CameraModel) -> list[tuple[Array, BGR, bool]]:
+        """(pixel polygon, colour, precise) back to front; back faces and polygons behind the camera dropped."""
         eye = cam.centre
         keep = [
             k for k, (P, n) in enumerate(zip(self.polys, self.normals)) if n is None or n @ (eye - P.mean(axis=0)) > 0
@@ -291,13 +314,37 @@ class _Batch:
         depth = np.add.reduceat(Pc[:, 2], starts) / sizes + np.array([self.bias[k] for k in keep])
         front = np.minimum.reduceat(Pc[:, 2], starts) > 1e-3
         Pc[:, 2] = np.maximum(Pc[:, 2], 1e-3)
-        uv = np.round(cam.project_camera(Pc) * _SCALE).astype(np.int32)
+        uv = cam.project_camera(Pc)
         order = np.argsort(-depth, kind="stable")
         out = []
         for j in order:
             if front[j]:
-                out.append((uv[starts[j] : starts[j] + sizes[j]], self.colours[keep[j]]))
+                out.append((uv[starts[j] : starts[j] + sizes[j]], self.colours[keep[j]], self.precise[keep[j]]))
         return out
+
+
+_SUPERSAMPLE = 8
+
+
+def fill_precise(img: Array, uv: Array, colour: BGR) -> None:
+    """Fill a polygon (pixel coordinates, N x 2) with sub-pixel accuracy in both axes.
+
+    OpenCV's anti-aliased fill places edges to 1/16 px across x but quantises rows to whole
+    pixels. So the polygon's neighbourhood is stretched 8x in y, filled there, and averaged
+    back: centroids then land within about 0.05 px of the projected geometry.
+    """
+    h_img, w_img = img.shape[:2]
+    x0 = max(int(np.floor(uv[:, 0].min())) - 2, 0)
+    x1 = min(int(np.ceil(uv[:, 0].max())) + 3, w_img)
+    y0 = max(int(np.floor(uv[:, 1].min())) - 2, 0)
+    y1 = min(int(np.ceil(uv[:, 1].max())) + 3, h_img)
+    if x1 <= x0 or y1 <= y0:
+        return
+    S = _SUPERSAMPLE
+    up = np.repeat(img[y0:y1, x0:x1], S, axis=0)
+    p = np.column_stack([uv[:, 0] - x0, (uv[:, 1] - y0 + 0.5) * S - 0.5])
+    cv2.fillPoly(up, [np.round(p * _SCALE).astype(np.int32)], colour, cv2.LINE_AA, _SHIFT)
+    img[y0:y1, x0:x1] = cv2.resize(up, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
 
 
 def _disk(centre: Array, normal: Array, radius: float, n: int = 16) -> Array:
@@ -329,16 +376,21 @@ def _arm_capsules(arm: ArmView) -> list[tuple[Array, Array, float, str]]:
 
 def _capsule_polys(a: Array, b: Array, r: float, eye: Array, colour: BGR, face) -> None:  # type: ignore[no-untyped-def]
     """A capsule's silhouette from the eye: quads along its length, disks at the ends."""
-    length = np.linalg.norm(b - a)
+    length = float(np.linalg.norm(b - a))
     pieces = max(1, int(np.ceil(length / 0.008)))
     axis = (b - a) / max(length, 1e-12)
+    ts = np.linspace(0.0, 1.0, pieces + 1)[:, None]
+    P = a + (b - a) * ts
+    mids = 0.5 * (P[:-1] + P[1:]) - eye
+    n = np.cross(axis[None, :], mids)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
     for i in range(pieces):
-        p0 = a + (b - a) * (i / pieces)
-        p1 = a + (b - a) * ((i + 1) / pieces)
-        view = 0.5 * (p0 + p1) - eye
-        n = np.cross(axis, view)
-        n /= np.linalg.norm(n)
-        face(np.array([p0 + r * n, p1 + r * n, p1 - r * n, p0 - r * n]), colour, None, max_len=0.0)
+        face(
+            np.array([P[i] + r * n[i], P[i + 1] + r * n[i], P[i + 1] - r * n[i], P[i] - r * n[i]]),
+            colour,
+            None,
+            max_len=0.0,
+        )
     for p in (a, b):
         face(_disk(p, (p - eye) / np.linalg.norm(p - eye), r, 14), colour, None, max_len=0.0)
 
@@ -349,7 +401,7 @@ def _fragment_faces(frag: FragmentView, face) -> None:  # type: ignore[no-untype
     n = len(frag.outline)
     bottom = np.column_stack([frag.outline, np.zeros(n)]) @ R.T + t
     top = np.column_stack([frag.outline, np.full(n, frag.height)]) @ R.T + t
-    face(top, FRAGMENT_TOP, R[:, 2], max_len=0.003)
+    face(top, FRAGMENT_TOP, R[:, 2], max_len=0.003, precise=True)
     face(bottom[::-1], FRAGMENT_SIDE, -R[:, 2], max_len=0.003)
     for i in range(n):
         j = (i + 1) % n
@@ -378,7 +430,9 @@ def _box_faces(centre: Array, size: Array, colour_top: BGR, colour_side: BGR, fa
 def _receptacle_faces(rec: Receptacle, face) -> None:  # type: ignore[no-untyped-def]
     cx, cy = rec.centre
     hx, hy = rec.size[0] / 2, rec.size[1] / 2
-    floor = np.array([[cx - hx, cy - hy, 0.0], [cx + hx, cy - hy, 0.0], [cx + hx, cy + hy, 0.0], [cx - hx, cy + hy, 0.0]])
+    floor = np.array(
+        [[cx - hx, cy - hy, 0.0], [cx + hx, cy - hy, 0.0], [cx + hx, cy + hy, 0.0], [cx - hx, cy + hy, 0.0]]
+    )
     face(floor, RECEPTACLE_FLOOR, np.array([0.0, 0.0, 1.0]), bias=0.05, max_len=0.005)
     for centre, size in rec.walls():
         _box_faces(centre, size, RECEPTACLE_TOP, RECEPTACLE_WALL, face)
@@ -395,13 +449,28 @@ def _board_faces(board: BoardView, face) -> None:  # type: ignore[no-untyped-def
 
     margin = s
     face(
-        np.array([pt(-margin, -margin), pt(cols * s + margin, -margin), pt(cols * s + margin, rows * s + margin), pt(-margin, rows * s + margin)]),
+        np.array(
+            [
+                pt(-margin, -margin),
+                pt(cols * s + margin, -margin),
+                pt(cols * s + margin, rows * s + margin),
+                pt(-margin, rows * s + margin),
+            ]
+        ),
         BOARD_WHITE,
         n,
-        bias=0.001,
+        bias=0.03,  # behind its own squares, which share its plane
         max_len=0.005,
     )
     for i in range(cols):
         for j in range(rows):
             if (i + j) % 2 == 0:
-                face(np.array([pt(i * s, j * s), pt((i + 1) * s, j * s), pt((i + 1) * s, (j + 1) * s), pt(i * s, (j + 1) * s)]), BOARD_BLACK, n, max_len=0.0)
+                face(
+                    np.array(
+                        [pt(i * s, j * s), pt((i + 1) * s, j * s), pt((i + 1) * s, (j + 1) * s), pt(i * s, (j + 1) * s)]
+                    ),
+                    BOARD_BLACK,
+                    n,
+                    max_len=0.0,
+                    precise=True,
+                )

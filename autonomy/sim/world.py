@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autonomy.config import SimConfig
-from autonomy.geometry import Array, invert, make, rot_y
-from autonomy.kinematics import ARMS, JointLimits, ArmSide, capsules, fk, frames, ik, jacobian
+from autonomy.geometry import Array, invert, make
+from autonomy.kinematics import ARMS, ArmSide, JointLimits, capsules, fk, frames, jacobian, reach
 from autonomy.ports import StereoFrame
 from autonomy.scene import Fragment, Scene, generate_scene, nominal_mount, true_mounts
 from autonomy.sim.cables import CableErrorModel
@@ -24,7 +24,6 @@ from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, Rend
 from autonomy.trajectory import JointTrajectory, corner_speed, time_parameterize, unit_direction
 
 GRASP_OPEN = np.deg2rad(80.0)
-MARK_TILT = 0.6  # rad: jaw tilt from vertical that turns the marks to the cameras
 HOME_LEFT = (-0.045, 0.035, 0.06)  # m, where each arm starts: jaws above the workspace
 
 
@@ -213,7 +212,10 @@ class SimWorld:
         self.rig = make_rig(self.config.camera, self.config.rig.seed)
         self.renderer = Renderer(self.rig, self.config.camera, self.config.rig.seed)
         self.fragments = {f.id: FragmentState(f, f.T_world_fragment) for f in self.scene.fragments}
-        self._samples = {f.id: fragment_samples(f.outline, f.height, self.config.grasp.sample_spacing_m) for f in self.scene.fragments}
+        self._samples = {
+            f.id: fragment_samples(f.outline, f.height, self.config.grasp.sample_spacing_m)
+            for f in self.scene.fragments
+        }
         self.contacts: list[Contact] = []
         self._active: dict[tuple[str, str], Contact] = {}
         self.min_clearance: dict[str, float] = {"surface": np.inf, "arm": np.inf, "receptacle": np.inf}
@@ -246,7 +248,9 @@ class SimWorld:
         T = bracket_pose(arm) if T_rcm_board is None else T_rcm_board
         self.board = BoardView(self.mounts[arm] @ T, BRACKET_SQUARES, BRACKET_SQUARE_M)
 
-    def show_board(self, T_world_board: Array | None, squares: tuple[int, int] = (9, 7), square_m: float = 0.005) -> None:
+    def show_board(
+        self, T_world_board: Array | None, squares: tuple[int, int] = (9, 7), square_m: float = 0.005
+    ) -> None:
         """Hold a loose checkerboard in view (for stereo calibration), or remove it."""
         self.board = None if T_world_board is None else BoardView(T_world_board, squares, square_m)
 
@@ -269,8 +273,15 @@ class SimWorld:
                 d_new = unit_direction(P[0] - q_now)
                 v0 = min(speed, corner_speed(d_now, d_new, np.asarray(sv.accel_max), sv.corner_blend_s))
         path = np.vstack([st.q_motor[None, :], P])
-        st.traj = time_parameterize(path, np.asarray(sv.velocity_max), np.asarray(sv.accel_max), sv.tip_speed_mps,
-                                    self._tip_gain(arm), sv.corner_blend_s, v0)
+        st.traj = time_parameterize(
+            path,
+            np.asarray(sv.velocity_max),
+            np.asarray(sv.accel_max),
+            sv.tip_speed_mps,
+            self._tip_gain(arm),
+            sv.corner_blend_s,
+            v0,
+        )
         st.traj_t0 = self.t
 
     def _set_grasp(self, arm: ArmSide, closed: bool) -> None:
@@ -278,9 +289,9 @@ class SimWorld:
         if closed:
             st.grasp_target = 0.0
             st.closing_on = self._evaluate_grasp(arm)
-            # Jaws stop on the captured material (foam compresses by about a third).
+            # Jaws stop on the captured material, squeezing the foam to about a third.
             spans = [self._spans[fid] for fid in st.closing_on]
-            st.grasp_target = 2 * 0.65 * max(spans) if spans else 0.0
+            st.grasp_target = 2 * 0.35 * max(spans) if spans else 0.0
         else:
             st.grasp_target = GRASP_OPEN
             st.closing_on = None
@@ -323,7 +334,11 @@ class SimWorld:
                     st.traj = None
             dg = self.config.servo.grasp_speed_rps * step
             if st.grasp != st.grasp_target:
-                st.grasp = st.grasp_target if abs(st.grasp_target - st.grasp) <= dg else st.grasp + np.sign(st.grasp_target - st.grasp) * dg
+                st.grasp = (
+                    st.grasp_target
+                    if abs(st.grasp_target - st.grasp) <= dg
+                    else st.grasp + np.sign(st.grasp_target - st.grasp) * dg
+                )
                 if st.grasp == st.grasp_target and st.closing_on is not None:
                     self._capture(arm, st.closing_on)
                     st.closing_on = None
@@ -362,7 +377,11 @@ class SimWorld:
             fs.quality = q
             fs.T_gripper_fragment = invert(T) @ fs.T_world_fragment
             fs.lift_from_z = float(T[2, 3]) if q < cfg.lift_fraction else None
-            fs.slip_budget_m = (q - cfg.lift_fraction) * cfg.slip_m_per_fraction if cfg.lift_fraction <= q < cfg.secure_fraction else None
+            fs.slip_budget_m = (
+                (q - cfg.lift_fraction) * cfg.slip_m_per_fraction
+                if cfg.lift_fraction <= q < cfg.secure_fraction
+                else None
+            )
             fs.history.append((self.t, f"grasped by {arm} (quality {q:.2f})"))
             st.carried.append(fid)
 
@@ -396,7 +415,12 @@ class SimWorld:
         fs.carried_by = None
         fs.T_gripper_fragment = None
         fs.lift_from_z = fs.slip_budget_m = fs.cling_m = None
-        fs.history.append((self.t, f"{why}: landed {'in the receptacle' if fs.status == 'receptacle' else 'on the worksurface'} at ({x*1e3:.1f}, {y*1e3:.1f}) mm"))
+        fs.history.append(
+            (
+                self.t,
+                f"{why}: landed {'in the receptacle' if fs.status == 'receptacle' else 'on the worksurface'} at ({x * 1e3:.1f}, {y * 1e3:.1f}) mm",
+            )
+        )
 
     def _carry(self, arm: ArmSide) -> None:
         st = self._arms[arm]
@@ -439,7 +463,9 @@ class SimWorld:
 
     # ---- rendering ------------------------------------------------------------------------
     def render_view(self) -> RenderView:
-        frags = tuple(FragmentView(fs.fragment.outline, fs.fragment.height, fs.T_world_fragment) for fs in self.fragments.values())
+        frags = tuple(
+            FragmentView(fs.fragment.outline, fs.fragment.height, fs.T_world_fragment) for fs in self.fragments.values()
+        )
         arms = []
         for arm in ARMS:
             Fs = frames(self.truth.joints(arm), arm)
@@ -470,32 +496,6 @@ def bracket_pose(arm: ArmSide) -> Array:
     side = -1.0 if arm == "left" else 1.0
     T_world_board = make(np.eye(3), (side * 0.085 - 0.015, 0.02, 0.0005))
     return invert(nominal_mount(rig, arm)) @ T_world_board
-
-
-def grasp_orientation(jaw_angle: float, tilt: float = MARK_TILT) -> Array:
-    """A gripper orientation with the jaws pointing down, closing along the horizontal direction at
-    jaw_angle [rad] about world z, tilted by ``tilt`` [rad] about the closing line so that the
-    marks (on the +z face of the fingers) turn up towards the cameras."""
-    y = np.array([np.cos(jaw_angle), np.sin(jaw_angle), 0.0])
-    x = np.array([0.0, 0.0, -1.0])
-    z = np.cross(x, y)
-    return np.column_stack([x, y, z]) @ rot_y(-tilt)
-
-
-def reach(arm: ArmSide, T_world_rcm: Array, p_world: Array, jaw_angle: float, q_seed: Array | None = None,
-          limits: JointLimits | None = None) -> Array | None:
-    """Joint vector putting the gripper at p_world with the jaws down across jaw_angle, if any.
-
-    Tries a few mark-facing tilts and the jaw turned by pi (the fingers swapped), which closes
-    along the same line, so that an angle outside the wrist's range still finds a solution.
-    """
-    for tilt in (MARK_TILT, 0.4, 0.8, 0.25, 1.0):
-        for flip in (0.0, np.pi):
-            R = grasp_orientation(jaw_angle + flip, tilt)
-            res = ik(invert(T_world_rcm) @ make(R, p_world), arm, limits, q_seed)
-            if res.ok:
-                return res.q
-    return None
 
 
 def home_joints(arm: ArmSide, config: SimConfig) -> Array:

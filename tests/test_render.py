@@ -1,0 +1,106 @@
+import cv2
+import numpy as np
+import pytest
+
+from autonomy.geometry import make, rot_x
+from autonomy.kinematics import grasp_pose
+from autonomy.sim.oracle import drive_true
+from autonomy.sim.render import MARK_COLOURS, BoardView, RenderView, mark_points
+from autonomy.sim.world import SimWorld
+
+
+@pytest.fixture(scope="module")
+def world():
+    return SimWorld(seed=5)
+
+
+def test_checkerboard_corners_land_where_opencv_projects_them(world):
+    """Render a board alone, find its corners with OpenCV, compare with cv2.projectPoints."""
+    squares, s = (9, 7), 0.006
+    T_board = make(rot_x(0.25), (-0.03, -0.03, 0.02))
+    view = RenderView((), None, (), BoardView(T_board, squares, s))
+    images = world.renderer.render(view, np.random.default_rng(0))
+    inner = np.array([[i * s, j * s, 0.0] for j in range(1, squares[1]) for i in range(1, squares[0])])
+    pts_world = inner @ T_board[:3, :3].T + T_board[:3, 3]
+    for img, cam in zip(images, (world.rig.left, world.rig.right)):
+        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        found, corners = cv2.findChessboardCorners(gray, (squares[0] - 1, squares[1] - 1))
+        assert found
+        corners = cv2.cornerSubPix(
+            gray, corners, (5, 5), (-1, -1), (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
+        ).reshape(-1, 2)
+        T = cam.T_camera_world
+        rvec, _ = cv2.Rodrigues(T[:3, :3])
+        ref, _ = cv2.projectPoints(pts_world, rvec, T[:3, 3], cam.K, cam.dist)
+        ref = ref.reshape(-1, 2)
+        d = np.linalg.norm(corners[:, None, :] - ref[None, :, :], axis=2).min(axis=1)
+        assert d.max() < 0.5, d.max()
+
+
+def _blob_centroid(img, colour, near, radius=40):
+    x0, y0 = int(near[0]), int(near[1])
+    patch = img[y0 - radius : y0 + radius, x0 - radius : x0 + radius].astype(float)
+    dist = np.linalg.norm(patch - np.array(colour, float), axis=2)
+    w = np.clip(1.0 - dist / 60.0, 0.0, 1.0)
+    ys, xs = np.mgrid[y0 - radius : y0 + radius, x0 - radius : x0 + radius]
+    return np.array([(w * xs).sum() / w.sum(), (w * ys).sum() / w.sum()]), w.sum()
+
+
+def test_mark_centres_land_where_opencv_projects_them():
+    world = SimWorld(seed=6)
+    world.config.camera  # noqa: B018
+    drive_true(world, "left", grasp_pose(-0.02, 0.03, 0.3, tip_z=0.02))
+    view = world.render_view()
+    view = RenderView((), None, tuple(a for a in view.arms if a.arm == "left"))
+    images = world.renderer.render(view, np.random.default_rng(1))
+    arm = view.arms[0]
+    checked = 0
+    for img, cam in zip(images, (world.rig.left, world.rig.right)):
+        T = cam.T_camera_world
+        rvec, _ = cv2.Rodrigues(T[:3, :3])
+        for finger, k, centre, _ in mark_points(arm):
+            ref, _ = cv2.projectPoints(centre[None], rvec, T[:3, 3], cam.K, cam.dist)
+            ref = ref.reshape(-1, 2)[0]
+            # Mask out the other mark of the same finger (same colour) by a tight window.
+            c, mass = _blob_centroid(img, MARK_COLOURS[("left", finger)], ref, radius=6)
+            assert mass > 5
+            assert np.linalg.norm(c - ref) < 0.5, (finger, k, c, ref)
+            checked += 1
+    assert checked == 8
+
+
+def test_same_seed_same_images_different_seed_different():
+    a = SimWorld(seed=7).render()
+    b = SimWorld(seed=7).render()
+    c = SimWorld(seed=8).render()
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_marks_hidden_when_turned_away_from_the_cameras():
+    world = SimWorld(seed=6)
+    T = grasp_pose(-0.02, 0.03, 0.3, tip_z=0.02, tilt=-0.6)  # marks face down
+    drive_true(world, "left", T)
+    left, right = world.render()
+    for img in (left, right):
+        for finger in (0, 1):
+            colour = np.array(MARK_COLOURS[("left", finger)], float)
+            close = np.linalg.norm(img.astype(float) - colour, axis=2) < 25
+            assert close.sum() == 0
+
+
+def test_carried_fragment_hides_the_marks_behind_it():
+    """A fragment held between the jaws blocks the ray to the marks on the far side of it."""
+    from autonomy.sim.render import FragmentView, _Occluder, mark_visible
+
+    world = SimWorld(seed=6)
+    arm = world.render_view().arms[0]
+    cam = world.rig.left
+    finger, _, centre, normal = mark_points(arm)[0]
+    occ = _Occluder()
+    assert mark_visible(cam, centre, normal, occ, "left.jaw1") or normal @ (cam.centre - centre) <= 0
+    # A slab of foam between the mark and the camera.
+    mid = centre + 0.05 * (cam.centre - centre) / np.linalg.norm(cam.centre - centre)
+    outline = np.array([[-0.01, -0.01], [0.01, -0.01], [0.01, 0.01], [-0.01, 0.01]])
+    occ.prisms.append(FragmentView(outline, 0.004, make(np.eye(3), mid - [0, 0, 0.002])))
+    assert not mark_visible(cam, centre, normal, occ, "left.jaw1")
