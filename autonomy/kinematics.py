@@ -53,6 +53,7 @@ JAW_LENGTH = 0.010
 JAW_RADIUS = 0.0013
 JAW_WIDTH = 0.0026  # finger width along the jaw axis z6
 MARK_TILT = 0.6  # rad: jaw tilt from vertical that turns the marks (+z6 face) to the cameras
+GRASP_OPEN = np.deg2rad(80.0)  # rad: the jaws' opening before a grasp
 
 
 @dataclass(frozen=True)
@@ -349,13 +350,42 @@ def reach(
     return None
 
 
-def grasp_pose(x: float, y: float, jaw_angle: float, tip_z: float, tilt: float = MARK_TILT) -> Array:
-    """T_world_gripper that centres the jaws over (x, y) [m] with the finger tips at height tip_z.
+def grasp_pose(
+    x: float, y: float, jaw_angle: float, tip_z: float, tilt: float = MARK_TILT, opening: float = GRASP_OPEN
+) -> Array:
+    """T_world_gripper centring the jaws over (x, y) [m] with the open finger tips at height tip_z.
 
-    The jaws point down, tilted by ``tilt`` so the marks face the cameras, and close along the
-    horizontal direction at jaw_angle [rad].
+    "Centring" puts the middle of the jaw centre line (half the jaw length from the jaw axis)
+    over (x, y). The jaws point down, tilted by ``tilt`` so the marks face the cameras, and
+    close along the horizontal direction at jaw_angle [rad]; tip_z is the height of the finger
+    centre lines' ends at the given opening (subtract JAW_RADIUS for the lowest surface point).
     """
     R = grasp_orientation(jaw_angle, tilt)
     x6 = R[:, 0]
-    centre = np.array([x, y, tip_z - x6[2] * JAW_LENGTH / 2])
-    return make(R, centre - x6 * JAW_LENGTH / 2)
+    pivot_z = tip_z - JAW_LENGTH * np.cos(opening / 2) * x6[2]
+    pivot = np.array([x, y, pivot_z + x6[2] * JAW_LENGTH / 2]) - x6 * JAW_LENGTH / 2
+    return make(R, pivot)
+
+
+def reach_grasp(
+    arm: ArmSide,
+    T_world_rcm: Array,
+    x: float,
+    y: float,
+    jaw_angle: float,
+    tip_z: float,
+    q_seed: Array | None = None,
+    limits: JointLimits | None = None,
+) -> tuple[Array, Array] | None:
+    """(T_world_gripper, q) of a reachable grasp centred on (x, y) closing along jaw_angle, if any.
+
+    Tries the jaw turned by pi (same closing line, fingers swapped) and a few mark-facing tilts.
+    """
+    for tilt in (MARK_TILT, 0.4, 0.8, 0.25, 1.0):
+        for flip in (0.0, np.pi):
+            T = grasp_pose(x, y, jaw_angle + flip, tip_z, tilt)
+            res = ik(invert(T_world_rcm) @ T, arm, limits, q_seed)
+            if res.ok:
+                assert res.q is not None
+                return T, res.q
+    return None

@@ -1,6 +1,6 @@
 import cv2
-import pytest
 import numpy as np
+import pytest
 
 from autonomy.config import CameraConfig
 from autonomy.sim.render import make_rig

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from autonomy.config import RigConfig
-from autonomy.geometry import invert, make
+from autonomy.geometry import invert
 from autonomy.kinematics import (
     ARMS,
     LW,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from autonomy.geometry import Array, invert
-from autonomy.kinematics import ArmSide, ik
+from autonomy.kinematics import ArmSide, ik, reach_grasp
 from autonomy.sim.world import SimWorld
 
 
@@ -33,3 +33,11 @@ def drive_true(world: SimWorld, arm: ArmSide, T_world_gripper: Array, settle: in
         q_m = motor_for_true_joints(world, arm, res.q)
         world.arms[arm].move(q_m)
         world.clock.wait_until_still()
+
+
+def true_grasp_pose(world: SimWorld, arm: ArmSide, x: float, y: float, jaw_angle: float, tip_z: float) -> Array:
+    """A true gripper pose centring the jaws on (x, y) along jaw_angle that the arm can reach."""
+    found = reach_grasp(arm, world.mounts[arm], x, y, jaw_angle, tip_z, world.truth.joints(arm), world.limits)
+    if found is None:
+        raise ValueError(f"{arm}: no reachable grasp at ({x:.3f}, {y:.3f}) along {jaw_angle:.2f} rad")
+    return found[0]

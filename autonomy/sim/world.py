@@ -14,7 +14,7 @@ import numpy as np
 
 from autonomy.config import SimConfig
 from autonomy.geometry import Array, invert, make
-from autonomy.kinematics import ARMS, ArmSide, JointLimits, capsules, fk, frames, jacobian, reach
+from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, JointLimits, capsules, fk, frames, jacobian, reach
 from autonomy.ports import StereoFrame
 from autonomy.scene import Fragment, Scene, generate_scene, nominal_mount, true_mounts
 from autonomy.sim.cables import CableErrorModel
@@ -23,7 +23,6 @@ from autonomy.sim.grasp import fragment_samples, grip_quality
 from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, RenderView, make_rig
 from autonomy.trajectory import JointTrajectory, corner_speed, time_parameterize, unit_direction
 
-GRASP_OPEN = np.deg2rad(80.0)
 HOME_LEFT = (-0.045, 0.035, 0.06)  # m, where each arm starts: jaws above the workspace
 
 

@@ -1,0 +1,25 @@
+import numpy as np
+import pytest
+
+from autonomy.config import SimConfig
+from autonomy.scene import Fragment, Scene, generate_scene
+from autonomy.sim.world import SimWorld
+
+
+def rect(w: float, h: float) -> np.ndarray:
+    """A counter-clockwise rectangle outline w x h [m] centred on the origin."""
+    return np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]])
+
+
+def scene_with(fragments: list[Fragment], config: SimConfig | None = None) -> Scene:
+    base = generate_scene((config or SimConfig()).scene, 0)
+    return Scene(0, tuple(fragments), base.receptacle, base.fragment_area, base.worksurface)
+
+
+@pytest.fixture
+def make_world():
+    def build(fragments: list[Fragment], config: SimConfig | None = None, seed: int = 1) -> SimWorld:
+        config = config or SimConfig()
+        return SimWorld(config, seed=seed, scene=scene_with(fragments, config))
+
+    return build

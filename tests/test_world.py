@@ -1,0 +1,225 @@
+"""The simulated world: grasp outcomes from geometry, contacts, servo limits, time, truth."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from conftest import rect
+
+from autonomy.config import GraspConfig, SimConfig
+from autonomy.geometry import make, pose_error
+from autonomy.kinematics import GRASP_OPEN, fk, grasp_pose
+from autonomy.scene import Fragment
+from autonomy.sim.grasp import grip_quality
+from autonomy.sim.oracle import drive_true, true_grasp_pose
+from autonomy.sim.world import SimWorld
+
+FX, FY = 0.0, 0.03
+TIP_Z = 0.0015
+
+
+def block(fid=0, x=FX, y=FY, w=0.012, h=0.008, height=0.005, yaw=0.0):
+    return Fragment(fid, rect(w, h), height, x, y, yaw)
+
+
+def status(world, fid=0):
+    return next(f for f in world.truth.fragments() if f.fragment.id == fid)
+
+
+def grasp_at(world, arm, x, y, jaw_angle):
+    """Approach from above, descend, close: all at true poses."""
+    drive_true(world, arm, true_grasp_pose(world, arm, x, y, jaw_angle, TIP_Z + 0.02))
+    drive_true(world, arm, true_grasp_pose(world, arm, x, y, jaw_angle, TIP_Z))
+    world.arms[arm].set_grasp(True)
+    world.clock.wait_until_still()
+    return world.truth.grasp_events()[-1]
+
+
+def lift_and_carry(world, arm, to_xy, jaw_angle, z=0.05):
+    T = world.truth.T_world_gripper(arm)
+    up = T.copy()
+    up[2, 3] += 0.03
+    drive_true(world, arm, up)
+    drive_true(world, arm, make(T[:3, :3], [to_xy[0], to_xy[1], z]))
+
+
+def quality_for_offset(world, fid, dy, jaw_angle=np.pi / 2):
+    """Grip quality if the jaws close at the fragment centre shifted by dy along the closing line."""
+    fs = status(world, fid)
+    pts = world._samples[fid] @ fs.T_world_fragment[:3, :3].T + fs.T_world_fragment[:3, 3]
+    closing = np.array([np.cos(jaw_angle), np.sin(jaw_angle), 0.0])
+    c = np.array([fs.fragment.x, fs.fragment.y, 0.0]) + dy * closing
+    return grip_quality(pts, grasp_pose(c[0], c[1], jaw_angle, TIP_Z), GRASP_OPEN)[0]
+
+
+# The block is 12 mm along x and 8 mm along y; closing along x grasps across its long side, so
+# close along y (jaw angle pi/2) to pinch its 8 mm width.
+JAW = np.pi / 2
+
+
+def test_centred_grasp_carries_the_fragment_into_the_receptacle(make_world):
+    world = make_world([block()])
+    ev = grasp_at(world, "right", FX, FY, JAW)
+    assert list(ev.captured) == [0] and ev.captured[0] > 0.6
+    assert world.truth.grasp("right") < GRASP_OPEN / 2  # jaws closed on the foam
+    lift_and_carry(world, "right", (0.0, -0.05), JAW)
+    fs = status(world)
+    assert fs.status == "carried"
+    # Carried rigidly below the jaws.
+    jaw = world.truth.T_world_gripper("right")[:3, 3]
+    assert np.linalg.norm(fs.T_world_fragment[:2, 3] - jaw[:2]) < 0.012
+    world.arms["right"].set_grasp(False)
+    world.clock.wait_until_still()
+    assert status(world).status == "receptacle"
+
+
+def test_closing_beside_the_fragment_grasps_nothing(make_world):
+    world = make_world([block()])
+    ev = grasp_at(world, "right", FX + 0.025, FY, JAW)
+    assert ev.captured == {}
+    assert status(world).status == "surface"
+
+
+def test_touching_fragments_are_grasped_together(make_world):
+    a = block(0, x=FX, y=FY - 0.003, w=0.010, h=0.006)
+    b = block(1, x=FX, y=FY + 0.003, w=0.010, h=0.006)
+    world = make_world([a, b])
+    ev = grasp_at(world, "right", FX, FY, JAW)
+    assert set(ev.captured) == {0, 1}
+    lift_and_carry(world, "right", (0.0, -0.05), JAW)
+    assert {status(world, 0).status, status(world, 1).status} == {"carried"}
+
+
+def _offset_with_quality(world, lo, hi):
+    for dy in np.linspace(0.0, 0.012, 241):
+        q = quality_for_offset(world, 0, dy)
+        if lo < q < hi:
+            return dy, q
+    raise AssertionError("no offset gives that quality")
+
+
+def test_a_grasp_on_the_edge_slips_out_on_lifting(make_world):
+    cfg = GraspConfig()
+    world = make_world([block()])
+    dy, q = _offset_with_quality(world, cfg.capture_fraction * 1.5, cfg.lift_fraction * 0.8)
+    ev = grasp_at(world, "right", FX, FY + dy, JAW)
+    assert 0 in ev.captured and ev.captured[0] < cfg.lift_fraction
+    lift_and_carry(world, "right", (0.0, -0.05), JAW)
+    fs = status(world)
+    assert fs.status == "surface"
+    assert "slipped out on lifting" in fs.history[-1][1]
+    assert np.hypot(fs.T_world_fragment[0, 3] - FX, fs.T_world_fragment[1, 3] - FY) < 0.01
+
+
+def test_a_weak_grip_drops_the_fragment_en_route(make_world):
+    cfg = GraspConfig()
+    world = make_world([block()])
+    dy, q = _offset_with_quality(world, cfg.lift_fraction * 1.1, cfg.lift_fraction + 0.05)
+    ev = grasp_at(world, "right", FX, FY + dy, JAW)
+    budget = (ev.captured[0] - cfg.lift_fraction) * cfg.slip_m_per_fraction
+    assert 0.0 < budget < 0.05
+    lift_and_carry(world, "right", (0.0, -0.05), JAW)
+    fs = status(world)
+    assert fs.status == "surface" and "slipped out while carried" in fs.history[-1][1]
+    # It fell somewhere along the way: between the pick-up and the receptacle.
+    assert fs.T_world_fragment[1, 3] > -0.05 + 0.005
+
+
+def test_release_outside_the_receptacle_is_a_dropoff_failure(make_world):
+    world = make_world([block()])
+    grasp_at(world, "right", FX, FY, JAW)
+    lift_and_carry(world, "right", (0.04, 0.0), JAW)
+    world.arms["right"].set_grasp(False)
+    world.clock.wait_until_still()
+    fs = status(world)
+    assert fs.status == "surface"
+    assert abs(fs.T_world_fragment[2, 3]) < 1e-12  # fell straight down onto the surface
+
+
+def test_static_cling_holds_the_fragment_until_the_arm_moves_on(make_world):
+    config = replace(SimConfig(), grasp=replace(GraspConfig(), cling_probability=1.0))
+    world = make_world([block()], config)
+    grasp_at(world, "right", FX, FY, JAW)
+    lift_and_carry(world, "right", (0.0, -0.05), JAW)
+    world.arms["right"].set_grasp(False)
+    world.clock.wait_until_still()
+    assert status(world).status == "carried"
+    T = world.truth.T_world_gripper("right")
+    drive_true(world, "right", make(T[:3, :3], T[:3, 3] + [0.07, 0.04, 0.0]))
+    fs = status(world)
+    assert fs.status != "carried" and "fell off the open jaw" in fs.history[-1][1]
+
+
+def test_jaws_below_the_worksurface_are_a_recorded_contact(make_world):
+    world = make_world([])
+    drive_true(world, "left", true_grasp_pose(world, "left", -0.02, 0.03, 0.0, 0.01))
+    assert world.truth.contacts() == []
+    drive_true(world, "left", true_grasp_pose(world, "left", -0.02, 0.03, 0.0, -0.002))
+    contacts = [c for c in world.truth.contacts() if c.kind == "surface"]
+    assert contacts and all(c.a.startswith("left.jaw") for c in contacts)
+    # Tip 2 mm below the surface with a 1.3 mm finger radius: 3.3 mm deep at rest (the episode
+    # keeps the deepest point, which the joint-space descent may pass slightly beyond).
+    assert 0.0032 < max(c.depth for c in contacts) < 0.0040
+    assert all(c.t_end is None for c in contacts)  # still touching
+
+
+def test_arms_touching_each_other_are_a_recorded_contact(make_world):
+    world = make_world([])
+    drive_true(world, "left", true_grasp_pose(world, "left", -0.004, 0.03, 0.0, 0.01))
+    drive_true(world, "right", true_grasp_pose(world, "right", 0.004, 0.03, 0.0, 0.01))
+    arm_contacts = [c for c in world.truth.contacts() if c.kind == "arm"]
+    assert arm_contacts
+    assert world.truth.min_clearance()["arm"] < 0
+
+
+def test_arm_against_the_receptacle_wall_is_a_recorded_contact(make_world):
+    world = make_world([])
+    wall_y = -0.05 + 0.035 + 0.0015  # back wall centre line
+    drive_true(world, "right", true_grasp_pose(world, "right", 0.0, wall_y + 0.015, 0.0, 0.02))
+    assert not [c for c in world.truth.contacts() if c.kind == "receptacle"]
+    drive_true(world, "right", true_grasp_pose(world, "right", 0.0, wall_y, 0.0, 0.008))
+    rec = [c for c in world.truth.contacts() if c.kind == "receptacle"]
+    assert rec and rec[0].depth > 0
+
+
+def test_commands_outside_joint_limits_are_refused_with_the_joint_named(make_world):
+    world = make_world([])
+    q = world.arms["left"].joints()
+    q[4] = 2.0
+    with pytest.raises(ValueError, match="wrist"):
+        world.arms["left"].move(q)
+    with pytest.raises(ValueError, match="shape"):
+        world.arms["left"].follow(np.zeros((3, 5)))
+
+
+def test_encoders_lie_by_millimetres_and_calculated_pose_uses_the_nominal_mount(make_world):
+    world = make_world([])
+    arm = world.arms["left"]
+    q = arm.joints()
+    # Each reading carries its own small noise: two readings agree to a few micrometres.
+    assert np.linalg.norm(arm.calculated_pose()[:3, 3] - (arm.T_world_rcm @ fk(q, "left"))[:3, 3]) < 2e-5
+    dp, dr = pose_error(arm.calculated_pose(), world.truth.T_world_gripper("left"))
+    assert dp > 0.004 and np.degrees(dr) > 3
+
+
+def test_frames_come_on_the_10_hz_grid_after_their_latency(make_world):
+    world = make_world([block()])
+    world.clock.sleep(0.123)
+    frame = world.camera.capture()
+    assert frame.t == pytest.approx(0.2)
+    assert world.clock.now() == pytest.approx(0.2 + world.config.camera.latency_s)
+    assert frame.left.shape == (960, 1280, 3) and frame.left.dtype == np.uint8
+
+
+def test_same_seed_same_world_history():
+    def run(seed):
+        w = SimWorld(seed=seed)
+        q = w.arms["left"].joints()
+        q[0] += 0.1
+        w.arms["left"].move(q)
+        w.clock.wait_until_still()
+        return w.truth.T_world_gripper("left"), w.arms["left"].joints(), w.t
+
+    a, b, c = run(3), run(3), run(4)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and a[2] == b[2]
+    assert not np.array_equal(a[0], c[0])
