@@ -45,9 +45,9 @@ class CableConfig:
     small per-reading encoder noise. Joint order: shoulder, elbow, insertion, roll, wrist, jaw.
     """
 
-    systematic_rad: Vec6 = (0.045, 0.045, 0.005, 0.20, 0.16, 0.12)
+    systematic_rad: Vec6 = (0.034, 0.034, 0.004, 0.20, 0.16, 0.12)
     systematic_features: int = 4
-    systematic_frequency: float = 0.15  # spatial frequency scale per joint range (smoothness)
+    systematic_frequency: float = 0.10  # spatial frequency scale per joint range (smoothness)
     hysteresis_rad: Vec6 = (0.0035, 0.0035, 0.0004, 0.008, 0.008, 0.008)
     trial_offset_rad: Vec6 = (0.012, 0.012, 0.002, 0.03, 0.03, 0.03)
     drift_rad: Vec6 = (0.003, 0.003, 0.0005, 0.01, 0.01, 0.01)
@@ -99,8 +99,8 @@ class RigConfig:
     seed: int = 2014
     rcm_left_m: tuple[float, float, float] = (-0.10634, 0.06595, 0.09)
     rcm_left_rotvec: tuple[float, float, float] = (-0.02376, -2.76807, -0.01731)
-    mount_error_m: float = 0.003
-    mount_error_deg: float = 1.5
+    mount_error_m: float = 0.004
+    mount_error_deg: float = 2.0
 
 
 @dataclass(frozen=True)

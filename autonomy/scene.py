@@ -193,12 +193,18 @@ def generate_scene(cfg: SceneConfig, seed: int) -> Scene:
         raise ValueError(f"unknown layout {cfg.layout!r}: choose random, packed or edge")
     rng = np.random.default_rng([seed, 1])
     x0, x1, y0, y1 = cfg.fragment_area_m
+    footprint = (0.5 * sum(cfg.size_range_m) + cfg.min_gap_m) ** 2
+    capacity = int(0.6 * (x1 - x0) * (y1 - y0) / footprint)
+    if cfg.fragments > capacity:
+        raise ValueError(
+            f"{cfg.fragments} fragments do not fit the fragment area (about {capacity} at most); use fewer"
+        )
     placed: list[Fragment] = []
     worlds: list[Array] = []
     attempts = 0
     while len(placed) < cfg.fragments:
         attempts += 1
-        if attempts > 20000:
+        if attempts > 3000 * max(cfg.fragments, 1):
             raise ValueError(f"could not place {cfg.fragments} fragments in the fragment area; use fewer")
         size = rng.uniform(*cfg.size_range_m)
         outline = _outline(rng, size)

@@ -271,11 +271,12 @@ class _Batch:
         self.normals: list[Array | None] = []
         self.bias: list[float] = []
         self.precise: list[bool] = []
+        self.anchors: list[Array | None] = []
 
     def copy(self) -> _Batch:
         b = _Batch()
         b.polys, b.colours, b.normals = list(self.polys), list(self.colours), list(self.normals)
-        b.bias, b.precise = list(self.bias), list(self.precise)
+        b.bias, b.precise, b.anchors = list(self.bias), list(self.precise), list(self.anchors)
         return b
 
     def add(
@@ -286,12 +287,16 @@ class _Batch:
         bias: float = 0.0,
         max_len: float = 0.004,
         precise: bool = False,
+        anchor: Array | None = None,
     ) -> None:
         """A planar polygon (N, 3) [m]; with a normal it is drawn only when facing the camera.
 
         ``precise`` polygons (what perception measures: fragment tops, marks, board squares) are
         rasterised with exact sub-pixel placement in both axes; see :func:`fill_precise`.
+        Polygons sharing an ``anchor`` point are ordered by its depth (plus bias), so that
+        decals on one surface (a board's squares) stay together in the depth order.
         """
+        self.anchors.append(anchor)
         self.polys.append(_densify(poly3d, max_len) if max_len else poly3d)
         self.colours.append(colour)
         self.normals.append(normal)
@@ -312,6 +317,10 @@ class _Batch:
         Pc = V @ Tcw[:3, :3].T + Tcw[:3, 3]
         starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
         depth = np.add.reduceat(Pc[:, 2], starts) / sizes + np.array([self.bias[k] for k in keep])
+        for j, k in enumerate(keep):
+            anchor = self.anchors[k]
+            if anchor is not None:
+                depth[j] = float(Tcw[2, :3] @ anchor + Tcw[2, 3]) + self.bias[k]
         front = np.minimum.reduceat(Pc[:, 2], starts) > 1e-3
         Pc[:, 2] = np.maximum(Pc[:, 2], 1e-3)
         uv = cam.project_camera(Pc)
@@ -448,6 +457,7 @@ def _board_faces(board: BoardView, face) -> None:  # type: ignore[no-untyped-def
         return (T @ np.array([x, y, 0.0, 1.0]))[:3]
 
     margin = s
+    centre = pt(cols * s / 2, rows * s / 2)
     face(
         np.array(
             [
@@ -459,8 +469,8 @@ def _board_faces(board: BoardView, face) -> None:  # type: ignore[no-untyped-def
         ),
         BOARD_WHITE,
         n,
-        bias=0.03,  # behind its own squares, which share its plane
         max_len=0.005,
+        anchor=centre,
     )
     for i in range(cols):
         for j in range(rows):
@@ -471,6 +481,8 @@ def _board_faces(board: BoardView, face) -> None:  # type: ignore[no-untyped-def
                     ),
                     BOARD_BLACK,
                     n,
+                    bias=-1e-6,
                     max_len=0.0,
                     precise=True,
+                    anchor=centre,
                 )

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autonomy.config import SimConfig
+from autonomy.config import RigConfig, SimConfig
 from autonomy.geometry import Array, invert, make
 from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, JointLimits, capsules, fk, frames, jacobian, reach
 from autonomy.ports import StereoFrame
@@ -244,7 +244,7 @@ class SimWorld:
         if arm is None:
             self.board = None
             return
-        T = bracket_pose(arm) if T_rcm_board is None else T_rcm_board
+        T = bracket_pose(self.config.rig, arm) if T_rcm_board is None else T_rcm_board
         self.board = BoardView(self.mounts[arm] @ T, BRACKET_SQUARES, BRACKET_SQUARE_M)
 
     def show_board(
@@ -486,14 +486,14 @@ BRACKET_SQUARES = (6, 4)
 BRACKET_SQUARE_M = 0.005
 
 
-def bracket_pose(arm: ArmSide) -> Array:
-    """T_rcm_board of the removable checkerboard bracket: the board lies flat on the worksurface
-    beside the fragment area, facing up (the bracket's design drawing)."""
-    from autonomy.config import RigConfig
+def bracket_pose(rig: RigConfig, arm: ArmSide) -> Array:
+    """T_rcm_board of the removable checkerboard bracket (its design drawing).
 
-    rig = RigConfig()
+    Mounted for registration only, it holds the board flat, 2.5 cm above the fragment area on the
+    arm's side, in view of both cameras.
+    """
     side = -1.0 if arm == "left" else 1.0
-    T_world_board = make(np.eye(3), (side * 0.085 - 0.015, 0.02, 0.0005))
+    T_world_board = make(np.eye(3), (side * 0.03 - 0.015, 0.015, 0.025))
     return invert(nominal_mount(rig, arm)) @ T_world_board
 
 
