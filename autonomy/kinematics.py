@@ -266,7 +266,7 @@ def ik(
             reached.append(qc)
     if not reached:
         return IKResult(None, "pose is not reachable by the arm's geometry")
-    valid = []
+    valid: list[Array] = []
     for qc in reached:
         variants = [qc]
         for k in (-1, 1):

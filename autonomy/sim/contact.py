@@ -94,7 +94,7 @@ class ContactChecker:
         return out
 
     def _walls_vs(self, c: Capsule) -> list[Proximity]:
-        if self._wall_lo is None:
+        if self._wall_lo is None or self._wall_hi is None:
             return []
         lo = np.minimum(c.a, c.b) - c.radius
         hi = np.maximum(c.a, c.b) + c.radius

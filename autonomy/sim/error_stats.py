@@ -41,7 +41,8 @@ def raw_errors(
     cfg, rig = cfg or CableConfig(), rig or RigConfig()
     rng = np.random.default_rng([seed, 41])
     mounts = true_mounts(rig)
-    pos, ang = [], []
+    pos: list[float] = []
+    ang: list[float] = []
     for i, arm in enumerate(arms):
         T_nom = mounts[arm] if registered else nominal_mount(rig, arm)
         m = _model(rig, cfg, ARMS.index(arm), seed)

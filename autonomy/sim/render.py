@@ -209,7 +209,7 @@ class Renderer:
         for _ in range(2):
             n = np.empty((cfg.height + 64, cfg.width + 64, 3), np.int8)
             cv2.setRNGSeed(int(rng.integers(2**31 - 1)))
-            cv2.randn(n, 0.0, cfg.noise_sigma)
+            cv2.randn(n, 0.0, cfg.noise_sigma)  # type: ignore[call-overload]
             self._noise.append(n)
 
     def _background(self, cam: CameraModel) -> Array:
