@@ -55,6 +55,24 @@ class CableConfig:
     reading_noise_rad: Vec6 = (2e-5, 2e-5, 5e-6, 1e-4, 1e-4, 1e-4)
 
 
+_ZERO6: Vec6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def cable_preset(name: str) -> CableConfig:
+    """``raven``: the default, a cable-driven Raven II; ``ideal``: no kinematic error at all."""
+    if name == "raven":
+        return CableConfig()
+    if name == "ideal":
+        return CableConfig(
+            systematic_rad=_ZERO6,
+            hysteresis_rad=_ZERO6,
+            trial_offset_rad=_ZERO6,
+            drift_rad=_ZERO6,
+            reading_noise_rad=_ZERO6,
+        )
+    raise ValueError(f"unknown cable preset {name!r}: choose 'raven' or 'ideal'")
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     """The stereo pair of the paper: Prosilica GC1290C, 6 mm lenses, 4.68 cm baseline.

@@ -328,28 +328,6 @@ def grasp_orientation(jaw_angle: float, tilt: float = MARK_TILT) -> Array:
     return np.column_stack([x, y, z]) @ rot_y(-tilt)
 
 
-def reach(
-    arm: ArmSide,
-    T_world_rcm: Array,
-    p_world: Array,
-    jaw_angle: float,
-    q_seed: Array | None = None,
-    limits: JointLimits | None = None,
-) -> Array | None:
-    """Joint vector putting the gripper at p_world with the jaws down across jaw_angle, if any.
-
-    Tries a few mark-facing tilts and the jaw turned by pi (the fingers swapped), which closes
-    along the same line, so that an angle outside the wrist's range still finds a solution.
-    """
-    for tilt in (MARK_TILT, 0.4, 0.8, 0.25, 1.0):
-        for flip in (0.0, np.pi):
-            R = grasp_orientation(jaw_angle + flip, tilt)
-            res = ik(invert(T_world_rcm) @ make(R, p_world), arm, limits, q_seed)
-            if res.ok:
-                return res.q
-    return None
-
-
 def grasp_pose(
     x: float, y: float, jaw_angle: float, tip_z: float, tilt: float = MARK_TILT, opening: float = GRASP_OPEN
 ) -> Array:

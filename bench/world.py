@@ -1,6 +1,6 @@
 """World benchmark: render time per stereo pair, raw-kinematics error, error against travel.
 
-    debride bench world [--seed S] [--renders N] [--moves M] [--json]
+    debride bench world [--seed S] [--renders N] [--moves M] [--json] [--plot PNG]
 
 Figures are measured in one run, side by side with their targets. With --json the last line is
 one JSON object. Rendering is timed on one core (OpenCV's thread pool set to one thread).
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 import cv2
@@ -34,10 +35,17 @@ def render_times(seed: int, renders: int) -> np.ndarray:
     return np.array(times)
 
 
+def _progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
 def run(seed: int = 0, renders: int = 50, moves: int = 60) -> dict[str, object]:
+    _progress(f"[1/3] timing {renders} stereo renders")
     t = render_times(seed, renders)
+    _progress(f"[2/3] raw kinematic error at {moves} configurations per arm")
     pos, ang = raw_errors(samples=moves, seed=seed)
     pos_reg, _ = raw_errors(samples=moves, seed=seed, registered=True)
+    _progress(f"[3/3] error against travel over {moves} moves per arm")
     travel = travel_errors(moves=moves, seed=seed)
     return {
         "seed": seed,
@@ -77,11 +85,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--renders", type=int, default=50, help="stereo pairs to time (default 50)")
     p.add_argument("--moves", type=int, default=60, help="moves per arm for the error statistics (default 60)")
     p.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
+    p.add_argument("--plot", metavar="PNG", help="write a chart of the error against travel")
     a = p.parse_args(argv)
     if a.renders < 1 or a.moves < 1:
         p.error("--renders and --moves must be at least 1")
     res = run(a.seed, a.renders, a.moves)
     print(report(res))
+    if a.plot:
+        from bench.plot import line_chart
+
+        line_chart(
+            a.plot,
+            "Tip error change since the last look (cables; bases registered)",
+            "travel since the start of the move [cm]",
+            "error [mm]",
+            [("raw kinematics, exact at the start", res["travel_cm"], res["tip_error_since_start_mm"])],  # type: ignore[list-item]
+            band=(0.0, 2.0),
+        )
+        print(f"wrote {a.plot}")
     if a.json:
         print(json.dumps(res))
     return 0

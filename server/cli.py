@@ -1,8 +1,8 @@
 """The ``debride`` command line: look at the simulated world, and benchmark it.
 
-    debride scene  --seed S [--layout random|packed|edge] [--fragments N] [--json]
-    debride render --seed S --out DIR [--layout ...] [--fragments N] [--bracket left|right]
-    debride bench world [...]
+debride scene  --seed S [--layout random|packed|edge] [--fragments N] [--json]
+debride render --seed S --out DIR [--layout ...] [--fragments N] [--bracket left|right]
+debride bench world [...]
 """
 
 from __future__ import annotations
@@ -86,7 +86,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="debride", description="Supervised autonomous debridement on a simulated Raven II.")
+    p = argparse.ArgumentParser(
+        prog="debride", description="Supervised autonomous debridement on a simulated Raven II."
+    )
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("scene", help="print a seeded scene")
     _add_scene_args(s)

@@ -4,26 +4,24 @@ import numpy as np
 import pytest
 
 from autonomy.config import CableConfig, RigConfig
-from autonomy.geometry import pose_error
-from autonomy.kinematics import ARMS, fk, reach_grasp
-from autonomy.scene import nominal_mount, true_mounts
+from autonomy.kinematics import ARMS, fk
+from autonomy.scene import nominal_mount
 from autonomy.sim.cables import CableErrorModel
-from autonomy.sim.error_stats import raw_errors
+from autonomy.sim.error_stats import random_grasp, raw_errors
 
 
 def workspace_configs(arm, n, seed=0):
     rng = np.random.default_rng(seed)
     T_rcm = nominal_mount(RigConfig(), arm)
-    out = []
-    while len(out) < n:
-        found = reach_grasp(arm, T_rcm, rng.uniform(-0.06, 0.06), rng.uniform(-0.06, 0.06), rng.uniform(0, np.pi), rng.uniform(0.002, 0.04))
-        if found:
-            out.append(found[1])
-    return T_rcm, out
+    return T_rcm, [random_grasp(arm, T_rcm, rng)[1] for _ in range(n)]
 
 
 def model(arm_index=0, rig=2014, trial=0, cfg=None):
-    return CableErrorModel(cfg or CableConfig(), np.random.default_rng([rig, 21 + arm_index]), np.random.default_rng([trial, 31 + arm_index]))
+    return CableErrorModel(
+        cfg or CableConfig(),
+        np.random.default_rng([rig, 21 + arm_index]),
+        np.random.default_rng([trial, 31 + arm_index]),
+    )
 
 
 def test_raw_kinematics_is_off_by_one_to_two_and_a_half_centimetres():
@@ -121,3 +119,15 @@ def test_error_changes_slowly_over_short_moves_and_much_more_over_long_ones(arm)
     assert 0.0008 <= res[2.5] <= 0.0025
     assert res[10.0] >= 2.5 * res[2.5]
     assert res[10.0] >= 0.004
+
+
+def test_the_ideal_preset_makes_the_encoders_tell_the_truth():
+    from autonomy.config import cable_preset
+
+    m = CableErrorModel(cable_preset("ideal"), np.random.default_rng(0), np.random.default_rng(1))
+    q = np.array([0.6, 1.4, 0.33, 0.2, 0.1, 0.0])
+    m.reset_backlash(q)
+    m.update_motor(q)
+    assert np.array_equal(m.true_joints(q), q) and np.array_equal(m.encoder_reading(q), q)
+    with pytest.raises(ValueError, match="unknown cable preset"):
+        cable_preset("stiff")

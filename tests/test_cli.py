@@ -29,7 +29,9 @@ def test_render_writes_two_full_size_images(tmp_path, capsys):
 def test_bad_input_is_a_clear_error_not_a_traceback(capsys):
     assert main(["scene", "--fragments", "40"]) == 2
     assert "do not fit" in capsys.readouterr().err
-    r = subprocess.run([sys.executable, "-m", "server.cli", "scene", "--layout", "heap"], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "server.cli", "scene", "--layout", "heap"], capture_output=True, text=True
+    )
     assert r.returncode == 2 and "invalid choice" in r.stderr and "Traceback" not in r.stderr
 
 

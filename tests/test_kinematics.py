@@ -10,10 +10,9 @@ from autonomy.kinematics import (
     capsules,
     fk,
     frames,
-    grasp_pose,
     ik,
     jacobian,
-    reach,
+    reach_grasp,
 )
 from autonomy.scene import nominal_mount
 
@@ -105,11 +104,10 @@ def test_both_arms_reach_the_whole_fragment_area_and_the_receptacle(arm):
     for x in np.linspace(-0.06, 0.06, 5):
         for y in np.linspace(0.005, 0.06, 4):
             for jaw in np.linspace(0, np.pi, 6, endpoint=False):
-                T = grasp_pose(x, y, jaw, tip_z=0.002)
-                assert reach(arm, T_world_rcm, T[:3, 3], jaw) is not None, (x, y, jaw)
+                assert reach_grasp(arm, T_world_rcm, x, y, jaw, tip_z=0.002) is not None, (x, y, jaw)
     for x in (-0.03, 0.0, 0.03):
         for y in (-0.065, -0.035):
-            assert reach(arm, T_world_rcm, np.array([x, y, 0.05]), 0.0) is not None
+            assert reach_grasp(arm, T_world_rcm, x, y, 0.0, tip_z=0.04) is not None
 
 
 def test_arms_are_mirror_images():

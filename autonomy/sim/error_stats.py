@@ -22,7 +22,31 @@ TRAVEL_CM = (2.5, 5.0, 10.0, 15.0)
 
 
 def _model(rig: RigConfig, cfg: CableConfig, arm_index: int, trial: int) -> CableErrorModel:
-    return CableErrorModel(cfg, np.random.default_rng([rig.seed, 21 + arm_index]), np.random.default_rng([trial, 31 + arm_index]))
+    return CableErrorModel(
+        cfg, np.random.default_rng([rig.seed, 21 + arm_index]), np.random.default_rng([trial, 31 + arm_index])
+    )
+
+
+def random_grasp(
+    arm: ArmSide,
+    T_world_rcm: np.ndarray,
+    rng: np.random.Generator,
+    xy_box: tuple[float, float, float, float] = (-0.06, 0.06, -0.06, 0.06),
+    tip_z: tuple[float, float] = (0.002, 0.04),
+) -> tuple[np.ndarray, np.ndarray]:
+    """A random reachable grasp (T_world_gripper, q) over the box, at any jaw angle."""
+    x0, x1, y0, y1 = xy_box
+    while True:
+        found = reach_grasp(
+            arm, T_world_rcm, rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(0, np.pi), rng.uniform(*tip_z)
+        )
+        if found is not None:
+            return found
+
+
+def _tip_error(T_reg: np.ndarray, m: CableErrorModel, arm: ArmSide, q: np.ndarray) -> np.ndarray:
+    """True minus calculated tip position [m], both through the registered mount."""
+    return (T_reg @ fk(m.true_joints(q), arm))[:3, 3] - (T_reg @ fk(q, arm))[:3, 3]
 
 
 def raw_errors(
@@ -47,10 +71,7 @@ def raw_errors(
         T_nom = mounts[arm] if registered else nominal_mount(rig, arm)
         m = _model(rig, cfg, ARMS.index(arm), seed)
         while len(pos) < samples * (i + 1):
-            found = reach_grasp(arm, T_nom, rng.uniform(-0.06, 0.06), rng.uniform(-0.06, 0.06), rng.uniform(0, np.pi), rng.uniform(0.002, 0.04))
-            if found is None:
-                continue
-            q = found[1]
+            _, q = random_grasp(arm, T_nom, rng)
             m.reset_backlash(q)
             m.update_motor(q)
             dp, dr = pose_error(T_nom @ fk(q, arm), mounts[arm] @ fk(m.true_joints(q), arm))
@@ -78,10 +99,7 @@ def travel_errors(
         m = _model(rig, cfg, ARMS.index(arm), seed)
         done = 0
         while done < moves:
-            start = reach_grasp(arm, T_reg, rng.uniform(-0.05, 0.05), rng.uniform(-0.04, 0.05), rng.uniform(0, np.pi), rng.uniform(0.01, 0.03))
-            if start is None:
-                continue
-            T0, q0 = start
+            T0, q0 = random_grasp(arm, T_reg, rng, (-0.05, 0.05, -0.04, 0.05), (0.01, 0.03))
             u = rng.normal(size=3)
             u[2] *= 0.2
             u /= np.linalg.norm(u)
@@ -103,16 +121,13 @@ def travel_errors(
             m.update_motor(q0 + rng.normal(0.0, 0.02, 6) * np.array([1, 1, 0.05, 1, 1, 1]))
             m.update_motor(q0)
 
-            def err(qq: np.ndarray) -> np.ndarray:
-                return (T_reg @ fk(m.true_joints(qq), arm))[:3, 3] - (T_reg @ fk(qq, arm))[:3, 3]
-
-            e0 = err(q0)
+            e0 = _tip_error(T_reg, m, arm, q0)
             for k, qq in enumerate(qs[1:], start=1):
                 for s in np.linspace(0.0, 1.0, 11)[1:]:
                     m.update_motor(qs[k - 1] + (qq - qs[k - 1]) * s)
                 dist_cm = 100.0 * d_max * k / n
                 for d in travel_cm:
                     if abs(dist_cm - d) < 1e-9:
-                        changes[d].append(float(np.linalg.norm(err(qq) - e0)))
+                        changes[d].append(float(np.linalg.norm(_tip_error(T_reg, m, arm, qq) - e0)))
             done += 1
     return {d: float(np.mean(v)) for d, v in changes.items()}

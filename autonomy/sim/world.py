@@ -14,7 +14,7 @@ import numpy as np
 
 from autonomy.config import RigConfig, SimConfig
 from autonomy.geometry import Array, invert, make
-from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, JointLimits, capsules, fk, frames, jacobian, reach
+from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, JointLimits, capsules, fk, frames, jacobian, reach_grasp
 from autonomy.ports import StereoFrame
 from autonomy.scene import Fragment, Scene, generate_scene, nominal_mount, true_mounts
 from autonomy.sim.cables import CableErrorModel
@@ -23,7 +23,7 @@ from autonomy.sim.grasp import fragment_samples, grip_quality
 from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, RenderView, make_rig
 from autonomy.trajectory import JointTrajectory, corner_speed, time_parameterize, unit_direction
 
-HOME_LEFT = (-0.045, 0.035, 0.06)  # m, where each arm starts: jaws above the workspace
+HOME_LEFT = (-0.045, 0.035, 0.05)  # m, where each arm starts: jaw tips above the workspace
 
 
 @dataclass
@@ -499,8 +499,8 @@ def bracket_pose(rig: RigConfig, arm: ArmSide) -> Array:
 
 def home_joints(arm: ArmSide, config: SimConfig) -> Array:
     """Starting joints: jaws pointing down above the arm's side of the workspace."""
-    p = np.array(HOME_LEFT) * (np.array([-1.0, 1.0, 1.0]) if arm == "right" else 1.0)
-    q = reach(arm, nominal_mount(config.rig, arm), p, np.pi / 2)
-    if q is None:
+    x, y, z = HOME_LEFT
+    found = reach_grasp(arm, nominal_mount(config.rig, arm), -x if arm == "right" else x, y, np.pi / 2, z)
+    if found is None:
         raise RuntimeError(f"home pose of the {arm} arm is unreachable; the mount is misconfigured")
-    return q
+    return found[1]
