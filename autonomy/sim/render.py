@@ -10,6 +10,7 @@ carried fragment. Sensor noise is added last.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import cv2
@@ -151,14 +152,13 @@ def mark_points(view: ArmView) -> list[tuple[int, int, Array, Array]]:
 
 def _densify(poly: Array, max_len: float) -> Array:
     """Insert vertices so that no edge of the closed 3D polygon is longer than max_len."""
-    out = []
-    n = len(poly)
-    for i in range(n):
-        a, b = poly[i], poly[(i + 1) % n]
-        k = max(1, int(np.ceil(np.linalg.norm(b - a) / max_len)))
-        for j in range(k):
-            out.append(a + (b - a) * (j / k))
-    return np.array(out)
+    edges = np.roll(poly, -1, axis=0) - poly
+    k = np.maximum(1, np.ceil(np.linalg.norm(edges, axis=1) / max_len).astype(int))
+    if (k == 1).all():
+        return poly
+    idx = np.repeat(np.arange(len(poly)), k)
+    frac = np.arange(k.sum()) - np.repeat(np.cumsum(k) - k, k)
+    return poly[idx] + edges[idx] * (frac / np.repeat(k, k))[:, None]
 
 
 def _ray_hits_prism(origin: Array, target: Array, frag: FragmentView) -> bool:
@@ -358,13 +358,19 @@ def fill_precise(img: Array, uv: Array, colour: BGR) -> None:
 
 def _disk(centre: Array, normal: Array, radius: float, n: int = 16) -> Array:
     """A disk of the given radius [m] about centre, facing along normal, as an n-gon."""
-    u = np.cross(normal, [1.0, 0.0, 0.0])
-    if np.linalg.norm(u) < 1e-6:
-        u = np.cross(normal, [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    v = np.cross(normal, u)
+    nx, ny, nz = normal
+    # u = normal x e_x, or normal x e_y when the normal is along x.
+    u = np.array([0.0, nz, -ny]) if ny * ny + nz * nz > 1e-12 else np.array([-nz, 0.0, nx])
+    u /= np.sqrt(u @ u)
+    v = np.array([ny * u[2] - nz * u[1], nz * u[0] - nx * u[2], nx * u[1] - ny * u[0]])
+    c, s = _unit_circle(n)
+    return centre + radius * (c[:, None] * u + s[:, None] * v)
+
+
+@functools.cache
+def _unit_circle(n: int) -> tuple[Array, Array]:
     ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    return centre + radius * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v)
+    return np.cos(ang), np.sin(ang)
 
 
 def _arm_capsules(arm: ArmView) -> list[tuple[Array, Array, float, str]]:
