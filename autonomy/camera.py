@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autonomy.geometry import Array, invert
+from autonomy.config import CameraConfig
+from autonomy.geometry import Array, invert, make
 
 
 @dataclass(frozen=True)
@@ -51,3 +52,12 @@ class CameraModel:
     def project(self, points_world: Array) -> Array:
         """Pixel coordinates (N, 2) of world points (N, 3) in front of the camera."""
         return self.project_camera(self.to_camera(np.atleast_2d(points_world)))
+
+
+def nominal_pair_poses(cfg: CameraConfig) -> tuple[Array, Array]:
+    """T_world_camera of the left and right cameras as designed: looking straight down, side by
+    side in x, image rows running towards the front (world -y)."""
+    R = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+    x0, y0 = cfg.centre_xy_m
+    b = cfg.baseline_m / 2
+    return make(R, (x0 - b, y0, cfg.height_m)), make(R, (x0 + b, y0, cfg.height_m))

@@ -63,6 +63,9 @@ class ArmDriver(Protocol):
 
 @runtime_checkable
 class StereoCamera(Protocol):
+    serial: str  # identifies the camera pair, so a calibration is never used on another rig
+    image_size: tuple[int, int]  # (width, height) [px]
+
     def capture(self) -> StereoFrame:
         """The next stereo pair (waits for the next frame and its transfer latency)."""
         ...

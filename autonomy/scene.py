@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autonomy.config import RigConfig, SceneConfig
-from autonomy.geometry import Array, exp_so3, make, rot_z
+from autonomy.geometry import Array, exp_so3, invert, make, rot_z
 from autonomy.kinematics import ARMS, ArmSide
 
 
@@ -120,6 +120,33 @@ def true_mounts(rig: RigConfig) -> dict[ArmSide, Array]:
         dw = np.deg2rad(rng.normal(0.0, rig.mount_error_deg, 3))
         out[arm] = nominal_mount(rig, arm) @ make(exp_so3(dw), dp)
     return out
+
+
+# The removable bracket's checkerboard (squares, square size) and the board that marks the world.
+BRACKET_BOARD_SQUARES = (8, 6)
+BRACKET_BOARD_SQUARE_M = 0.005
+WORLD_BOARD_SQUARES = (13, 7)
+WORLD_BOARD_SQUARE_M = 0.008
+
+
+def bracket_pose(rig: RigConfig, arm: ArmSide) -> Array:
+    """T_rcm_board of the removable checkerboard bracket (its design drawing).
+
+    Mounted for registration only, it holds the board flat, 2.5 cm above the fragment area on the
+    arm's side, in view of both cameras.
+    """
+    side = -1.0 if arm == "left" else 1.0
+    w = BRACKET_BOARD_SQUARES[0] * BRACKET_BOARD_SQUARE_M
+    T_world_board = make(np.eye(3), (side * 0.035 - w / 2, 0.015, 0.025))
+    return invert(nominal_mount(rig, arm)) @ T_world_board
+
+
+def world_board_pose() -> Array:
+    """T_world_board of the board laid at the worksurface mark: it defines the world frame
+    (its corner frame: x along the first row of squares, z up)."""
+    w = WORLD_BOARD_SQUARES[0] * WORLD_BOARD_SQUARE_M
+    h = WORLD_BOARD_SQUARES[1] * WORLD_BOARD_SQUARE_M
+    return make(np.eye(3), (-w / 2, 0.0325 - h / 2, 0.0))
 
 
 def _outline(rng: np.random.Generator, size: float) -> Array:

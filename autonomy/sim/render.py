@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from autonomy.camera import CameraModel
+from autonomy.camera import CameraModel, nominal_pair_poses
 from autonomy.config import CameraConfig
 from autonomy.geometry import Array, exp_so3, make
 from autonomy.kinematics import JAW_LENGTH, JAW_RADIUS, SHAFT_RADIUS, WRIST_RADIUS, ArmSide, finger_angles
@@ -65,13 +65,10 @@ def make_rig(cfg: CameraConfig, seed: int) -> StereoRig:
     """
     rng = np.random.default_rng([seed, 3])
     f = cfg.focal_px
-    cx0, cy0 = cfg.centre_xy_m
-    # Nominal: camera x = world x, camera y = world -y (image down = towards the front), z down.
-    R_nom = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
     cams = []
-    for sign in (-1.0, 1.0):
+    for T_nom in nominal_pair_poses(cfg):
         mis = exp_so3(np.deg2rad(rng.normal(0.0, cfg.misalignment_deg, 3)))
-        T = make(R_nom @ mis, (cx0 + sign * cfg.baseline_m / 2, cy0, cfg.height_m))
+        T = T_nom @ make(mis)
         K = np.array(
             [
                 [f * (1 + rng.normal(0, 0.002)), 0.0, (cfg.width - 1) / 2 + rng.normal(0, cfg.principal_offset_px)],

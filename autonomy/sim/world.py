@@ -12,11 +12,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autonomy.config import RigConfig, SimConfig
+from autonomy.config import SimConfig
 from autonomy.geometry import Array, invert, make
 from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, JointLimits, capsules, fk, frames, jacobian, reach_grasp
 from autonomy.ports import StereoFrame
-from autonomy.scene import Fragment, Scene, generate_scene, nominal_mount, true_mounts
+from autonomy.scene import (
+    BRACKET_BOARD_SQUARE_M,
+    BRACKET_BOARD_SQUARES,
+    Fragment,
+    Scene,
+    bracket_pose,
+    generate_scene,
+    nominal_mount,
+    true_mounts,
+)
 from autonomy.sim.cables import CableErrorModel
 from autonomy.sim.contact import ContactChecker
 from autonomy.sim.grasp import fragment_samples, grip_quality
@@ -120,6 +129,8 @@ class SimCamera:
 
     def __init__(self, world: SimWorld) -> None:
         self._world = world
+        self.serial = f"sim-stereo-{world.config.rig.seed}"
+        self.image_size = (world.config.camera.width, world.config.camera.height)
 
     def capture(self) -> StereoFrame:
         w = self._world
@@ -245,7 +256,7 @@ class SimWorld:
             self.board = None
             return
         T = bracket_pose(self.config.rig, arm) if T_rcm_board is None else T_rcm_board
-        self.board = BoardView(self.mounts[arm] @ T, BRACKET_SQUARES, BRACKET_SQUARE_M)
+        self.board = BoardView(self.mounts[arm] @ T, BRACKET_BOARD_SQUARES, BRACKET_BOARD_SQUARE_M)
 
     def show_board(
         self, T_world_board: Array | None, squares: tuple[int, int] = (9, 7), square_m: float = 0.005
@@ -480,21 +491,6 @@ class SimWorld:
 def _rz(a: float) -> Array:
     c, s = np.cos(a), np.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-BRACKET_SQUARES = (6, 4)
-BRACKET_SQUARE_M = 0.005
-
-
-def bracket_pose(rig: RigConfig, arm: ArmSide) -> Array:
-    """T_rcm_board of the removable checkerboard bracket (its design drawing).
-
-    Mounted for registration only, it holds the board flat, 2.5 cm above the fragment area on the
-    arm's side, in view of both cameras.
-    """
-    side = -1.0 if arm == "left" else 1.0
-    T_world_board = make(np.eye(3), (side * 0.03 - 0.015, 0.015, 0.025))
-    return invert(nominal_mount(rig, arm)) @ T_world_board
 
 
 def home_joints(arm: ArmSide, config: SimConfig) -> Array:

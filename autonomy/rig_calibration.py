@@ -1,0 +1,108 @@
+"""The calibration procedure on the simulated rig: what a technician does before trials.
+
+1. hold a checkerboard in view at many poses (stereo calibration);
+2. lay the world board at its mark on the worksurface (defines the world frame);
+3. mount the bracket on each arm in turn (registers each arm base, and so the transform
+   between the two bases, through the cameras).
+
+The arms are parked out of the way first. This module wires the sim to perception, as the CLI
+and the trial runner do; perception itself never sees the sim.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from autonomy.camera import nominal_pair_poses
+from autonomy.geometry import exp_so3, make
+from autonomy.kinematics import ARMS, reach_grasp
+from autonomy.perception.calibration import (
+    Board,
+    CalibrationError,
+    StereoCalibration,
+    calibrate_stereo,
+    register_arm,
+    register_world,
+)
+from autonomy.scene import (
+    BRACKET_BOARD_SQUARE_M,
+    BRACKET_BOARD_SQUARES,
+    WORLD_BOARD_SQUARE_M,
+    WORLD_BOARD_SQUARES,
+    bracket_pose,
+    nominal_mount,
+    world_board_pose,
+)
+from autonomy.sim.world import SimWorld
+
+STEREO_BOARD = Board((9, 7), 0.006)
+WORLD_BOARD = Board(WORLD_BOARD_SQUARES, WORLD_BOARD_SQUARE_M)
+BRACKET_BOARD = Board(BRACKET_BOARD_SQUARES, BRACKET_BOARD_SQUARE_M)
+PARK_TIPS = {"left": (-0.085, 0.07, 0.07), "right": (0.085, 0.07, 0.07)}
+
+Progress = Callable[[str], None]
+
+
+def stereo_views(n: int, seed: int = 0) -> list[np.ndarray]:
+    """T_world_board of n calibration-board poses spread over the view, tilted up to ~25 deg."""
+    rng = np.random.default_rng([seed, 51])
+    w, h = STEREO_BOARD.squares[0] * STEREO_BOARD.square_m, STEREO_BOARD.squares[1] * STEREO_BOARD.square_m
+    out = []
+    grid = [(x, y) for y in (-0.045, -0.008, 0.03) for x in (-0.04, 0.0, 0.04)]
+    for k in range(n):
+        cx, cy = grid[k % len(grid)]
+        cx += rng.uniform(-0.005, 0.005)
+        cy += rng.uniform(-0.005, 0.005)
+        z = rng.uniform(0.02, 0.06)
+        tilt = np.deg2rad(rng.uniform(-25, 25, 2))
+        R = exp_so3([tilt[0], tilt[1], rng.uniform(-0.4, 0.4)])
+        centre = np.array([cx, cy, z])
+        out.append(make(R, centre - R @ np.array([w / 2, h / 2, 0.0])))
+    return out
+
+
+def park_arms(world: SimWorld) -> None:
+    """Move both arms out of the cameras' way (jaw tips up at the back corners)."""
+    for arm in ARMS:
+        x, y, z = PARK_TIPS[arm]
+        found = reach_grasp(arm, world.arms[arm].T_world_rcm, x, y, np.pi / 2, z)
+        if found is None:
+            raise CalibrationError(f"cannot park the {arm} arm")
+        world.arms[arm].move(found[1])
+    world.clock.wait_until_still()
+
+
+def calibrate_sim_rig(world: SimWorld, views: int = 15, progress: Progress | None = None) -> StereoCalibration:
+    """Run the whole calibration procedure on a simulated rig (an empty worksurface is best)."""
+    say = progress or (lambda _msg: None)
+    park_arms(world)
+    pairs = []
+    for k, T in enumerate(stereo_views(views)):
+        world.show_board(T, STEREO_BOARD.squares, STEREO_BOARD.square_m)
+        f = world.camera.capture()
+        pairs.append((f.left, f.right))
+        say(f"stereo view {k + 1}/{views}")
+    calib = calibrate_stereo(pairs, STEREO_BOARD, world.camera.serial)
+    say(f"stereo calibration: {calib.views} views, reprojection {calib.reprojection_px:.3f} px")
+    world.show_board(world_board_pose(), WORLD_BOARD.squares, WORLD_BOARD.square_m)
+    f = world.camera.capture()
+    design_left, _ = nominal_pair_poses(world.config.camera)
+    register_world(calib, f.left, f.right, WORLD_BOARD, world_board_pose(), design_left)
+    say(f"world registered (board fit {calib.residuals_mm['world']:.3f} mm RMS)")
+    for arm in ARMS:
+        world.mount_bracket(arm)
+        f = world.camera.capture()
+        register_arm(
+            calib,
+            arm,
+            f.left,
+            f.right,
+            BRACKET_BOARD,
+            bracket_pose(world.config.rig, arm),
+            nominal_mount(world.config.rig, arm),
+        )
+        say(f"{arm} arm base registered (board fit {calib.residuals_mm[arm]:.3f} mm RMS)")
+    world.mount_bracket(None)
+    return calib
