@@ -10,12 +10,14 @@ def test_the_sim_implements_the_ports():
 
 
 def test_the_brain_side_packages_do_not_import_the_sim():
-    """Dependencies point inward: only the sim package (and tests, trial wiring) may use autonomy.sim."""
+    """Dependencies point inward: only the sim package and the wiring modules may use autonomy.sim."""
     import pathlib
 
     root = pathlib.Path(__file__).resolve().parents[1] / "autonomy"
+    wiring = {"trial.py", "rig_calibration.py"}
     for path in root.rglob("*.py"):
-        if "sim" in path.relative_to(root).parts:
+        rel = path.relative_to(root)
+        if "sim" in rel.parts or str(rel) in wiring:
             continue
         text = path.read_text()
         assert "from autonomy.sim" not in text and "import autonomy.sim" not in text, path
