@@ -177,6 +177,35 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class PerceptionConfig:
+    """Colour thresholds (OpenCV HSV: H in 0-180) and the geometry of the detectors.
+
+    As in the paper, each colour has a known HSV range under the workspace lighting: red for
+    the fragments, one colour per jaw finger for the marks. Detection runs at 1/``downscale``
+    resolution and centroids are refined at full resolution with soft (saturation) weights.
+    """
+
+    fragment_hue: tuple[int, int] = (172, 8)  # wraps through 0
+    fragment_top_value: tuple[float, float] = (160.0, 185.0)  # brightness ramp: lit top, not shaded sides
+    mark_hues: tuple[tuple[str, int, int], ...] = (
+        ("yellow", 18, 34),
+        ("green", 50, 75),
+        ("cyan", 82, 100),
+        ("blue", 102, 125),
+    )
+    min_saturation: int = 100
+    min_value: int = 60
+    downscale: int = 2
+    min_fragment_area_px: int = 120  # full-resolution pixels
+    min_mark_area_px: int = 12
+    lump_solidity: float = 0.90  # below this a red region is examined for touching fragments
+    occlusion_offset_px: float = 12.0  # the paper's reference point: this far above the lower bound
+    max_row_error_px: float = 3.0  # rectified rows of a left-right match must agree this well
+    height_range_m: tuple[float, float] = (-0.005, 0.045)  # where fragments can be (above the surface)
+    receptacle_margin_m: float = 0.004
+
+
+@dataclass(frozen=True)
 class ExecutionConfig:
     """Model predictive control as in the paper: replan after at most 2.5 cm, 1 mm margin."""
 
@@ -190,6 +219,7 @@ class Config:
 
     profile: str = "paper"
     sim: SimConfig = field(default_factory=SimConfig)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     execution: ExecutionConfig = field(default_factory=ExecutionConfig)
 
     def to_dict(self) -> dict[str, Any]:

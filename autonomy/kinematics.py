@@ -55,6 +55,17 @@ JAW_WIDTH = 0.0026  # finger width along the jaw axis z6
 MARK_TILT = 0.6  # rad: jaw tilt from vertical that turns the marks (+z6 face) to the cameras
 GRASP_OPEN = np.deg2rad(80.0)  # rad: the jaws' opening before a grasp
 
+# Fiducial marks (the paper's coloured dots): two per finger on its +z6 face, one colour per
+# finger. Finger 0 opens towards -y6, finger 1 towards +y6.
+MARK_RADIUS = 0.0009  # m
+MARK_POSITIONS = (0.0045, 0.0085)  # m along each finger from the jaw axis
+MARK_COLOUR_NAMES: dict[tuple[str, int], str] = {
+    ("left", 0): "green",
+    ("left", 1): "blue",
+    ("right", 0): "yellow",
+    ("right", 1): "cyan",
+}
+
 
 @dataclass(frozen=True)
 class JointLimits:

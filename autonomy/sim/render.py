@@ -19,7 +19,17 @@ import numpy as np
 from autonomy.camera import CameraModel, nominal_pair_poses
 from autonomy.config import CameraConfig
 from autonomy.geometry import Array, exp_so3, make
-from autonomy.kinematics import JAW_LENGTH, JAW_RADIUS, SHAFT_RADIUS, WRIST_RADIUS, ArmSide, finger_angles
+from autonomy.kinematics import (
+    JAW_LENGTH,
+    JAW_RADIUS,
+    MARK_COLOUR_NAMES,
+    MARK_POSITIONS,
+    MARK_RADIUS,
+    SHAFT_RADIUS,
+    WRIST_RADIUS,
+    ArmSide,
+    finger_angles,
+)
 from autonomy.scene import Receptacle, points_in_polygon
 from autonomy.sim.contact import segment_distance
 
@@ -36,14 +46,13 @@ RECEPTACLE_WALL: BGR = (170, 154, 136)
 RECEPTACLE_TOP: BGR = (150, 134, 118)
 BOARD_WHITE: BGR = (245, 245, 245)
 BOARD_BLACK: BGR = (22, 22, 22)
-MARK_COLOURS: dict[tuple[ArmSide, int], BGR] = {
-    ("left", 0): (40, 170, 30),  # green
-    ("left", 1): (200, 70, 10),  # blue
-    ("right", 0): (20, 200, 225),  # yellow
-    ("right", 1): (200, 185, 10),  # cyan
+COLOUR_BGR: dict[str, BGR] = {
+    "green": (40, 170, 30),
+    "blue": (200, 70, 10),
+    "yellow": (20, 200, 225),
+    "cyan": (200, 185, 10),
 }
-MARK_RADIUS = 0.0009  # m
-MARK_POSITIONS = (0.0045, 0.0085)  # m along each finger from the jaw axis
+MARK_COLOURS: dict[tuple[ArmSide, int], BGR] = {key: COLOUR_BGR[name] for key, name in MARK_COLOUR_NAMES.items()}
 MARK_FACING_COS = 0.2  # a mark is visible only when its face is turned this much to the camera
 
 _SHIFT = 4

@@ -1,0 +1,210 @@
+"""Fragment detection (paper, Section V-A1): HSV threshold, regions, centroids, disparity -> 3D.
+
+Beyond the paper: touching fragments that the threshold lumps into one region (the paper's
+multiple-grasp failures came from these) are split by a distance transform and watershed; each
+fragment gets its world outline, a grasp point and a jaw angle across its narrow axis; a
+fragment partly hidden by a jaw falls back to the paper's reference point, a constant offset
+above the lower bound of its region in the image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from autonomy.config import PerceptionConfig
+from autonomy.geometry import Array
+from autonomy.perception.calibration import StereoCalibration
+from autonomy.perception.colour import ColourImage, hue_mask
+from autonomy.scene import Receptacle
+
+
+@dataclass(frozen=True)
+class FragmentDetection:
+    """A fragment as seen: world points [m], angles [rad] about world z."""
+
+    centroid: Array  # top-surface centroid (x, y, z)
+    grasp_point: Array  # where the jaws should close: the centroid at mid-height
+    jaw_angle: float  # direction (in [0, pi)) along which the jaws close: the narrow axis
+    outline: Array  # (N, 2) world x-y outline, seen from the left camera, at the fragment's height
+    size: tuple[float, float]  # long and short width [m]
+    pixel_left: Array
+    pixel_right: Array
+    occluded: bool = False  # partly hidden (by a jaw): centroid is the paper's reference point
+    split: bool = False  # separated from a lump of touching fragments
+
+
+@dataclass(frozen=True)
+class _Region:
+    mask: Array  # boolean, reduced scale, within bbox
+    bbox: tuple[int, int, int, int]  # reduced-scale x, y, w, h
+    centroid: Array  # full-resolution pixel centroid
+    area: float  # full-resolution pixels (soft)
+    bottom: Array  # full-resolution pixel of the region's lower bound
+    touches_tool: bool
+    split: bool
+    contour: Array  # full-resolution outline pixels (N, 2)
+
+
+def _split_lump(mask: Array, cfg: PerceptionConfig) -> list[Array]:
+    """Split a region of touching fragments at its necks.
+
+    A concave region (solidity below the threshold) is cut into the cores of its distance
+    transform (the thickest parts), and every pixel goes to its nearest core. The cut is kept
+    only where there is a real neck: the region must be much thinner across the cut than
+    through the cores on either side, so a single irregular fragment stays whole.
+    """
+    m = np.pad(mask.astype(np.uint8), 2)
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return [mask]
+    c = max(contours, key=cv2.contourArea)
+    hull_area = cv2.contourArea(cv2.convexHull(c))
+    if hull_area <= 0 or cv2.contourArea(c) / hull_area >= cfg.lump_solidity:
+        return [mask]
+    dist = cv2.distanceTransform(m, cv2.DIST_L2, 5)
+    peak = float(dist.max())
+    for frac in (0.75, 0.65, 0.55, 0.45, 0.35):
+        n, cores, stats, _ = cv2.connectedComponentsWithStats((dist > frac * peak).astype(np.uint8))
+        big = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= 3]
+        if len(big) >= 2:
+            break
+    else:
+        return [mask]
+    seeds = np.isin(cores, big)
+    # Nearest core for every pixel (Voronoi of the cores).
+    _, nearest = cv2.distanceTransformWithLabels((~seeds).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_CCOMP)
+    lut = np.zeros(int(nearest.max()) + 1, np.int32)
+    for k in big:
+        y, x = np.argwhere(cores == k)[0]
+        lut[nearest[y, x]] = k
+    assign = lut[nearest]
+    assign[m == 0] = 0
+    parts = []
+    for k in big:
+        part = assign == k
+        core_peak = float(dist[part].max())
+        # Neck: thickest point on this part's border with another part.
+        border = part & (cv2.dilate((assign != k).astype(np.uint8) * (m > 0), np.ones((3, 3), np.uint8)) > 0)
+        neck = float(dist[border].max()) if border.any() else 0.0
+        if neck > 0.8 * core_peak:
+            return [mask]
+        parts.append(part[2:-2, 2:-2])
+    return parts if len(parts) >= 2 else [mask]
+
+
+def _regions(img: ColourImage, cfg: PerceptionConfig) -> list[_Region]:
+    lo, hi = cfg.fragment_hue
+    mask = hue_mask(img.small_hsv, lo, hi, cfg)
+    # Keep the lit tops only: the shaded side wall of the taller of two touching fragments then
+    # separates their regions.
+    mask[img.small_hsv[:, :, 2] < cfg.fragment_top_value[0]] = 0
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask)
+    s = img.scale
+    min_area = cfg.min_fragment_area_px / (s * s)
+    # Tool pixels: dark, unsaturated (shafts and jaws), for the occlusion test.
+    hsv = img.small_hsv
+    tool = (hsv[:, :, 1] < 60) & (hsv[:, :, 2] < 175)
+    out = []
+    for k in range(1, n):
+        x, y, w, h, area = stats[k]
+        if area < min_area:
+            continue
+        region = labels[y : y + h, x : x + w] == k
+        parts = _split_lump(region, cfg)
+        for part in parts:
+            if len(parts) > 1:
+                # Grow the part over its anti-aliased edge, but not into the fragment it touches.
+                grown = cv2.dilate(np.pad(part, 1).astype(np.uint8), np.ones((3, 3), np.uint8))[1:-1, 1:-1] > 0
+                part = grown & ~(region & ~part)
+            ys, xs = np.nonzero(part)
+            px, py, pw, ph = x + xs.min(), y + ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1
+            sub = part[ys.min() : ys.min() + ph, xs.min() : xs.min() + pw]
+            centroid, weight = img.soft_centroid(
+                sub, (px, py, pw, ph), lo, hi, cfg.fragment_top_value, dilate=len(parts) == 1
+            )
+            ring = cv2.dilate(np.pad(sub.astype(np.uint8), 3), np.ones((5, 5), np.uint8)) > 0
+            ring &= ~np.pad(sub, 3)
+            y0, x0 = py - 3, px - 3
+            yy, xx = np.nonzero(ring)
+            yy, xx = yy + y0, xx + x0
+            ok = (yy >= 0) & (yy < tool.shape[0]) & (xx >= 0) & (xx < tool.shape[1])
+            touches = bool(tool[yy[ok], xx[ok]].mean() > 0.15) if ok.any() else False
+            bottom_row = ys.max()
+            bx = xs[ys == bottom_row].mean()
+            contours, _ = cv2.findContours(sub.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            cnt = max(contours, key=cv2.contourArea).reshape(-1, 2).astype(float)
+            contour = (cnt + [px, py] + 0.5) * s - 0.5
+            bottom = np.array([(x + bx + 0.5) * s - 0.5, (y + bottom_row + 1.0) * s - 0.5])
+            out.append(_Region(sub, (px, py, pw, ph), centroid, weight, bottom, touches, len(parts) > 1, contour))
+    return out
+
+
+def _match(calib: StereoCalibration, left: list[_Region], right: list[_Region], cfg: PerceptionConfig) -> list[tuple[int, int]]:
+    """Pairs (i_left, i_right) by rectified row, positive disparity and similar size."""
+    if not left or not right:
+        return []
+    rl = calib.rectified("left", np.array([r.centroid for r in left]))
+    rr = calib.rectified("right", np.array([r.centroid for r in right]))
+    cost = np.full((len(left), len(right)), 1e6)
+    for i in range(len(left)):
+        for j in range(len(right)):
+            dy = abs(rl[i, 1] - rr[j, 1])
+            ratio = left[i].area / max(right[j].area, 1.0)
+            if dy <= cfg.max_row_error_px and 0.5 < ratio < 2.0:
+                z = calib.triangulate(left[i].centroid[None], right[j].centroid[None])[0, 2]
+                if cfg.height_range_m[0] <= z <= cfg.height_range_m[1]:
+                    cost[i, j] = dy + 5.0 * abs(np.log(ratio))
+    rows, cols = linear_sum_assignment(cost)
+    return [(int(i), int(j)) for i, j in zip(rows, cols) if cost[i, j] < 1e5]
+
+
+def _narrow_axis(outline: Array) -> tuple[float, tuple[float, float]]:
+    """Jaw angle across the narrow axis [rad, in [0, pi)], and (long, short) widths [m]."""
+    c = outline.mean(axis=0)
+    cov = np.cov((outline - c).T)
+    w, v = np.linalg.eigh(cov)
+    narrow = v[:, 0]
+    angle = float(np.arctan2(narrow[1], narrow[0]) % np.pi)
+    long_ax = v[:, 1]
+    widths = (float(np.ptp((outline - c) @ long_ax)), float(np.ptp((outline - c) @ narrow)))
+    return angle, widths
+
+
+def detect_fragments(
+    left: ColourImage,
+    right: ColourImage,
+    calib: StereoCalibration,
+    cfg: PerceptionConfig,
+    receptacle: Receptacle | None = None,
+) -> list[FragmentDetection]:
+    """Fragments seen by both cameras, in the world frame; those already in the receptacle are left out."""
+    rl, rr = _regions(left, cfg), _regions(right, cfg)
+    pairs = _match(calib, rl, rr, cfg)
+    if not pairs:
+        return []
+    occluded = [rl[i].touches_tool or rr[j].touches_tool for i, j in pairs]
+    uv_l = np.array([rl[i].bottom - [0, cfg.occlusion_offset_px] if occ else rl[i].centroid for (i, _), occ in zip(pairs, occluded)])
+    uv_r = np.array([rr[j].bottom - [0, cfg.occlusion_offset_px] if occ else rr[j].centroid for (_, j), occ in zip(pairs, occluded)])
+    P = calib.triangulate(uv_l, uv_r)
+    out = []
+    for (i, j), p, occ, a, b in zip(pairs, P, occluded, uv_l, uv_r):
+        if receptacle is not None and _in_receptacle(p, receptacle, cfg):
+            continue
+        outline = calib.rays_to_plane(rl[i].contour, float(p[2]))[:, :2]
+        angle, size = _narrow_axis(outline) if len(outline) >= 3 else (0.0, (0.0, 0.0))
+        grasp = np.array([p[0], p[1], p[2] / 2])
+        out.append(FragmentDetection(p, grasp, angle, outline, size, a, b, occ, rl[i].split or rr[j].split))
+    return out
+
+
+def _in_receptacle(p: Array, rec: Receptacle, cfg: PerceptionConfig) -> bool:
+    """Inside the receptacle's walls and below their top: already removed."""
+    m = cfg.receptacle_margin_m
+    hx, hy = rec.size[0] / 2 + m, rec.size[1] / 2 + m
+    inside = abs(p[0] - rec.centre[0]) < hx and abs(p[1] - rec.centre[1]) < hy
+    return bool(inside and p[2] < rec.wall_height - 0.001)
