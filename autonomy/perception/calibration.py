@@ -133,7 +133,14 @@ class StereoCalibration:
     @cached_property
     def _rectify(self) -> tuple[Array, Array, Array, Array]:
         R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(
-            self.K_left, self.dist_left, self.K_right, self.dist_right, self.image_size, self.R, self.T.reshape(3, 1), alpha=0
+            self.K_left,
+            self.dist_left,
+            self.K_right,
+            self.dist_right,
+            self.image_size,
+            self.R,
+            self.T.reshape(3, 1),
+            alpha=0,
         )
         return R1, R2, P1, P2
 

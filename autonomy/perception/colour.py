@@ -16,14 +16,32 @@ from autonomy.config import PerceptionConfig
 from autonomy.geometry import Array
 
 
-def hue_mask(hsv: Array, lo: int, hi: int, cfg: PerceptionConfig) -> Array:
+def hue_mask(hsv: Array, lo: int, hi: int, cfg: PerceptionConfig, min_value: float | None = None) -> Array:
     """uint8 mask (0/255) of pixels with hue in [lo, hi] (wrapping when lo > hi), saturated and bright."""
-    s_lo, v_lo = cfg.min_saturation, cfg.min_value
+    s_lo = cfg.min_saturation
+    v_lo = cfg.min_value if min_value is None else min_value
     if lo <= hi:
         return cv2.inRange(hsv, (lo, s_lo, v_lo), (hi, 255, 255))
     a = cv2.inRange(hsv, (lo, s_lo, v_lo), (180, 255, 255))
     b = cv2.inRange(hsv, (0, s_lo, v_lo), (hi, 255, 255))
     return cv2.bitwise_or(a, b)
+
+
+def components(mask: Array) -> tuple[int, Array, Array]:
+    """Connected components of a 0/255 mask, labelled only within the box around its pixels.
+
+    Returns (n, labels, stats) like ``cv2.connectedComponentsWithStats``, with coordinates of
+    the whole image: labelling an empty or sparse mask costs almost nothing this way.
+    """
+    x, y, w, h = cv2.boundingRect(mask)
+    labels = np.zeros(mask.shape, np.int32)
+    if w == 0 or h == 0:
+        return 1, labels, np.zeros((1, 5), np.int32)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask[y : y + h, x : x + w])
+    labels[y : y + h, x : x + w] = lab
+    stats[:, 0] += x
+    stats[:, 1] += y
+    return n, labels, stats
 
 
 @dataclass
@@ -33,11 +51,30 @@ class ColourImage:
     bgr: Array
     scale: int
     small_hsv: Array = field(init=False)
+    _marks: dict[str, list[tuple[Array, tuple[int, int, int, int]]]] | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         h, w = self.bgr.shape[:2]
         small = cv2.resize(self.bgr, (w // self.scale, h // self.scale), interpolation=cv2.INTER_AREA)
         self.small_hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+
+    def mark_regions(self, cfg: PerceptionConfig) -> dict[str, list[tuple[Array, tuple[int, int, int, int]]]]:
+        """Regions of each mark colour (mask within bbox, bbox), labelled once for all colours."""
+        if self._marks is None:
+            lo = min(h_lo for _, h_lo, _ in cfg.mark_hues)
+            hi = max(h_hi for _, _, h_hi in cfg.mark_hues)
+            n, labels, stats = components(hue_mask(self.small_hsv, lo, hi, cfg))
+            out: dict[str, list[tuple[Array, tuple[int, int, int, int]]]] = {name: [] for name, _, _ in cfg.mark_hues}
+            hue = self.small_hsv[:, :, 0]
+            for k in range(1, n):
+                x, y, w, h, _ = stats[k]
+                region = labels[y : y + h, x : x + w] == k
+                median = float(np.median(hue[y : y + h, x : x + w][region]))
+                for name, h_lo, h_hi in cfg.mark_hues:
+                    if h_lo <= median <= h_hi:
+                        out[name].append((region, (int(x), int(y), int(w), int(h))))
+            self._marks = out
+        return self._marks
 
     def soft_centroid(
         self,
@@ -47,6 +84,7 @@ class ColourImage:
         hi: int,
         value_ramp: tuple[float, float] | None = None,
         dilate: bool = True,
+        full_resolution: bool = True,
     ) -> tuple[Array, float]:
         """Full-resolution centroid (u, v) [px] of a region and its weight (pixel area).
 
@@ -56,37 +94,46 @@ class ColourImage:
         and not its shaded sides. ``dilate=False`` when the caller has already grown the region
         (without growing into a neighbour it touches).
         """
-        s = self.scale
+        s = self.scale if full_resolution else 1
         x, y, w, h = bbox_small
         pad = 2
+        H, W = self.bgr.shape[:2] if full_resolution else self.small_hsv.shape[:2]
         X0, Y0 = max((x - pad) * s, 0), max((y - pad) * s, 0)
-        H, W = self.bgr.shape[:2]
         X1, Y1 = min((x + w + pad) * s, W), min((y + h + pad) * s, H)
-        roi = self.bgr[Y0:Y1, X0:X1]
-        hsv = cv2.cvtColor(roi, cv2.COLOR_BGR2HSV)
-        hue = hsv[:, :, 0].astype(np.int16)
-        sat = hsv[:, :, 1].astype(np.float32)
-        # Hue test widened a little: edge pixels blend towards grey and keep their hue.
-        tol = 6
-        if lo <= hi:
-            in_hue = (hue >= lo - tol) & (hue <= hi + tol)
+        if full_resolution:
+            hsv = cv2.cvtColor(self.bgr[Y0:Y1, X0:X1], cv2.COLOR_BGR2HSV)
         else:
-            in_hue = (hue >= lo - tol) | (hue <= hi + tol)
-        # The region, upsampled and dilated so that anti-aliased edge pixels are included.
-        big = np.zeros(((h + 2 * pad) * s, (w + 2 * pad) * s), np.uint8)
-        reg = cv2.resize(region_small.astype(np.uint8), (w * s, h * s), interpolation=cv2.INTER_NEAREST)
-        big[pad * s : pad * s + h * s, pad * s : pad * s + w * s] = reg
+            hsv = self.small_hsv[Y0:Y1, X0:X1]
+        tol = 6  # hue test widened a little: edge pixels blend towards grey and keep their hue
+        if lo <= hi:
+            in_hue = cv2.inRange(hsv, (max(lo - tol, 0), 0, 0), (hi + tol, 255, 255))
+        else:
+            in_hue = cv2.inRange(hsv, (lo - tol, 0, 0), (180, 255, 255)) | cv2.inRange(
+                hsv, (0, 0, 0), (hi + tol, 255, 255)
+            )
+        # The region, upsampled and (unless told otherwise) dilated over its anti-aliased edge.
+        reg = cv2.copyMakeBorder(region_small.astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+        big = cv2.resize(reg, ((w + 2 * pad) * s, (h + 2 * pad) * s), interpolation=cv2.INTER_NEAREST)
         oy, ox = Y0 - (y - pad) * s, X0 - (x - pad) * s
         big = big[oy : oy + (Y1 - Y0), ox : ox + (X1 - X0)]
         if dilate:
             big = cv2.dilate(big, np.ones((2 * s + 1, 2 * s + 1), np.uint8))
-        weight = np.clip((sat - 20.0) / 160.0, 0.0, 1.0) * in_hue * (big > 0)
+        keep = (big > 0) & (in_hue > 0)
+        weight = np.clip((hsv[:, :, 1].astype(np.float32) - 20.0) / 160.0, 0.0, 1.0) * keep
         if value_ramp is not None:
             v0, v1 = value_ramp
-            weight = weight * np.clip((hsv[:, :, 2].astype(np.float32) - v0) / (v1 - v0), 0.0, 1.0)
-        total = float(weight.sum())
+            weight *= np.clip((hsv[:, :, 2].astype(np.float32) - v0) / (v1 - v0), 0.0, 1.0)
+        m = cv2.moments(weight.astype(np.float32))
+        total = float(m["m00"])
         if total <= 0:
-            cx, cy = x * s + w * s / 2, y * s + h * s / 2
-            return np.array([cx, cy]), 0.0
-        ys, xs = np.mgrid[Y0:Y1, X0:X1]
-        return np.array([(weight * xs).sum() / total, (weight * ys).sum() / total]), total
+            return self.to_full(np.array([x + w / 2, y + h / 2])) if not full_resolution else np.array(
+                [x * s + w * s / 2, y * s + h * s / 2]
+            ), 0.0
+        c = np.array([X0 + m["m10"] / total, Y0 + m["m01"] / total])
+        if full_resolution:
+            return c, total
+        return self.to_full(c), total * self.scale**2
+
+    def to_full(self, uv_small: Array) -> Array:
+        """Reduced-scale pixel coordinates to full resolution (pixel centres at integers)."""
+        return (np.asarray(uv_small) + 0.5) * self.scale - 0.5

@@ -18,7 +18,7 @@ from scipy.optimize import linear_sum_assignment
 from autonomy.config import PerceptionConfig
 from autonomy.geometry import Array
 from autonomy.perception.calibration import StereoCalibration
-from autonomy.perception.colour import ColourImage, hue_mask
+from autonomy.perception.colour import ColourImage, components, hue_mask
 from autonomy.scene import Receptacle
 
 
@@ -76,7 +76,9 @@ def _split_lump(mask: Array, cfg: PerceptionConfig) -> list[Array]:
         return [mask]
     seeds = np.isin(cores, big)
     # Nearest core for every pixel (Voronoi of the cores).
-    _, nearest = cv2.distanceTransformWithLabels((~seeds).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_CCOMP)
+    _, nearest = cv2.distanceTransformWithLabels(
+        (~seeds).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_CCOMP
+    )
     lut = np.zeros(int(nearest.max()) + 1, np.int32)
     for k in big:
         y, x = np.argwhere(cores == k)[0]
@@ -98,17 +100,14 @@ def _split_lump(mask: Array, cfg: PerceptionConfig) -> list[Array]:
 
 def _regions(img: ColourImage, cfg: PerceptionConfig) -> list[_Region]:
     lo, hi = cfg.fragment_hue
-    mask = hue_mask(img.small_hsv, lo, hi, cfg)
     # Keep the lit tops only: the shaded side wall of the taller of two touching fragments then
     # separates their regions.
-    mask[img.small_hsv[:, :, 2] < cfg.fragment_top_value[0]] = 0
+    mask = hue_mask(img.small_hsv, lo, hi, cfg, min_value=cfg.fragment_top_value[0])
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask)
+    n, labels, stats = components(mask)
     s = img.scale
     min_area = cfg.min_fragment_area_px / (s * s)
-    # Tool pixels: dark, unsaturated (shafts and jaws), for the occlusion test.
     hsv = img.small_hsv
-    tool = (hsv[:, :, 1] < 60) & (hsv[:, :, 2] < 175)
     out = []
     for k in range(1, n):
         x, y, w, h, area = stats[k]
@@ -125,15 +124,9 @@ def _regions(img: ColourImage, cfg: PerceptionConfig) -> list[_Region]:
             px, py, pw, ph = x + xs.min(), y + ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1
             sub = part[ys.min() : ys.min() + ph, xs.min() : xs.min() + pw]
             centroid, weight = img.soft_centroid(
-                sub, (px, py, pw, ph), lo, hi, cfg.fragment_top_value, dilate=len(parts) == 1
+                sub, (px, py, pw, ph), lo, hi, cfg.fragment_top_value, dilate=len(parts) == 1, full_resolution=False
             )
-            ring = cv2.dilate(np.pad(sub.astype(np.uint8), 3), np.ones((5, 5), np.uint8)) > 0
-            ring &= ~np.pad(sub, 3)
-            y0, x0 = py - 3, px - 3
-            yy, xx = np.nonzero(ring)
-            yy, xx = yy + y0, xx + x0
-            ok = (yy >= 0) & (yy < tool.shape[0]) & (xx >= 0) & (xx < tool.shape[1])
-            touches = bool(tool[yy[ok], xx[ok]].mean() > 0.15) if ok.any() else False
+            touches = _touches_tool(hsv, sub, px, py)
             bottom_row = ys.max()
             bx = xs[ys == bottom_row].mean()
             contours, _ = cv2.findContours(sub.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
@@ -144,35 +137,55 @@ def _regions(img: ColourImage, cfg: PerceptionConfig) -> list[_Region]:
     return out
 
 
-def _match(calib: StereoCalibration, left: list[_Region], right: list[_Region], cfg: PerceptionConfig) -> list[tuple[int, int]]:
+def _touches_tool(hsv: Array, sub: Array, px: int, py: int, pad: int = 3) -> bool:
+    """Whether a good part of the ring around a region is tool (dark, unsaturated: shaft, jaw)."""
+    H, W = hsv.shape[:2]
+    y0, x0 = max(py - pad, 0), max(px - pad, 0)
+    y1, x1 = min(py + sub.shape[0] + pad, H), min(px + sub.shape[1] + pad, W)
+    local = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    local[py - y0 : py - y0 + sub.shape[0], px - x0 : px - x0 + sub.shape[1]] = sub
+    ring = (cv2.dilate(local, np.ones((5, 5), np.uint8)) > 0) & (local == 0)
+    if not ring.any():
+        return False
+    patch = hsv[y0:y1, x0:x1]
+    tool = (patch[:, :, 1] < 60) & (patch[:, :, 2] < 175)
+    return bool(tool[ring].mean() > 0.15)
+
+
+def _match(
+    calib: StereoCalibration, left: list[_Region], right: list[_Region], cfg: PerceptionConfig
+) -> list[tuple[int, int]]:
     """Pairs (i_left, i_right) by rectified row, positive disparity and similar size."""
     if not left or not right:
         return []
     rl = calib.rectified("left", np.array([r.centroid for r in left]))
     rr = calib.rectified("right", np.array([r.centroid for r in right]))
-    cost = np.full((len(left), len(right)), 1e6)
-    for i in range(len(left)):
-        for j in range(len(right)):
-            dy = abs(rl[i, 1] - rr[j, 1])
-            ratio = left[i].area / max(right[j].area, 1.0)
-            if dy <= cfg.max_row_error_px and 0.5 < ratio < 2.0:
-                z = calib.triangulate(left[i].centroid[None], right[j].centroid[None])[0, 2]
-                if cfg.height_range_m[0] <= z <= cfg.height_range_m[1]:
-                    cost[i, j] = dy + 5.0 * abs(np.log(ratio))
+    dy = np.abs(rl[:, None, 1] - rr[None, :, 1])
+    ratio = np.array([r.area for r in left])[:, None] / np.maximum([r.area for r in right], 1.0)[None, :]
+    ok = (dy <= cfg.max_row_error_px) & (ratio > 0.5) & (ratio < 2.0)
+    cost = np.full(dy.shape, 1e6)
+    ii, jj = np.nonzero(ok)
+    if len(ii):
+        z = calib.triangulate(np.array([left[i].centroid for i in ii]), np.array([right[j].centroid for j in jj]))[:, 2]
+        good = (z >= cfg.height_range_m[0]) & (z <= cfg.height_range_m[1])
+        cost[ii[good], jj[good]] = dy[ii[good], jj[good]] + 5.0 * np.abs(np.log(ratio[ii[good], jj[good]]))
     rows, cols = linear_sum_assignment(cost)
     return [(int(i), int(j)) for i, j in zip(rows, cols) if cost[i, j] < 1e5]
 
 
 def _narrow_axis(outline: Array) -> tuple[float, tuple[float, float]]:
-    """Jaw angle across the narrow axis [rad, in [0, pi)], and (long, short) widths [m]."""
-    c = outline.mean(axis=0)
-    cov = np.cov((outline - c).T)
-    w, v = np.linalg.eigh(cov)
-    narrow = v[:, 0]
-    angle = float(np.arctan2(narrow[1], narrow[0]) % np.pi)
-    long_ax = v[:, 1]
-    widths = (float(np.ptp((outline - c) @ long_ax)), float(np.ptp((outline - c) @ narrow)))
-    return angle, widths
+    """Jaw angle across the narrow axis [rad, in [0, pi)], and (long, short) widths [m].
+
+    From the second moments of the outline points: the long axis is at
+    0.5 * atan2(2 s_xy, s_xx - s_yy); the jaws close across it.
+    """
+    d = outline - outline.mean(axis=0)
+    sxx, syy, sxy = float(d[:, 0] @ d[:, 0]), float(d[:, 1] @ d[:, 1]), float(d[:, 0] @ d[:, 1])
+    major = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    narrow = major + np.pi / 2
+    u = np.array([np.cos(major), np.sin(major)])
+    v = np.array([-u[1], u[0]])
+    return float(narrow % np.pi), (float(np.ptp(d @ u)), float(np.ptp(d @ v)))
 
 
 def detect_fragments(
@@ -188,8 +201,12 @@ def detect_fragments(
     if not pairs:
         return []
     occluded = [rl[i].touches_tool or rr[j].touches_tool for i, j in pairs]
-    uv_l = np.array([rl[i].bottom - [0, cfg.occlusion_offset_px] if occ else rl[i].centroid for (i, _), occ in zip(pairs, occluded)])
-    uv_r = np.array([rr[j].bottom - [0, cfg.occlusion_offset_px] if occ else rr[j].centroid for (_, j), occ in zip(pairs, occluded)])
+    uv_l = np.array(
+        [rl[i].bottom - [0, cfg.occlusion_offset_px] if occ else rl[i].centroid for (i, _), occ in zip(pairs, occluded)]
+    )
+    uv_r = np.array(
+        [rr[j].bottom - [0, cfg.occlusion_offset_px] if occ else rr[j].centroid for (_, j), occ in zip(pairs, occluded)]
+    )
     P = calib.triangulate(uv_l, uv_r)
     out = []
     for (i, j), p, occ, a, b in zip(pairs, P, occluded, uv_l, uv_r):
