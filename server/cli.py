@@ -13,6 +13,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from autonomy.config import SimConfig
 
 
@@ -82,7 +84,47 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from bench.world import main as bench_world
 
         return bench_world(args.rest)
+    if args.what == "perception":
+        from bench.perception import main as bench_perception
+
+        return bench_perception(args.rest)
     raise AssertionError(args.what)
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """Calibrate the simulated rig, print the figures, save the calibration file."""
+    from autonomy.geometry import pose_error
+    from autonomy.kinematics import ARMS
+    from autonomy.perception.calibration import CalibrationError
+    from autonomy.rig_calibration import calibrate_sim_rig
+    from autonomy.sim.world import SimWorld
+
+    base = SimConfig()
+    config = replace(base, rig=replace(base.rig, seed=args.rig_seed), scene=replace(base.scene, fragments=0))
+    world = SimWorld(config, seed=0)
+    try:
+        calib = calibrate_sim_rig(world, views=args.views, progress=lambda m: print(f"  {m}", file=sys.stderr))
+    except CalibrationError as e:
+        print(f"error: calibration failed: {e}", file=sys.stderr)
+        return 1
+    calib.save(args.out)
+    print(f"camera pair {calib.camera_serial}: {calib.views} board views")
+    print(f"  stereo reprojection error: {calib.reprojection_px:.3f} px RMS (target <= 0.3)")
+    print(
+        "  registration residuals (board fits): " + ", ".join(f"{k} {v:.3f} mm" for k, v in calib.residuals_mm.items())
+    )
+    # The sim knows the truth: show how close the registration came (not possible on a real rig).
+    dp, dr = pose_error(calib.T_world_left, world.rig.left.T_world_camera)
+    print(
+        f"  camera-to-world vs the sim's truth: {dp * 1e3:.3f} mm, {np.degrees(dr):.3f} deg (target <= 0.5 mm, 0.1 deg)"
+    )
+    for arm in ARMS:
+        dp, dr = pose_error(calib.T_world_rcm[arm], world.truth.T_world_rcm(arm))
+        print(f"  {arm} arm base vs the sim's truth: {dp * 1e3:.3f} mm, {np.degrees(dr):.3f} deg")
+    T_lr = np.linalg.inv(calib.T_world_rcm["left"]) @ calib.T_world_rcm["right"]
+    print(f"  right base seen from the left base: {np.round(T_lr[:3, 3] * 1e3, 2).tolist()} mm")
+    print(f"wrote {args.out}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -99,8 +141,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="folder for left.png and right.png")
     r.add_argument("--bracket", choices=("left", "right"), help="mount the checkerboard bracket on an arm")
     r.set_defaults(func=cmd_render)
+    c = sub.add_parser("calibrate", help="calibrate the stereo pair and register the world and arm bases")
+    c.add_argument("--out", default="calibration.json", help="calibration file to write (default calibration.json)")
+    c.add_argument("--rig-seed", type=int, default=2014, help="which simulated rig (default 2014)")
+    c.add_argument("--views", type=int, default=15, help="checkerboard views for stereo calibration (default 15)")
+    c.set_defaults(func=cmd_calibrate)
     b = sub.add_parser("bench", help="run a benchmark", add_help=True)
-    b.add_argument("what", choices=("world",), help="which benchmark")
+    b.add_argument("what", choices=("world", "perception"), help="which benchmark")
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see debride bench world --help)")
     b.set_defaults(func=cmd_bench)
     return p

@@ -23,3 +23,14 @@ def make_world():
         return SimWorld(config, seed=seed, scene=scene_with(fragments, config))
 
     return build
+
+
+@pytest.fixture(scope="session")
+def calibration():
+    """The default rig, calibrated once for the whole test session (about a second)."""
+    from dataclasses import replace
+
+    from autonomy.rig_calibration import calibrate_sim_rig
+
+    base = SimConfig()
+    return calibrate_sim_rig(SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=0))

@@ -19,7 +19,7 @@ from autonomy.config import PerceptionConfig
 from autonomy.geometry import Array
 from autonomy.perception.calibration import StereoCalibration
 from autonomy.perception.colour import ColourImage, components, hue_mask
-from autonomy.scene import Receptacle
+from autonomy.scene import Receptacle, polygon_area
 
 
 @dataclass(frozen=True)
@@ -216,6 +216,41 @@ def detect_fragments(
         angle, size = _narrow_axis(outline) if len(outline) >= 3 else (0.0, (0.0, 0.0))
         grasp = np.array([p[0], p[1], p[2] / 2])
         out.append(FragmentDetection(p, grasp, angle, outline, size, a, b, occ, rl[i].split or rr[j].split))
+    return _merge_cut_pieces(out)
+
+
+def _merge_cut_pieces(
+    dets: list[FragmentDetection], reach_m: float = 0.012, dz_m: float = 0.0015
+) -> list[FragmentDetection]:
+    """A jaw lying across a fragment cuts its image in two: merge occluded pieces that are close
+    together at the same height into one (occluded) fragment."""
+    out = list(dets)
+    merged = True
+    while merged:
+        merged = False
+        for a in range(len(out)):
+            for b in range(a + 1, len(out)):
+                da, db = out[a], out[b]
+                if not (da.occluded and db.occluded):
+                    continue
+                if (
+                    np.linalg.norm(da.centroid[:2] - db.centroid[:2]) > reach_m
+                    or abs(da.centroid[2] - db.centroid[2]) > dz_m
+                ):
+                    continue
+                outline = np.vstack([da.outline, db.outline])
+                hull = cv2.convexHull(outline.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+                wa, wb = polygon_area(da.outline), polygon_area(db.outline)
+                c = (wa * da.centroid + wb * db.centroid) / max(wa + wb, 1e-12)
+                angle, size = _narrow_axis(hull)
+                out[a] = FragmentDetection(
+                    c, np.array([c[0], c[1], c[2] / 2]), angle, hull, size, da.pixel_left, da.pixel_right, True, True
+                )
+                del out[b]
+                merged = True
+                break
+            if merged:
+                break
     return out
 
 

@@ -15,9 +15,9 @@ import cv2
 import numpy as np
 
 from autonomy.config import PerceptionConfig
-from autonomy.geometry import Array, make
+from autonomy.geometry import Array
 from autonomy.kinematics import JAW_LENGTH, JAW_RADIUS, MARK_COLOUR_NAMES, MARK_POSITIONS, ArmSide
-from autonomy.perception.calibration import StereoCalibration
+from autonomy.perception.calibration import StereoCalibration, kabsch
 from autonomy.perception.colour import ColourImage
 
 MIN_OPENING = np.deg2rad(8.0)  # below this the finger vectors are too parallel for a normal
@@ -104,15 +104,21 @@ def detect_gripper(
     marks = {(0, 0): u0, (0, 1): t0, (1, 0): u1, (1, 1): t1}
     if opening < MIN_OPENING:
         return GripperDetection(arm, None, opening, "jaws too closed: the finger normal is undefined", marks)
+    # The paper's construction (centre line from the mean finger vector, normal from their cross
+    # product) fixes which way the jaws face; then all four marks are fitted at once to where
+    # the tool drawing puts them for this opening, which averages out the noise of each mark.
     x = d0 + d1
-    x /= np.linalg.norm(x)
     z = np.cross(d0, d1)
-    z /= np.linalg.norm(z)
-    y = np.cross(z, x)
-    # The marks sit on the fingers' +z faces, MARK_POSITIONS[0] along each finger from the axis.
-    upper = 0.5 * (u0 + u1)
-    pivot = upper - MARK_POSITIONS[0] * np.cos(opening / 2) * x - JAW_RADIUS * z
-    return GripperDetection(arm, make(np.column_stack([x, y, z]), pivot), opening, "", marks)
+    if z @ np.cross(x, u1 - u0) < 0:  # finger 1 lies on the +y side of finger 0
+        return GripperDetection(arm, None, opening, "ambiguous: fingers in the wrong order", marks)
+    model, measured = [], []
+    for finger, sign in ((0, -1.0), (1, 1.0)):
+        a = sign * opening / 2
+        for k, s in enumerate(MARK_POSITIONS):
+            model.append([s * np.cos(a), s * np.sin(a), JAW_RADIUS])
+            measured.append(marks[(finger, k)])
+    T, _ = kabsch(np.array(model), np.array(measured))
+    return GripperDetection(arm, T, opening, "", marks)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,271 @@
+"""Perception benchmark over seeded scenes, scored against the sim's truth.
+
+    debride bench perception [--seed S] [--n N] [--json]
+
+Per scene: fragments detected (recall, precision, touching pairs split, centroid error against
+the true top-face centroid), both grippers posed in view (position and orientation error), a
+pickup check with a fragment held and one with nothing held, and the time perception takes for
+fragments plus both grippers on one 1280x960 stereo pair (one core). Scenes cycle through the
+layouts: random (separated), packed (touching pairs) and edge.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+
+import cv2
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from autonomy.config import PerceptionConfig, SimConfig
+from autonomy.geometry import Array, pose_error
+from autonomy.kinematics import ARMS
+from autonomy.perception.markers import pickup_check
+from autonomy.perception.pipeline import Perception
+from autonomy.rig_calibration import calibrate_sim_rig, park_arms
+from autonomy.scene import polygon_distance
+from autonomy.sim.oracle import drive_true, true_grasp_pose
+from autonomy.sim.world import SimWorld
+
+LAYOUTS = ("random", "random", "random", "packed", "edge")
+MATCH_M = 0.005  # a detection within 5 mm of a true fragment counts as finding it
+TARGETS = {
+    "recall_separated": 1.0,
+    "precision_separated": 1.0,
+    "lumps_split": 0.98,
+    "centroid_rms_mm": 1.0,
+    "gripper_pos_mm": 1.0,
+    "gripper_deg": 2.0,
+    "ms_per_pair": 10.0,
+}
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _narrow_angle(outline: Array) -> float:
+    best = (np.inf, 0.0)
+    for a in np.linspace(0, np.pi, 90, endpoint=False):
+        w = np.ptp(outline @ np.array([np.cos(a), np.sin(a)]))
+        best = min(best, (w, a))
+    return best[1]
+
+
+def _place_grippers(world: SimWorld, rng: np.random.Generator) -> None:
+    """Put both true grippers in view at random, clear of the fragments (as when approaching)."""
+    centres = [np.array([f.x, f.y]) for f in world.scene.fragments]
+    for arm in ARMS:
+        for _ in range(30):
+            x = rng.uniform(-0.055, 0.0) if arm == "left" else rng.uniform(0.0, 0.055)
+            xy = np.array([x, rng.uniform(-0.01, 0.06)])
+            if all(np.linalg.norm(xy - c) > 0.022 for c in centres):
+                try:
+                    T = true_grasp_pose(world, arm, xy[0], xy[1], rng.uniform(0, np.pi), rng.uniform(0.015, 0.035))
+                    drive_true(world, arm, T, settle=2)
+                    break
+                except ValueError:
+                    continue
+
+
+def _score_fragments(world: SimWorld, dets: list) -> dict[str, object]:  # type: ignore[type-arg]
+    truth = [f for f in world.truth.fragments() if f.status == "surface"]
+    T = np.array([[f.fragment.x, f.fragment.y, f.fragment.height] for f in truth]).reshape(-1, 3)
+    D = np.array([d.centroid for d in dets]).reshape(-1, 3)
+    errs: list[float] = []
+    found: set[int] = set()
+    if len(T) and len(D):
+        cost = np.linalg.norm(D[:, None, :] - T[None, :, :], axis=2)
+        rows, cols = linear_sum_assignment(cost)
+        for r, c in zip(rows, cols):
+            if cost[r, c] <= MATCH_M:
+                errs.append(float(cost[r, c]))
+                found.add(int(c))
+    # Touching pairs: both of a pair found, separately.
+    outlines = [f.fragment.outline_world() for f in truth]
+    pairs = [
+        (i, j)
+        for i in range(len(truth))
+        for j in range(i + 1, len(truth))
+        if polygon_distance(outlines[i], outlines[j]) < 0.0005
+    ]
+    split = [i in found and j in found for i, j in pairs]
+    return {
+        "true": len(T),
+        "detected": len(D),
+        "found": len(found),
+        "errors": errs,
+        "pairs": len(pairs),
+        "split": sum(split),
+    }
+
+
+def _pickup_cases(world: SimWorld, perception: Perception, cfg: PerceptionConfig) -> list[tuple[bool, bool]]:
+    """(truly holding, check says holding) for a centred grasp and for a grasp beside the fragment."""
+    frag = world.scene.fragments[0]
+    angle = _narrow_angle(frag.outline_world())
+    out = []
+    for offset in (0.0, 0.02):
+        for arm in ARMS:
+            if arm == "left" and frag.x > 0.03 or arm == "right" and frag.x < -0.03:
+                continue
+            try:
+                x, y = frag.x, frag.y + offset
+                drive_true(world, arm, true_grasp_pose(world, arm, x, y, angle, 0.02), settle=2)
+                drive_true(world, arm, true_grasp_pose(world, arm, x, y, angle, 0.0015), settle=2)
+                world.arms[arm].set_grasp(True)
+                world.clock.wait_until_still()
+                T = world.truth.T_world_gripper(arm)
+                T[2, 3] += 0.02
+                drive_true(world, arm, T, settle=2)
+            except ValueError:
+                continue
+            holding = any(f.carried_by == arm for f in world.truth.fragments())
+            frame = world.camera.capture()
+            det = perception.detect(frame).grippers[arm]
+            # The check uses the pose estimate the executor would have: the marks when seen, else
+            # the truth blurred by the estimator's accuracy (1 mm, 2 deg).
+            T_est = det.T_world_gripper if det.seen else _blur(world.truth.T_world_gripper(arm))
+            check = pickup_check(frame.left, frame.right, perception.calib, T_est, world.truth.grasp(arm), cfg)
+            out.append((holding, check.holding))
+            world.arms[arm].set_grasp(False)
+            world.clock.wait_until_still()
+            break
+    return out
+
+
+def _blur(T: Array) -> Array:
+    from autonomy.geometry import exp_so3, make
+
+    rng = np.random.default_rng(0)
+    return T @ make(exp_so3(np.deg2rad(rng.normal(0, 1.2, 3))), rng.normal(0, 0.0006, 3))
+
+
+def run(seed: int = 0, n: int = 50) -> dict[str, object]:
+    cv2.setNumThreads(1)
+    base = SimConfig()
+    _say("calibrating the rig")
+    calib = calibrate_sim_rig(SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=seed))
+    cfg = PerceptionConfig()
+    rng = np.random.default_rng([seed, 61])
+    stats: dict[str, list] = {k: [] for k in ("sep", "all", "errors", "pairs", "gpos", "gdeg", "pickup", "ms")}  # type: ignore[type-arg]
+    reasons: dict[str, int] = {}
+    for k in range(n):
+        layout = LAYOUTS[k % len(LAYOUTS)]
+        world = SimWorld(replace(base, scene=replace(base.scene, layout=layout)), seed=seed * 1000 + k)
+        perception = Perception(calib, cfg, world.scene.receptacle)
+        # Fragments with the arms parked clear of them (occlusion by a jaw is tested apart) ...
+        park_arms(world)
+        s = _score_fragments(world, list(perception.detect(world.camera.capture()).fragments))
+        # ... then both grippers in view, approaching: the timed frame has fragments and grippers.
+        _place_grippers(world, rng)
+        frame = world.camera.capture()
+        dets = perception.detect(frame)
+        times = [perception.detect(frame).timings["total"] for _ in range(3)]
+        stats["ms"].append(float(np.median(times)) * 1e3)
+        stats["all"].append(s)
+        if layout != "packed":
+            stats["sep"].append(s)
+        stats["errors"].extend(s["errors"])  # type: ignore[arg-type]
+        stats["pairs"].append((s["pairs"], s["split"]))
+        for arm, g in dets.grippers.items():
+            if g.seen:
+                dp, dr = pose_error(g.T_world_gripper, world.truth.T_world_gripper(arm))  # type: ignore[arg-type]
+                stats["gpos"].append(dp)
+                stats["gdeg"].append(dr)
+            else:
+                reasons[g.reason] = reasons.get(g.reason, 0) + 1
+        stats["pickup"].extend(_pickup_cases(world, perception, cfg))
+        if (k + 1) % 10 == 0 or k + 1 == n:
+            _say(f"scene {k + 1}/{n}")
+
+    def ratio(key: str, num: str, den: str) -> float:
+        a = sum(x[num] for x in stats[key])
+        b = sum(x[den] for x in stats[key])
+        return float(a / b) if b else 1.0
+
+    errs = np.array(stats["errors"]) if stats["errors"] else np.zeros(1)
+    pairs_total = sum(p for p, _ in stats["pairs"])
+    pickup = stats["pickup"]
+    return {
+        "seed": seed,
+        "scenes": n,
+        "recall": ratio("all", "found", "true"),
+        "precision": ratio("all", "found", "detected"),
+        "recall_separated": ratio("sep", "found", "true"),
+        "precision_separated": ratio("sep", "found", "detected"),
+        "lumps_split": float(sum(s for _, s in stats["pairs"]) / pairs_total) if pairs_total else 1.0,
+        "touching_pairs": pairs_total,
+        "centroid_rms_mm": float(np.sqrt(np.mean(errs**2)) * 1e3),
+        "centroid_max_mm": float(errs.max() * 1e3),
+        "gripper_pos_mm": float(np.sqrt(np.mean(np.square(stats["gpos"]))) * 1e3) if stats["gpos"] else float("nan"),
+        "gripper_deg": float(np.degrees(np.sqrt(np.mean(np.square(stats["gdeg"]))))) if stats["gdeg"] else float("nan"),
+        "grippers_seen": len(stats["gpos"]) / (2 * n),
+        "gripper_not_seen": reasons,
+        "pickup_check_accuracy": float(np.mean([a == b for a, b in pickup])) if pickup else float("nan"),
+        "pickup_cases": len(pickup),
+        "ms_per_pair": float(np.median(stats["ms"])),
+        "ms_per_pair_p95": float(np.percentile(stats["ms"], 95)),
+    }
+
+
+def report(r: dict[str, object]) -> str:
+    lines = [f"perception benchmark: {r['scenes']} scenes (random, packed, edge layouts), seed {r['seed']}"]
+    rows = [
+        ("recall (all / separated)", f"{r['recall']:.3f} / {r['recall_separated']:.3f}", "recall_separated"),
+        (
+            "precision (all / separated)",
+            f"{r['precision']:.3f} / {r['precision_separated']:.3f}",
+            "precision_separated",
+        ),
+        (f"touching pairs split ({r['touching_pairs']} pairs)", f"{r['lumps_split']:.3f}", "lumps_split"),
+        (
+            "centroid error RMS / max [mm]",
+            f"{r['centroid_rms_mm']:.3f} / {r['centroid_max_mm']:.3f}",
+            "centroid_rms_mm",
+        ),
+        (f"gripper position RMS [mm] (seen {r['grippers_seen']:.0%})", f"{r['gripper_pos_mm']:.3f}", "gripper_pos_mm"),
+        ("gripper orientation RMS [deg]", f"{r['gripper_deg']:.3f}", "gripper_deg"),
+        (f"pickup check accuracy ({r['pickup_cases']} cases)", f"{r['pickup_check_accuracy']:.3f}", None),
+        (
+            "ms per stereo pair, median / p95 (one core)",
+            f"{r['ms_per_pair']:.2f} / {r['ms_per_pair_p95']:.2f}",
+            "ms_per_pair",
+        ),
+    ]
+    for name, value, key in rows:
+        target = ""
+        if key:
+            t = TARGETS[key]
+            better_high = key in ("recall_separated", "precision_separated", "lumps_split")
+            target = f"   target {'>=' if better_high else '<='} {t:g}"
+        lines.append(f"  {name:<48} {value:>18}{target}")
+    if r["gripper_not_seen"]:
+        lines.append(f"  grippers not seen, by reason: {r['gripper_not_seen']}")
+    lines.append("  (the paper spent about 1 s of perception per replanning cycle)")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="debride bench perception", description=__doc__.split("\n")[0])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--n", type=int, default=50, help="number of scenes (default 50)")
+    p.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
+    a = p.parse_args(argv)
+    if a.n < 1:
+        p.error("--n must be at least 1")
+    t0 = time.time()
+    res = run(a.seed, a.n)
+    print(report(res))
+    print(f"  ({time.time() - t0:.0f} s)")
+    if a.json:
+        print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
