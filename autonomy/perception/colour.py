@@ -55,7 +55,10 @@ class ColourImage:
 
     def __post_init__(self) -> None:
         h, w = self.bgr.shape[:2]
-        small = cv2.resize(self.bgr, (w // self.scale, h // self.scale), interpolation=cv2.INTER_AREA)
+        # For a whole-number factor, bilinear sampling at the block centres is the block mean
+        # (what INTER_AREA computes), and faster.
+        interp = cv2.INTER_LINEAR if self.scale == 2 else cv2.INTER_AREA
+        small = cv2.resize(self.bgr, (w // self.scale, h // self.scale), interpolation=interp)
         self.small_hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
 
     def mark_regions(self, cfg: PerceptionConfig) -> dict[str, list[tuple[Array, tuple[int, int, int, int]]]]:
@@ -67,7 +70,9 @@ class ColourImage:
             out: dict[str, list[tuple[Array, tuple[int, int, int, int]]]] = {name: [] for name, _, _ in cfg.mark_hues}
             hue = self.small_hsv[:, :, 0]
             for k in range(1, n):
-                x, y, w, h, _ = stats[k]
+                x, y, w, h, area = stats[k]
+                if area * self.scale**2 < cfg.min_mark_area_px:
+                    continue
                 region = labels[y : y + h, x : x + w] == k
                 median = float(np.median(hue[y : y + h, x : x + w][region]))
                 for name, h_lo, h_hi in cfg.mark_hues:

@@ -92,7 +92,7 @@ def _split_lump(mask: Array, cfg: PerceptionConfig) -> list[Array]:
         # Neck: thickest point on this part's border with another part.
         border = part & (cv2.dilate((assign != k).astype(np.uint8) * (m > 0), np.ones((3, 3), np.uint8)) > 0)
         neck = float(dist[border].max()) if border.any() else 0.0
-        if neck > 0.8 * core_peak:
+        if neck > 0.85 * core_peak:
             return [mask]
         parts.append(part[2:-2, 2:-2])
     return parts if len(parts) >= 2 else [mask]
