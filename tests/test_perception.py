@@ -156,3 +156,18 @@ def test_pickup_check_tells_a_held_fragment_from_an_empty_grasp(calibration, mak
         results[name] = (check, any(f.carried_by == arm for f in world.truth.fragments()))
     assert results["held"][1] and results["held"][0].holding and results["held"][0].confidence > 0.5
     assert not results["empty"][1] and not results["empty"][0].holding
+
+
+def test_dense_point_cloud_finds_the_worksurface(calibration):
+    from autonomy.perception.stereo import DenseStereo
+
+    world = SimWorld(seed=5)
+    park_arms(world)
+    frame = world.camera.capture()
+    stereo = DenseStereo(calibration)
+    cloud = stereo.point_cloud(frame.left, frame.right)
+    assert len(cloud.points) > 20000
+    assert abs(stereo.surface_height(cloud, (-0.06, 0.06, 0.0, 0.06))) < 0.0015
+    # The cloud spans the workspace in view, and it is where the cameras look.
+    P = cloud.points
+    assert P[:, 0].min() < -0.07 and P[:, 0].max() > 0.07 and P[:, 1].min() < -0.07 and P[:, 1].max() > 0.05

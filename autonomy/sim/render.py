@@ -203,6 +203,52 @@ def mark_visible(cam: CameraModel, centre: Array, normal: Array, occ: _Occluder,
     return not any(_ray_hits_prism(start, cam.centre, frag) for frag in occ.prisms)
 
 
+_BACKGROUND_CACHE: dict[tuple[int, bytes], list[Array]] = {}
+TEXTURE_CELL_M = 0.00025  # the worksurface's faint fibre texture, sampled every 0.25 mm
+TEXTURE_AMPLITUDE = 7.0  # grey levels
+
+
+def _backgrounds(rig: StereoRig, seed: int) -> list[Array]:
+    """The white worksurface as each camera sees it: a faint paper-like texture fixed to the
+    surface (so stereo can match it), and mild vignetting. Computed once per rig and process."""
+    key = (seed, rig.left.K.tobytes() + rig.left.T_world_camera.tobytes() + rig.right.T_world_camera.tobytes())
+    if key in _BACKGROUND_CACHE:
+        return _BACKGROUND_CACHE[key]
+    rng = np.random.default_rng([seed, 9])
+    extent = 0.32  # m, square texture patch centred on the world origin
+    n = int(extent / TEXTURE_CELL_M)
+    tex = cv2.GaussianBlur(rng.normal(0.0, 1.0, (n, n)).astype(np.float32), (0, 0), 1.2)
+    tex *= TEXTURE_AMPLITUDE / float(tex.std())
+    out = []
+    for cam in (rig.left, rig.right):
+        h, w = cam.height, cam.width
+        # Where each pixel's ray meets the surface: exact on a coarse grid, interpolated between
+        # (the map is smooth), which keeps this fast.
+        step = 8
+        gy, gx = np.mgrid[0 : h + step : step, 0 : w + step : step].astype(np.float64)
+        pix = np.column_stack([gx.ravel(), gy.ravel()]).reshape(-1, 1, 2)
+        norm = cv2.undistortPoints(pix, cam.K, cam.dist).reshape(-1, 2)
+        rays = np.column_stack([norm, np.ones(len(norm))]) @ cam.T_world_camera[:3, :3].T
+        o = cam.centre
+        t = -o[2] / rays[:, 2]
+        xy = (o[:2] + rays[:, :2] * t[:, None]).reshape(gy.shape[0], gy.shape[1], 2)
+        grid = ((xy + extent / 2) / TEXTURE_CELL_M).astype(np.float32)
+        fine = cv2.resize(grid, (gx.shape[1] * step, gy.shape[0] * step), interpolation=cv2.INTER_LINEAR)
+        # cv2.resize aligns pixel centres; shift so that grid node k lands on pixel k * step.
+        off = (step - 1) / 2.0
+        M = np.float32([[1, 0, off], [0, 1, off]])
+        fine = cv2.warpAffine(fine, M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+        texture = cv2.remap(tex, fine[:, :, 0], fine[:, :, 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+        r2 = ((xs - w / 2) / (w / 2)) ** 2 + ((ys - h / 2) / (h / 2)) ** 2
+        v = (236.0 - 9.0 * r2 + texture).astype(np.float32)
+        img = np.repeat(v[:, :, None], 3, axis=2)
+        img[:, :, 0] -= 3.0  # slightly warm light
+        out.append(np.clip(img, 0, 255).astype(np.uint8))
+    _BACKGROUND_CACHE[key] = out
+    return out
+
+
 class Renderer:
     """Renders a stereo pair of a RenderView. Noise fields are drawn once; each frame shifts them."""
 
@@ -210,23 +256,13 @@ class Renderer:
         self.rig = rig
         self.cfg = cfg
         rng = np.random.default_rng([seed, 5])
-        self._backgrounds = [self._background(cam) for cam in (rig.left, rig.right)]
+        self._backgrounds = _backgrounds(rig, seed)
         self._noise = []
         for _ in range(2):
             n = np.empty((cfg.height + 64, cfg.width + 64, 3), np.int8)
             cv2.setRNGSeed(int(rng.integers(2**31 - 1)))
             cv2.randn(n, 0.0, cfg.noise_sigma)  # type: ignore[call-overload]
             self._noise.append(n)
-
-    def _background(self, cam: CameraModel) -> Array:
-        """The white worksurface, with mild vignetting towards the image corners."""
-        h, w = cam.height, cam.width
-        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-        r2 = ((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / (h / 2)) ** 2
-        v = 236.0 - 18.0 * r2 / 2.0
-        img = np.repeat(v[:, :, None], 3, axis=2)
-        img[:, :, 0] -= 3.0  # slightly warm light
-        return np.clip(img, 0, 255).astype(np.uint8)
 
     def render(self, view: RenderView, rng: np.random.Generator) -> tuple[Array, Array]:
         """Left and right images (H, W, 3) uint8 BGR of the view."""
