@@ -49,13 +49,15 @@ class _Region:
     contour: Array  # full-resolution outline pixels (N, 2)
 
 
-def _split_lump(mask: Array, cfg: PerceptionConfig) -> list[Array]:
+def _split_lump(mask: Array, cfg: PerceptionConfig, min_core_px: float = 4.0, neck: float = 0.8) -> list[Array]:
     """Split a region of touching fragments at its necks.
 
-    A concave region (solidity below the threshold) is cut into the cores of its distance
-    transform (the thickest parts), and every pixel goes to its nearest core. The cut is kept
-    only where there is a real neck: the region must be much thinner across the cut than
-    through the cores on either side, so a single irregular fragment stays whole.
+    The thick parts of a concave region (solidity below the threshold) are the peaks of its
+    distance transform. Peaks are taken from the highest down; a peak becomes a core of its own
+    only when every path to an accepted core narrows below ``neck`` times its own height (it is
+    not connected to them where the region is thicker than that): a real neck, so that a single
+    irregular fragment stays whole and a small fragment beside a large one is still found. Every
+    pixel then goes to its nearest core.
     """
     m = np.pad(mask.astype(np.uint8), 2)
     contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -66,35 +68,35 @@ def _split_lump(mask: Array, cfg: PerceptionConfig) -> list[Array]:
     if hull_area <= 0 or cv2.contourArea(c) / hull_area >= cfg.lump_solidity:
         return [mask]
     dist = cv2.distanceTransform(m, cv2.DIST_L2, 5)
-    peak = float(dist.max())
-    for frac in (0.75, 0.65, 0.55, 0.45, 0.35):
-        n, cores, stats, _ = cv2.connectedComponentsWithStats((dist > frac * peak).astype(np.uint8))
-        big = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= 3]
-        if len(big) >= 2:
-            break
-    else:
+    peaks_mask = ((dist >= cv2.dilate(dist, np.ones((3, 3), np.uint8))) & (dist >= min_core_px)).astype(np.uint8)
+    n, plateau = cv2.connectedComponents(peaks_mask)
+    peaks = []
+    for k in range(1, n):
+        ys, xs = np.nonzero(plateau == k)
+        peaks.append((float(dist[ys[0], xs[0]]), int(ys[0]), int(xs[0])))
+    peaks.sort(reverse=True)
+    cores: list[tuple[float, int, int]] = []
+    for p, y, x in peaks:
+        _, level = cv2.connectedComponents((dist > neck * p).astype(np.uint8))
+        if all(level[y, x] != level[cy, cx] for _, cy, cx in cores):
+            cores.append((p, y, x))
+    if len(cores) < 2:
         return [mask]
-    seeds = np.isin(cores, big)
+    seeds = np.zeros_like(m)
+    for i, (p, y, x) in enumerate(cores, start=1):
+        _, level = cv2.connectedComponents((dist > neck * p).astype(np.uint8))
+        seeds[(level == level[y, x]) & (seeds == 0)] = i
     # Nearest core for every pixel (Voronoi of the cores).
     _, nearest = cv2.distanceTransformWithLabels(
-        (~seeds).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_CCOMP
+        (seeds == 0).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_CCOMP
     )
     lut = np.zeros(int(nearest.max()) + 1, np.int32)
-    for k in big:
-        y, x = np.argwhere(cores == k)[0]
-        lut[nearest[y, x]] = k
+    for i, (_, y, x) in enumerate(cores, start=1):
+        lut[nearest[y, x]] = i
     assign = lut[nearest]
     assign[m == 0] = 0
-    parts = []
-    for k in big:
-        part = assign == k
-        core_peak = float(dist[part].max())
-        # Neck: thickest point on this part's border with another part.
-        border = part & (cv2.dilate((assign != k).astype(np.uint8) * (m > 0), np.ones((3, 3), np.uint8)) > 0)
-        neck = float(dist[border].max()) if border.any() else 0.0
-        if neck > 0.85 * core_peak:
-            return [mask]
-        parts.append(part[2:-2, 2:-2])
+    parts = [(assign == i)[2:-2, 2:-2] for i in range(1, len(cores) + 1)]
+    parts = [part for part in parts if part.sum() >= 4]
     return parts if len(parts) >= 2 else [mask]
 
 
