@@ -27,21 +27,34 @@ def hue_mask(hsv: Array, lo: int, hi: int, cfg: PerceptionConfig, min_value: flo
     return cv2.bitwise_or(a, b)
 
 
-def components(mask: Array) -> tuple[int, Array, Array]:
-    """Connected components of a 0/255 mask, labelled only within the box around its pixels.
+@dataclass(frozen=True)
+class Components:
+    """Connected components labelled within the box (x0, y0) around a mask's pixels.
 
-    Returns (n, labels, stats) like ``cv2.connectedComponentsWithStats``, with coordinates of
-    the whole image: labelling an empty or sparse mask costs almost nothing this way.
+    ``stats`` rows are (x, y, w, h, area) in whole-image coordinates, as OpenCV gives them;
+    ``region(k)`` is component k's boolean mask within its own bounding box.
     """
+
+    n: int
+    labels: Array
+    stats: Array
+    x0: int
+    y0: int
+
+    def region(self, k: int) -> Array:
+        x, y, w, h, _ = self.stats[k]
+        return self.labels[y - self.y0 : y - self.y0 + h, x - self.x0 : x - self.x0 + w] == k
+
+
+def components(mask: Array) -> Components:
+    """Connected components of a 0/255 mask; labelling an empty or sparse mask costs little."""
     x, y, w, h = cv2.boundingRect(mask)
-    labels = np.zeros(mask.shape, np.int32)
     if w == 0 or h == 0:
-        return 1, labels, np.zeros((1, 5), np.int32)
+        return Components(1, np.zeros((0, 0), np.int32), np.zeros((1, 5), np.int32), 0, 0)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask[y : y + h, x : x + w])
-    labels[y : y + h, x : x + w] = lab
     stats[:, 0] += x
     stats[:, 1] += y
-    return n, labels, stats
+    return Components(n, lab, stats, x, y)
 
 
 @dataclass
@@ -66,17 +79,17 @@ class ColourImage:
         if self._marks is None:
             lo = min(h_lo for _, h_lo, _ in cfg.mark_hues)
             hi = max(h_hi for _, _, h_hi in cfg.mark_hues)
-            n, labels, stats = components(hue_mask(self.small_hsv, lo, hi, cfg))
+            comp = components(hue_mask(self.small_hsv, lo, hi, cfg))
             out: dict[str, list[tuple[Array, tuple[int, int, int, int]]]] = {name: [] for name, _, _ in cfg.mark_hues}
             hue = self.small_hsv[:, :, 0]
-            for k in range(1, n):
-                x, y, w, h, area = stats[k]
+            for k in range(1, comp.n):
+                x, y, w, h, area = comp.stats[k]
                 if area * self.scale**2 < cfg.min_mark_area_px:
                     continue
-                region = labels[y : y + h, x : x + w] == k
-                median = float(np.median(hue[y : y + h, x : x + w][region]))
+                region = comp.region(k)
+                mean_hue = float(hue[y : y + h, x : x + w][region].mean())  # these hues do not wrap
                 for name, h_lo, h_hi in cfg.mark_hues:
-                    if h_lo <= median <= h_hi:
+                    if h_lo <= mean_hue <= h_hi:
                         out[name].append((region, (int(x), int(y), int(w), int(h))))
             self._marks = out
         return self._marks
@@ -117,8 +130,9 @@ class ColourImage:
                 hsv, (0, 0, 0), (hi + tol, 255, 255)
             )
         # The region, upsampled and (unless told otherwise) dilated over its anti-aliased edge.
-        reg = cv2.copyMakeBorder(region_small.astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
-        big = cv2.resize(reg, ((w + 2 * pad) * s, (h + 2 * pad) * s), interpolation=cv2.INTER_NEAREST)
+        big = cv2.copyMakeBorder(region_small.astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+        if s > 1:
+            big = cv2.resize(big, ((w + 2 * pad) * s, (h + 2 * pad) * s), interpolation=cv2.INTER_NEAREST)
         oy, ox = Y0 - (y - pad) * s, X0 - (x - pad) * s
         big = big[oy : oy + (Y1 - Y0), ox : ox + (X1 - X0)]
         if dilate:

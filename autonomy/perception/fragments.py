@@ -49,10 +49,15 @@ class _Region:
     contour: Array  # full-resolution outline pixels (N, 2)
 
 
+def _solidity(contour: Array) -> float:
+    hull_area = cv2.contourArea(cv2.convexHull(contour))
+    return cv2.contourArea(contour) / hull_area if hull_area > 0 else 1.0
+
+
 def _split_lump(mask: Array, cfg: PerceptionConfig, min_core_px: float = 4.0, neck: float = 0.8) -> list[Array]:
     """Split a region of touching fragments at its necks.
 
-    The thick parts of a concave region (solidity below the threshold) are the peaks of its
+    The thick parts of a concave region (the caller checks its solidity) are the peaks of its
     distance transform. Peaks are taken from the highest down; a peak becomes a core of its own
     only when every path to an accepted core narrows below ``neck`` times its own height (it is
     not connected to them where the region is thicker than that): a real neck, so that a single
@@ -60,13 +65,6 @@ def _split_lump(mask: Array, cfg: PerceptionConfig, min_core_px: float = 4.0, ne
     pixel then goes to its nearest core.
     """
     m = np.pad(mask.astype(np.uint8), 2)
-    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    if not contours:
-        return [mask]
-    c = max(contours, key=cv2.contourArea)
-    hull_area = cv2.contourArea(cv2.convexHull(c))
-    if hull_area <= 0 or cv2.contourArea(c) / hull_area >= cfg.lump_solidity:
-        return [mask]
     dist = cv2.distanceTransform(m, cv2.DIST_L2, 5)
     peaks_mask = ((dist >= cv2.dilate(dist, np.ones((3, 3), np.uint8))) & (dist >= min_core_px)).astype(np.uint8)
     n, plateau = cv2.connectedComponents(peaks_mask)
@@ -106,17 +104,19 @@ def _regions(img: ColourImage, cfg: PerceptionConfig) -> list[_Region]:
     # separates their regions.
     mask = hue_mask(img.small_hsv, lo, hi, cfg, min_value=cfg.fragment_top_value[0])
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
-    n, labels, stats = components(mask)
+    comp = components(mask)
     s = img.scale
     min_area = cfg.min_fragment_area_px / (s * s)
     hsv = img.small_hsv
     out = []
-    for k in range(1, n):
-        x, y, w, h, area = stats[k]
+    for k in range(1, comp.n):
+        x, y, w, h, area = comp.stats[k]
         if area < min_area:
             continue
-        region = labels[y : y + h, x : x + w] == k
-        parts = _split_lump(region, cfg)
+        region = comp.region(k)
+        contours, _ = cv2.findContours(region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        outline = max(contours, key=cv2.contourArea)
+        parts = _split_lump(region, cfg) if _solidity(outline) < cfg.lump_solidity else [region]
         for part in parts:
             if len(parts) > 1:
                 # Grow the part over its anti-aliased edge, but not into the fragment it touches.
@@ -131,8 +131,11 @@ def _regions(img: ColourImage, cfg: PerceptionConfig) -> list[_Region]:
             touches = _touches_tool(hsv, sub, px, py)
             bottom_row = ys.max()
             bx = xs[ys == bottom_row].mean()
-            contours, _ = cv2.findContours(sub.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            cnt = max(contours, key=cv2.contourArea).reshape(-1, 2).astype(float)
+            if len(parts) == 1:
+                cnt = outline.reshape(-1, 2).astype(float) - [xs.min(), ys.min()]
+            else:
+                contours, _ = cv2.findContours(sub.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+                cnt = max(contours, key=cv2.contourArea).reshape(-1, 2).astype(float)
             contour = (cnt + [px, py] + 0.5) * s - 0.5
             bottom = np.array([(x + bx + 0.5) * s - 0.5, (y + bottom_row + 1.0) * s - 0.5])
             out.append(_Region(sub, (px, py, pw, ph), centroid, weight, bottom, touches, len(parts) > 1, contour))
