@@ -378,3 +378,37 @@ def reach_grasp(
                 assert res.q is not None
                 return T, res.q
     return None
+
+
+def ik_nearest(
+    T_rcm_gripper: Array, arm: ArmSide, q_seed: Array, orientation_weight_m: float = 0.005, iters: int = 8
+) -> Array:
+    """Joints whose gripper pose is nearest a measured (noisy, maybe unreachable) pose.
+
+    A measured pose rarely satisfies the remote-centre constraint exactly, so the analytic IK
+    seeds a damped least-squares refinement of position error plus ``orientation_weight_m``
+    metres per radian of orientation error. Limits are not enforced: this reads where the arm
+    is, it does not command it.
+    """
+    from autonomy.geometry import log_so3
+
+    cands = ik_candidates(T_rcm_gripper, arm)
+    seed = np.asarray(q_seed, dtype=float)
+    q = min(cands, key=lambda c: float(np.sum((c - seed) ** 2))) if cands else seed.copy()
+    if cands and np.sum((q - seed) ** 2) > 1.0:
+        q = seed.copy()
+    for _ in range(iters):
+        T = fk(q, arm)
+        e = np.concatenate(
+            [
+                T_rcm_gripper[:3, 3] - T[:3, 3],
+                orientation_weight_m * (T[:3, :3] @ log_so3(T[:3, :3].T @ T_rcm_gripper[:3, :3])),
+            ]
+        )
+        J = jacobian(q, arm)
+        J[3:] *= orientation_weight_m
+        dq = np.linalg.solve(J.T @ J + 1e-10 * np.eye(6), J.T @ e)
+        q = q + dq
+        if np.linalg.norm(dq) < 1e-12:
+            break
+    return q

@@ -16,8 +16,8 @@ from collections.abc import Callable
 import numpy as np
 
 from autonomy.camera import nominal_pair_poses
-from autonomy.geometry import exp_so3, make
-from autonomy.kinematics import ARMS, reach_grasp
+from autonomy.geometry import exp_so3, invert, make
+from autonomy.kinematics import ARMS, ArmSide, reach_grasp
 from autonomy.perception.calibration import (
     Board,
     CalibrationError,
@@ -106,3 +106,102 @@ def calibrate_sim_rig(world: SimWorld, views: int = 15, progress: Progress | Non
         say(f"{arm} arm base registered (board fit {calib.residuals_mm[arm]:.3f} mm RMS)")
     world.mount_bracket(None)
     return calib
+
+
+def collect_error_samples(
+    world: SimWorld,
+    calib: StereoCalibration,
+    arm: ArmSide,
+    poses: int,
+    seed: int = 0,
+    progress: Progress | None = None,
+    frames: int = 3,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drive one arm through the workspace and observe it: (q_encoder, q_observed, approach).
+
+    Each pose is visited twice, arriving once with every joint moving one way and once the
+    other way (a random sign per joint), so that backlash can be told from the systematic
+    error. q_observed are the joints that reproduce the detected gripper pose through the
+    registered base, averaged over ``frames`` camera frames (the arm stands still; each frame's
+    sensor noise is its own). Poses where the marks are not seen are skipped.
+    """
+    from autonomy.config import PerceptionConfig
+    from autonomy.kinematics import ik_nearest
+    from autonomy.perception.colour import ColourImage
+    from autonomy.perception.markers import detect_gripper
+
+    say = progress or (lambda _msg: None)
+    rng = np.random.default_rng([seed, 71, ARMS.index(arm)])
+    cfg = PerceptionConfig()
+    other = "right" if arm == "left" else "left"
+    x, y, z = PARK_TIPS[other]
+    found = reach_grasp(other, world.arms[other].T_world_rcm, x, y, np.pi / 2, z)
+    if found is not None:
+        world.arms[other].move(found[1])
+    T_reg = calib.T_world_rcm[arm]
+    step = np.array([0.02, 0.02, 0.003, 0.05, 0.05, 0.05])
+    q_enc, q_obs, approach = [], [], []
+    done = 0
+    while done < poses:
+        side = -1.0 if arm == "left" else 1.0
+        target = reach_grasp(
+            arm,
+            T_reg,
+            side * rng.uniform(-0.02, 0.06),
+            rng.uniform(-0.06, 0.06),
+            rng.uniform(0, np.pi),
+            rng.uniform(0.005, 0.05),
+        )
+        if target is None:
+            continue
+        q = target[1]
+        s = rng.choice([-1.0, 1.0], 6)
+        pair = []
+        for sign in (1.0, -1.0):
+            try:
+                world.arms[arm].follow(np.array([q - sign * s * step, q]))
+            except ValueError:
+                break
+            world.clock.wait_until_still()
+            frame = world.camera.capture()
+            det = detect_gripper(
+                ColourImage(frame.left, cfg.downscale), ColourImage(frame.right, cfg.downscale), calib, arm, cfg
+            )
+            if not det.seen:
+                break
+            qe = world.arms[arm].joints()
+            assert det.T_world_gripper is not None
+            pair.append((qe, ik_nearest(invert(T_reg) @ det.T_world_gripper, arm, qe), sign * s))
+        if len(pair) == 2:
+            for a, b, c in pair:
+                q_enc.append(a)
+                q_obs.append(b)
+                approach.append(c)
+            done += 1
+            if done % 20 == 0:
+                say(f"{arm} arm: {done}/{poses} poses observed")
+    return np.array(q_enc), np.array(q_obs), np.array(approach)
+
+
+def calibrate_error_models(
+    world: SimWorld, calib: StereoCalibration, poses: int = 80, progress: Progress | None = None
+) -> dict[str, float]:
+    """Learn each arm's systematic error and store the models in the calibration.
+
+    Returns how much it took: samples and seconds (wall clock) per arm, and sim seconds.
+    """
+    import time
+
+    from autonomy.estimation import fit_joint_error_model
+
+    out: dict[str, float] = {}
+    for arm in ARMS:
+        t0, s0 = time.perf_counter(), world.t
+        qe, qo, ap = collect_error_samples(world, calib, arm, poses, progress=progress)
+        model = fit_joint_error_model(arm, qe, qo, ap)
+        calib.models[arm] = model.to_dict()
+        out[f"{arm}_samples"] = float(len(qe))
+        out[f"{arm}_wall_s"] = time.perf_counter() - t0
+        out[f"{arm}_sim_s"] = world.t - s0
+    park_arms(world)
+    return out

@@ -88,6 +88,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from bench.perception import main as bench_perception
 
         return bench_perception(args.rest)
+    if args.what == "estimation":
+        from bench.estimation import main as bench_estimation
+
+        return bench_estimation(args.rest)
     raise AssertionError(args.what)
 
 
@@ -96,7 +100,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from autonomy.geometry import pose_error
     from autonomy.kinematics import ARMS
     from autonomy.perception.calibration import CalibrationError
-    from autonomy.rig_calibration import calibrate_sim_rig
+    from autonomy.rig_calibration import calibrate_error_models, calibrate_sim_rig
     from autonomy.sim.world import SimWorld
 
     base = SimConfig()
@@ -104,6 +108,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     world = SimWorld(config, seed=0)
     try:
         calib = calibrate_sim_rig(world, views=args.views, progress=lambda m: print(f"  {m}", file=sys.stderr))
+        took = (
+            calibrate_error_models(world, calib, args.error_poses, progress=lambda m: print(f"  {m}", file=sys.stderr))
+            if args.error_poses
+            else {}
+        )
     except CalibrationError as e:
         print(f"error: calibration failed: {e}", file=sys.stderr)
         return 1
@@ -123,6 +132,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         print(f"  {arm} arm base vs the sim's truth: {dp * 1e3:.3f} mm, {np.degrees(dr):.3f} deg")
     T_lr = np.linalg.inv(calib.T_world_rcm["left"]) @ calib.T_world_rcm["right"]
     print(f"  right base seen from the left base: {np.round(T_lr[:3, 3] * 1e3, 2).tolist()} mm")
+    for arm in ARMS if took else ():
+        model = calib.models[arm]
+        print(
+            f"  {arm} arm error model: {int(took[f'{arm}_samples'])} observed poses in {took[f'{arm}_wall_s']:.0f} s"
+            f" ({took[f'{arm}_sim_s']:.0f} s of robot time); backlash {np.round(np.degrees(model['backlash_rad']), 2).tolist()} deg"  # type: ignore[call-overload]
+        )
     print(f"wrote {args.out}")
     return 0
 
@@ -145,9 +160,15 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", default="calibration.json", help="calibration file to write (default calibration.json)")
     c.add_argument("--rig-seed", type=int, default=2014, help="which simulated rig (default 2014)")
     c.add_argument("--views", type=int, default=15, help="checkerboard views for stereo calibration (default 15)")
+    c.add_argument(
+        "--error-poses",
+        type=int,
+        default=80,
+        help="poses per arm to learn the kinematic error from (0: skip; default 80)",
+    )
     c.set_defaults(func=cmd_calibrate)
     b = sub.add_parser("bench", help="run a benchmark", add_help=True)
-    b.add_argument("what", choices=("world", "perception"), help="which benchmark")
+    b.add_argument("what", choices=("world", "perception", "estimation"), help="which benchmark")
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see debride bench world --help)")
     b.set_defaults(func=cmd_bench)
     return p

@@ -1,0 +1,265 @@
+"""Pose estimation between camera updates: the paper's adjustment matrices, then better.
+
+* :class:`AdjustmentEstimator`: Kehoe et al. 2014, Eq. 1-4, kept faithful to the paper.
+* :class:`JointErrorModel`: an offline calibration of the systematic (cable) error, learned
+  from camera observations across the workspace: a Gaussian-process (kernel ridge) model of the
+  joint-space error, plus the backlash half-width of each joint.
+* :class:`CalibratedEstimator`: the model online, with a Kalman filter on the per-trial joint
+  offset and drift, the backlash tracked from the encoder history, and its own uncertainty.
+
+Poses are T_world_gripper (4x4, metres); joints follow ``autonomy.kinematics``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from autonomy.geometry import Array, interp, invert
+from autonomy.kinematics import ArmSide, JointLimits, fk, ik_nearest, jacobian
+
+
+class AdjustmentEstimator:
+    """The paper's estimator: left and right adjustment matrices updated alternately.
+
+    dT_c = T_AL dT_K T_AR (Eq. 1) relates the change of the detected pose between two detections
+    to the change of the calculated pose. T_AL is updated first, from the previous T_AR:
+    T_AL <- interp(T_AL, dT_c (dT_K T_AR)^-1); then, at the next detection, T_AR from T_AL:
+    T_AR <- interp(T_AR, (T_AL dT_K)^-1 dT_c). The paper prints the right update as
+    interp(T_AR, (T_AL dT_c)^-1 dT_K), with c and K swapped; solving Eq. 1 for T_AR gives the
+    form used here. ``interp`` is lerp of position and slerp of orientation by ``alpha``.
+    """
+
+    def __init__(self, alpha: float) -> None:
+        if not 0.0 < alpha <= 1.0:
+            raise ValueError(f"alpha must be in (0, 1], got {alpha}")
+        self.alpha = alpha
+        self.T_AL = np.eye(4)
+        self.T_AR = np.eye(4)
+        self._last: tuple[Array, Array] | None = None
+        self._left_next = True
+
+    @property
+    def ready(self) -> bool:
+        return self._last is not None
+
+    def observe(self, T_detected: Array, T_calculated: Array) -> None:
+        """A new detected pose, with the calculated pose at the same instant."""
+        if self._last is not None:
+            Tc0, TK0 = self._last
+            dT_c = invert(Tc0) @ T_detected
+            dT_K = invert(TK0) @ T_calculated
+            if self._left_next:
+                self.T_AL = interp(self.T_AL, dT_c @ invert(dT_K @ self.T_AR), self.alpha)
+            else:
+                self.T_AR = interp(self.T_AR, invert(self.T_AL @ dT_K) @ dT_c, self.alpha)
+            self._left_next = not self._left_next
+        self._last = (np.array(T_detected, dtype=float), np.array(T_calculated, dtype=float))
+
+    def estimate(self, T_calculated: Array) -> Array:
+        """T_c(last) T_AL dT_K T_AR with dT_K = T_K(last)^-1 T_calculated (Eq. 2-4)."""
+        if self._last is None:
+            raise ValueError("no detection yet: the adjustment estimator needs one to start from")
+        Tc0, TK0 = self._last
+        return Tc0 @ self.T_AL @ invert(TK0) @ T_calculated @ self.T_AR
+
+    def command_for(self, T_desired: Array) -> Array:
+        """Inverse control: the calculated pose to command so that the estimate reaches T_desired.
+
+        Solves T_c T_AL T_K^-1 T_cmd T_AR = T_desired for T_cmd.
+        """
+        if self._last is None:
+            raise ValueError("no detection yet: cannot invert the adjustment")
+        Tc0, TK0 = self._last
+        return TK0 @ invert(self.T_AL) @ invert(Tc0) @ T_desired @ invert(self.T_AR)
+
+
+def _normalise(q: Array, limits: JointLimits) -> Array:
+    lo, hi = limits.lo(), limits.hi()
+    span = hi - lo
+    span[2] = 0.24  # insertion: the working travel
+    return (np.atleast_2d(q) - lo) / span
+
+
+@dataclass
+class JointErrorModel:
+    """Systematic joint error q_true - q_encoder as a function of q_encoder (one arm).
+
+    A Gaussian-process posterior mean (RBF kernel on joints normalised by their range, i.e.
+    kernel ridge regression) over a constant mean, and per-joint backlash half-widths.
+    ``residual_rad`` is the held-out RMS error per joint, used as the model's uncertainty.
+    """
+
+    arm: ArmSide
+    X: Array  # normalised training inputs (N, 6)
+    alpha: Array  # (N, 6) dual coefficients
+    mean: Array  # (6,)
+    length_scale: float
+    backlash_rad: Array  # (6,)
+    residual_rad: Array  # (6,)
+    detection_noise_rad: Array = field(default_factory=lambda: np.full(6, 1e-3))  # (6,) per observation
+    samples: int = 0
+    limits: JointLimits = field(default_factory=JointLimits)
+
+    def predict(self, q: Array) -> Array:
+        """Predicted systematic joint error (6,) or (M, 6) at encoder joints q (no backlash)."""
+        Z = _normalise(q, self.limits)
+        d2 = ((Z[:, None, :] - self.X[None, :, :]) ** 2).sum(axis=2)
+        out = self.mean + np.exp(-0.5 * d2 / self.length_scale**2) @ self.alpha
+        return out[0] if np.ndim(q) == 1 else out
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "arm": self.arm,
+            "X": self.X.tolist(),
+            "alpha": self.alpha.tolist(),
+            "mean": self.mean.tolist(),
+            "length_scale": self.length_scale,
+            "backlash_rad": self.backlash_rad.tolist(),
+            "residual_rad": self.residual_rad.tolist(),
+            "detection_noise_rad": self.detection_noise_rad.tolist(),
+            "samples": self.samples,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, object]) -> JointErrorModel:
+        return cls(
+            arm=d["arm"],  # type: ignore[arg-type]
+            X=np.array(d["X"]),
+            alpha=np.array(d["alpha"]),
+            mean=np.array(d["mean"]),
+            length_scale=float(d["length_scale"]),  # type: ignore[arg-type]
+            backlash_rad=np.array(d["backlash_rad"]),
+            residual_rad=np.array(d["residual_rad"]),
+            detection_noise_rad=np.array(d["detection_noise_rad"]),
+            samples=int(d["samples"]),  # type: ignore[call-overload]
+        )
+
+
+def fit_joint_error_model(
+    arm: ArmSide,
+    q_encoder: Array,
+    q_observed: Array,
+    approach: Array,
+    length_scales: tuple[float, ...] = (0.3, 0.5, 0.8, 1.2, 2.0, 3.0),
+    noise: float = 1e-2,
+    limits: JointLimits | None = None,
+) -> JointErrorModel:
+    """Fit the systematic error from observations (one arm).
+
+    q_encoder (N, 6): encoder joints at each sample; q_observed (N, 6): joints that reproduce the
+    detected pose; approach (N, 6): the sign (+1/-1) of each joint's last motion before the
+    sample. Samples come in pairs at the same pose approached from opposite directions (rows 2k
+    and 2k+1), from which the backlash half-widths are read. The length scale is chosen by
+    held-out error (every fifth pose held out).
+    """
+    limits = limits or JointLimits()
+    E = np.asarray(q_observed) - np.asarray(q_encoder)
+    s = np.asarray(approach, dtype=float)
+    # Arriving while moving up leaves the distal side lagging by b; moving down, leading by b.
+    pairs = (E[0::2] - E[1::2]) * -s[0::2] / 2.0
+    backlash = np.clip(np.median(pairs, axis=0), 0.0, None)
+    # What is left of a pair's difference once backlash is accounted for is observation noise.
+    left_over = (E[0::2] - E[1::2]) + 2.0 * backlash * s[0::2]
+    detection_noise = np.sqrt(np.mean(left_over**2, axis=0) / 2.0)
+    target = E + s * backlash  # remove the play offset (-b s) of each sample
+    X = _normalise(np.asarray(q_encoder), limits)
+    poses = np.arange(len(X)) // 2
+    held = poses % 5 == 0
+    best = None
+    for ls in length_scales:
+        alpha, mean = _krr(X[~held], target[~held], ls, noise)
+        K = np.exp(-0.5 * ((X[held][:, None] - X[~held][None]) ** 2).sum(axis=2) / ls**2)
+        err = target[held] - (mean + K @ alpha)
+        rms = np.sqrt(np.mean(err**2, axis=0))
+        score = float(np.sum(rms / (np.std(target, axis=0) + 1e-12)))
+        if best is None or score < best[0]:
+            best = (score, ls, rms)
+    assert best is not None
+    _, ls, rms = best
+    alpha, mean = _krr(X, target, ls, noise)
+    return JointErrorModel(arm, X, alpha, mean, ls, backlash, rms, detection_noise, len(X), limits)
+
+
+def _krr(X: Array, Y: Array, ls: float, noise: float) -> tuple[Array, Array]:
+    mean = Y.mean(axis=0)
+    K = np.exp(-0.5 * ((X[:, None] - X[None]) ** 2).sum(axis=2) / ls**2)
+    alpha = np.linalg.solve(K + noise * np.eye(len(X)), Y - mean)
+    return alpha, mean
+
+
+class CalibratedEstimator:
+    """Ours: the learned systematic error, the backlash tracked from the encoders, and a Kalman
+    filter on the remaining joint offset (per-trial offset and drift) fed by each detection.
+
+    estimate(q) = T_world_rcm fk(q + model(q) + play + offset). ``sigma_m`` is the predicted
+    1-sigma tip position error [m], which grows with the configuration change since the last
+    detection (the model's residual decorrelates over its length scale) and with time (drift).
+    """
+
+    def __init__(
+        self,
+        model: JointErrorModel,
+        T_world_rcm: Array,
+        drift_rad_per_sqrt_s: float = 0.0003,
+        detection_noise_rad: Array | None = None,
+    ) -> None:
+        self.model = model
+        self.T_world_rcm = T_world_rcm
+        self.offset = np.zeros(6)
+        self.P = np.diag(np.maximum(model.residual_rad, 1e-4) ** 2 * 25.0)
+        self.Q = drift_rad_per_sqrt_s**2
+        r = model.detection_noise_rad if detection_noise_rad is None else detection_noise_rad
+        self.R = np.diag(np.maximum(r, 1e-5) ** 2)
+        self._play: Array | None = None
+        self._last_q: Array | None = None
+        self._last_t: float | None = None
+
+    def track(self, q_encoder: Array) -> None:
+        """Feed each encoder reading (at the servo rate, or at least at every direction change)."""
+        q = np.asarray(q_encoder, dtype=float)
+        b = self.model.backlash_rad
+        if self._play is None:
+            self._play = q - b
+        self._play = np.clip(self._play, q - b, q + b)
+
+    def _joint_estimate(self, q: Array) -> Array:
+        play = (
+            np.zeros(6)
+            if self._play is None
+            else np.clip(self._play, q - self.model.backlash_rad, q + self.model.backlash_rad) - q
+        )
+        return q + self.model.predict(q) + play + self.offset
+
+    def observe(self, T_detected: Array, q_encoder: Array, t: float) -> None:
+        """A detection: update the offset filter with the joint residual it implies."""
+        q = np.asarray(q_encoder, dtype=float)
+        self.track(q)
+        if self._last_t is not None:
+            self.P = self.P + np.eye(6) * self.Q * max(t - self._last_t, 0.0)
+        predicted = self._joint_estimate(q)
+        measured = ik_nearest(invert(self.T_world_rcm) @ T_detected, self.model.arm, predicted)
+        innovation = measured - predicted
+        S = self.P + self.R
+        K = self.P @ np.linalg.inv(S)
+        self.offset = self.offset + K @ innovation
+        self.P = (np.eye(6) - K) @ self.P
+        self._last_q, self._last_t = q, t
+
+    def estimate(self, q_encoder: Array) -> Array:
+        """T_world_gripper estimated from the encoders."""
+        return self.T_world_rcm @ fk(self._joint_estimate(np.asarray(q_encoder, dtype=float)), self.model.arm)
+
+    def sigma_m(self, q_encoder: Array, t: float) -> float:
+        """Predicted 1-sigma tip position error [m] at encoder joints q and time t."""
+        q = np.asarray(q_encoder, dtype=float)
+        J = jacobian(self._joint_estimate(q), self.model.arm)[:3]
+        P = self.P.copy()
+        if self._last_t is not None:
+            P += np.eye(6) * self.Q * max(t - self._last_t, 0.0)
+        if self._last_q is not None:
+            d = float(np.linalg.norm(_normalise(q, self.model.limits) - _normalise(self._last_q, self.model.limits)))
+            decor = 1.0 - np.exp(-0.5 * (d / self.model.length_scale) ** 2)
+            P += np.diag(self.model.residual_rad**2) * 2.0 * decor
+        return float(np.sqrt(np.trace(J @ P @ J.T)))

@@ -1,0 +1,176 @@
+"""Estimation benchmark: tip error against distance travelled since the last detection.
+
+    debride bench estimation [--seed S] [--poses P] [--moves M] [--json]
+
+Calibrates the rig (cameras, bases, and the learned error model from P observed poses per arm),
+then on held-out moves: three 2.5 cm steps with detections (real rendering and perception, two
+frames) at each stop, then 15 cm in a straight line at fixed orientation with no detection. At 0, 2.5, 5,
+10 and 15 cm the estimated tip is compared with the sim's truth, for raw kinematics (encoders,
+registered bases), the paper's adjustment estimator and ours.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+
+import cv2
+import numpy as np
+
+from autonomy.config import PerceptionConfig, SimConfig
+from autonomy.estimation import AdjustmentEstimator, CalibratedEstimator, JointErrorModel
+from autonomy.geometry import invert, make, pose_error
+from autonomy.kinematics import ARMS, fk, ik, reach_grasp
+from autonomy.perception.colour import ColourImage
+from autonomy.perception.markers import detect_gripper
+from autonomy.rig_calibration import calibrate_error_models, calibrate_sim_rig, park_arms
+from autonomy.sim.world import SimWorld
+
+TRAVEL_CM = (0.0, 2.5, 5.0, 10.0, 15.0)
+PAPER_ALPHA = 0.5
+LOOKS_PER_STOP = 2  # frames taken at each warm-up stop (0.1 s apart at 10 Hz)
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def run(seed: int = 0, poses: int = 80, moves: int = 30) -> dict[str, object]:
+    cv2.setNumThreads(1)
+    base = SimConfig()
+    world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=seed)
+    _say("calibrating cameras and bases")
+    calib = calibrate_sim_rig(world)
+    _say(f"learning the error model from {poses} poses per arm")
+    took = calibrate_error_models(world, calib, poses, progress=_say)
+    cfg = PerceptionConfig()
+    rng = np.random.default_rng([seed, 81])
+    errs: dict[str, dict[float, list[float]]] = {
+        k: {d: [] for d in TRAVEL_CM} for k in ("raw", "paper", "ours", "ours_deg")
+    }
+    covered: list[bool] = []
+    # Held-out moves happen in a new trial: new per-trial offsets, the learned model kept.
+    trial = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=seed + 1000)
+    park_arms(trial)
+    for arm in ARMS:
+        model = JointErrorModel.from_dict(calib.models[arm])  # type: ignore[arg-type]
+        T_reg = calib.T_world_rcm[arm]
+        done = 0
+        while done < moves:
+            side = -1.0 if arm == "left" else 1.0
+            start = reach_grasp(
+                arm,
+                T_reg,
+                side * rng.uniform(0.0, 0.04),
+                rng.uniform(-0.04, 0.03),
+                rng.uniform(0, np.pi),
+                rng.uniform(0.01, 0.03),
+            )
+            if start is None:
+                continue
+            T0 = start[0]
+            u = rng.normal(size=3)
+            u[2] *= 0.2
+            u /= np.linalg.norm(u)
+            # Warm-up: three 2.5 cm steps towards the start, looking at each stop.
+            way = [T0[:3, 3] - u * 0.025 * k for k in (3, 2, 1, 0)]
+            line = [T0[:3, 3] + u * d / 100.0 for d in np.arange(0.0, 15.01, 0.5)]
+            qs, q = [], None
+            ok = True
+            for p in way + line[1:]:
+                res = ik(invert(T_reg) @ make(T0[:3, :3], p), arm, world.limits, q)
+                if not res.ok:
+                    ok = False
+                    break
+                q = res.q
+                qs.append(q)
+            if not ok:
+                continue
+            paper = AdjustmentEstimator(PAPER_ALPHA)
+            ours = CalibratedEstimator(model, T_reg)
+            try:
+                for qk in qs[:4]:
+                    trial.arms[arm].move(qk)
+                    trial.clock.wait_until_still()
+                    ours.track(trial.arms[arm].joints())
+                    frame = trial.camera.capture()
+                    det = detect_gripper(
+                        ColourImage(frame.left, cfg.downscale), ColourImage(frame.right, cfg.downscale), calib, arm, cfg
+                    )
+                    qe = trial.arms[arm].joints()
+                    if det.seen:
+                        assert det.T_world_gripper is not None
+                        paper.observe(det.T_world_gripper, T_reg @ fk(qe, arm))
+                        ours.observe(det.T_world_gripper, qe, trial.t)
+                if not paper.ready:
+                    continue
+                for k, qk in enumerate(qs[3:]):
+                    d = 0.5 * k
+                    if k:
+                        trial.arms[arm].move(qk)
+                        trial.clock.wait_until_still()
+                    qe = trial.arms[arm].joints()
+                    ours.track(qe)
+                    if d not in TRAVEL_CM:
+                        continue
+                    truth = trial.truth.T_world_gripper(arm)
+                    raw = T_reg @ fk(qe, arm)
+                    errs["raw"][d].append(pose_error(raw, truth)[0])
+                    errs["paper"][d].append(pose_error(paper.estimate(raw), truth)[0])
+                    dp, dr = pose_error(ours.estimate(qe), truth)
+                    errs["ours"][d].append(dp)
+                    errs["ours_deg"][d].append(np.degrees(dr))
+                    covered.append(dp <= 2.0 * ours.sigma_m(qe, trial.t))
+            except ValueError:
+                continue
+            done += 1
+        _say(f"{arm} arm: {done} held-out moves")
+    out: dict[str, object] = {"seed": seed, "travel_cm": list(TRAVEL_CM)}
+    for key, name in (("raw", "raw_mm"), ("paper", "paper_mm"), ("ours", "ours_mm")):
+        out[name] = [float(np.mean(errs[key][d]) * 1e3) for d in TRAVEL_CM]
+    out["ours_deg"] = [float(np.mean(errs["ours_deg"][d])) for d in TRAVEL_CM]
+    out["ours_2sigma_coverage"] = float(np.mean(covered)) if covered else float("nan")
+    out["calibration_samples"] = int(took["left_samples"] + took["right_samples"])
+    out["calibration_s"] = float(took["left_wall_s"] + took["right_wall_s"])
+    out["calibration_sim_s"] = float(took["left_sim_s"] + took["right_sim_s"])
+    return out
+
+
+def report(r: dict[str, object]) -> str:
+    lines = ["estimation benchmark: mean tip error [mm] against travel since the last detection"]
+    lines.append("  travel [cm]       " + "".join(f"{d:>8.1f}" for d in r["travel_cm"]))  # type: ignore[union-attr]
+    for key, name in (("raw_mm", "raw kinematics"), ("paper_mm", "paper's estimator"), ("ours_mm", "ours")):
+        lines.append(f"  {name:<18}" + "".join(f"{v:>8.2f}" for v in r[key]))  # type: ignore[union-attr]
+    lines.append("  ours [deg]        " + "".join(f"{v:>8.2f}" for v in r["ours_deg"]))  # type: ignore[union-attr]
+    lines.append(f"  ours within its 2-sigma bound: {r['ours_2sigma_coverage']:.0%} of checks")
+    lines.append(
+        f"  calibration: {r['calibration_samples']} observed poses, {r['calibration_s']:.0f} s here "
+        f"({r['calibration_sim_s']:.0f} s of robot time)"
+    )
+    lines.append("  targets: ours <= 1.0 mm and <= 1.0 deg at 10 cm; the paper's about 1-2 mm at 2.5 cm")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="debride bench estimation", description=__doc__.split("\n")[0])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--poses", type=int, default=80, help="calibration poses per arm (default 80)")
+    p.add_argument("--moves", type=int, default=30, help="held-out moves per arm (default 30)")
+    p.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
+    a = p.parse_args(argv)
+    if a.poses < 10 or a.moves < 1:
+        p.error("--poses must be at least 10 and --moves at least 1")
+    t0 = time.time()
+    res = run(a.seed, a.poses, a.moves)
+    print(report(res))
+    print(f"  ({time.time() - t0:.0f} s)")
+    if a.json:
+        print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,175 @@
+"""The paper's adjustment estimator (hand-computed cases) and ours (against the cable model)."""
+
+import numpy as np
+import pytest
+
+from autonomy.config import CableConfig, RigConfig
+from autonomy.estimation import AdjustmentEstimator, CalibratedEstimator, fit_joint_error_model
+from autonomy.geometry import exp_so3, invert, make, pose_error
+from autonomy.kinematics import fk, reach_grasp
+from autonomy.scene import true_mounts
+from autonomy.sim.cables import CableErrorModel
+
+
+def pose(rng, scale=0.05):
+    return make(exp_so3(rng.normal(0, 0.5, 3)), rng.normal(0, scale, 3))
+
+
+def test_identity_when_calculated_equals_detected():
+    rng = np.random.default_rng(0)
+    est = AdjustmentEstimator(0.5)
+    for _ in range(5):
+        T = pose(rng)
+        est.observe(T, T)
+    assert np.allclose(est.T_AL, np.eye(4)) and np.allclose(est.T_AR, np.eye(4))
+    T = pose(rng)
+    assert np.allclose(est.estimate(T), T)
+
+
+def test_a_constant_base_offset_is_reproduced_exactly():
+    rng = np.random.default_rng(1)
+    offset = pose(rng, 0.01)
+    est = AdjustmentEstimator(0.3)
+    for _ in range(4):
+        T = pose(rng)
+        est.observe(offset @ T, T)
+    T = pose(rng)
+    assert np.allclose(est.estimate(T), offset @ T, atol=1e-12)
+
+
+def test_updates_alternate_left_then_right_as_derived_from_eq1():
+    rng = np.random.default_rng(2)
+    A, B = pose(rng, 0.01), pose(rng, 0.01)
+    Ks = [pose(rng) for _ in range(3)]
+    Cs = [Ks[0]]
+    for k in range(1, 3):  # detected deltas follow dT_c = A dT_K B exactly
+        Cs.append(Cs[-1] @ A @ invert(Ks[k - 1]) @ Ks[k] @ B)
+    est = AdjustmentEstimator(1.0)
+    est.observe(Cs[0], Ks[0])
+    assert np.allclose(est.T_AL, np.eye(4)) and np.allclose(est.T_AR, np.eye(4))
+    est.observe(Cs[1], Ks[1])
+    dK1, dC1 = invert(Ks[0]) @ Ks[1], invert(Cs[0]) @ Cs[1]
+    assert np.allclose(est.T_AL, dC1 @ invert(dK1))  # left first, with T_AR = I
+    assert np.allclose(est.T_AR, np.eye(4))
+    T_AL = est.T_AL.copy()
+    est.observe(Cs[2], Ks[2])
+    dK2, dC2 = invert(Ks[1]) @ Ks[2], invert(Cs[1]) @ Cs[2]
+    assert np.allclose(est.T_AL, T_AL)  # then right, with the new T_AL
+    assert np.allclose(est.T_AR, invert(T_AL @ dK2) @ dC2)
+
+
+def test_interpolation_takes_a_fraction_of_the_update():
+    est = AdjustmentEstimator(0.25)
+    T0 = np.eye(4)
+    est.observe(T0, T0)
+    est.observe(make(np.eye(3), [0.004, 0, 0]), T0)  # detection moved 4 mm, calculated did not
+    assert np.allclose(est.T_AL[:3, 3], [0.001, 0, 0])
+
+
+def test_inverse_control_reaches_the_desired_pose():
+    rng = np.random.default_rng(3)
+    est = AdjustmentEstimator(0.5)
+    for _ in range(3):
+        T = pose(rng)
+        est.observe(pose(rng, 0.005) @ T @ pose(rng, 0.002), T)
+    T_des = pose(rng)
+    assert np.allclose(est.estimate(est.command_for(T_des)), T_des, atol=1e-12)
+
+
+def test_bad_alpha_and_estimates_before_a_detection_are_refused():
+    with pytest.raises(ValueError, match="alpha"):
+        AdjustmentEstimator(0.0)
+    with pytest.raises(ValueError, match="no detection"):
+        AdjustmentEstimator(0.5).estimate(np.eye(4))
+
+
+# ---- ours, against the sim's cable model directly (no rendering: fast) ---------------------
+
+ARM = "left"
+
+
+def _samples(model, T_rcm, rng, n, noise=0.0):
+    step = np.array([0.02, 0.02, 0.003, 0.05, 0.05, 0.05])
+    qe, qo, ap = [], [], []
+    while len(qe) < 2 * n:
+        found = reach_grasp(
+            ARM,
+            T_rcm,
+            rng.uniform(-0.06, 0.02),
+            rng.uniform(-0.06, 0.06),
+            rng.uniform(0, np.pi),
+            rng.uniform(0.005, 0.05),
+        )
+        if found is None:
+            continue
+        q = found[1]
+        s = rng.choice([-1.0, 1.0], 6)
+        for sign in (1.0, -1.0):
+            model.update_motor(q - sign * s * step)
+            model.update_motor(q)
+            qe.append(q.copy())
+            qo.append(model.true_joints(q) + rng.normal(0, noise, 6))
+            ap.append(sign * s)
+    return np.array(qe), np.array(qo), np.array(ap)
+
+
+@pytest.fixture(scope="module")
+def learned():
+    cfg, rig = CableConfig(), RigConfig()
+    T_rcm = true_mounts(rig)[ARM]
+    cable = CableErrorModel(cfg, np.random.default_rng([rig.seed, 21]), np.random.default_rng([0, 31]))
+    rng = np.random.default_rng(5)
+    qe, qo, ap = _samples(cable, T_rcm, rng, 60, noise=0.0005)
+    return fit_joint_error_model(ARM, qe, qo, ap), T_rcm, cfg, rig
+
+
+def test_backlash_is_read_from_opposite_approaches(learned):
+    model, _, cfg, _ = learned
+    assert np.allclose(model.backlash_rad, cfg.hysteresis_rad, rtol=0.25, atol=2e-4)
+
+
+def test_the_model_predicts_held_out_poses_far_better_than_raw_kinematics(learned):
+    model, T_rcm, cfg, rig = learned
+    # Same rig (same systematic error), a new trial (new offsets): a fresh cable model.
+    cable = CableErrorModel(cfg, np.random.default_rng([rig.seed, 21]), np.random.default_rng([0, 31]))
+    rng = np.random.default_rng(6)
+    raw, ours = [], []
+    for _ in range(40):
+        found = reach_grasp(ARM, T_rcm, rng.uniform(-0.05, 0.02), rng.uniform(-0.05, 0.05), rng.uniform(0, np.pi), 0.02)
+        if found is None:
+            continue
+        q = found[1]
+        cable.reset_backlash(q)
+        cable.update_motor(q)
+        truth = T_rcm @ fk(cable.true_joints(q), ARM)
+        raw.append(pose_error(T_rcm @ fk(q, ARM), truth)[0])
+        ours.append(pose_error(T_rcm @ fk(q + model.predict(q) - model.backlash_rad, ARM), truth)[0])
+    assert np.mean(ours) < 0.25 * np.mean(raw)
+
+
+def test_filter_absorbs_a_new_trial_offset_and_its_uncertainty_covers_its_error(learned):
+    model, T_rcm, cfg, rig = learned
+    cable = CableErrorModel(cfg, np.random.default_rng([rig.seed, 21]), np.random.default_rng([7, 31]))
+    rng = np.random.default_rng(8)
+    est = CalibratedEstimator(model, T_rcm)
+    found = reach_grasp(ARM, T_rcm, -0.02, 0.02, 0.5, 0.02)
+    q0 = found[1]
+    cable.reset_backlash(q0)
+    cable.update_motor(q0)
+    est.track(q0)
+    for k in range(3):
+        est.observe(
+            T_rcm @ fk(cable.true_joints(q0), ARM) @ make(exp_so3(rng.normal(0, 0.01, 3)), rng.normal(0, 2e-4, 3)),
+            q0,
+            float(k),
+        )
+    assert pose_error(est.estimate(q0), T_rcm @ fk(cable.true_joints(q0), ARM))[0] < 0.0008
+    inside = []
+    for _ in range(40):
+        dq = rng.normal(0, 0.05, 6) * np.array([1, 1, 0.1, 1, 1, 1])
+        q = q0 + dq
+        cable.update_motor(q)
+        est.track(q)
+        err = pose_error(est.estimate(q), T_rcm @ fk(cable.true_joints(q), ARM))[0]
+        inside.append(err <= 2.0 * est.sigma_m(q, 3.0))
+    assert np.mean(inside) >= 0.85
