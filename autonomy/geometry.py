@@ -7,10 +7,12 @@ edges (viser wants wxyz), via :func:`quat_wxyz`.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-Array = NDArray[np.float64]
+Array = NDArray[Any]  # any numeric array: poses and points are float64, images uint8
 
 
 def make(R: ArrayLike | None = None, p: ArrayLike | None = None) -> Array:

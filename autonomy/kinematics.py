@@ -59,7 +59,7 @@ GRASP_OPEN = np.deg2rad(80.0)  # rad: the jaws' opening before a grasp
 # finger. Finger 0 opens towards -y6, finger 1 towards +y6.
 MARK_RADIUS = 0.0009  # m
 MARK_POSITIONS = (0.0045, 0.0085)  # m along each finger from the jaw axis
-MARK_COLOUR_NAMES: dict[tuple[str, int], str] = {
+MARK_COLOUR_NAMES: dict[tuple[ArmSide, int], str] = {
     ("left", 0): "green",
     ("left", 1): "blue",
     ("right", 0): "yellow",

@@ -133,7 +133,7 @@ def collect_error_samples(
     say = progress or (lambda _msg: None)
     rng = np.random.default_rng([seed, 71, ARMS.index(arm)])
     cfg = PerceptionConfig()
-    other = "right" if arm == "left" else "left"
+    other: ArmSide = "right" if arm == "left" else "left"
     x, y, z = PARK_TIPS[other]
     found = reach_grasp(other, world.arms[other].T_world_rcm, x, y, np.pi / 2, z)
     if found is not None:
@@ -163,15 +163,17 @@ def collect_error_samples(
             except ValueError:
                 break
             world.clock.wait_until_still()
-            frame = world.camera.capture()
-            det = detect_gripper(
-                ColourImage(frame.left, cfg.downscale), ColourImage(frame.right, cfg.downscale), calib, arm, cfg
-            )
-            if not det.seen:
-                break
             qe = world.arms[arm].joints()
-            assert det.T_world_gripper is not None
-            pair.append((qe, ik_nearest(invert(T_reg) @ det.T_world_gripper, arm, qe), sign * s))
+            seen = []
+            for _ in range(frames):
+                frame = world.camera.capture()
+                left, right = ColourImage(frame.left, cfg.downscale), ColourImage(frame.right, cfg.downscale)
+                det = detect_gripper(left, right, calib, arm, cfg)
+                if det.T_world_gripper is not None:
+                    seen.append(ik_nearest(invert(T_reg) @ det.T_world_gripper, arm, qe))
+            if not seen:
+                break
+            pair.append((qe, np.mean(seen, axis=0), sign * s))
         if len(pair) == 2:
             for a, b, c in pair:
                 q_enc.append(a)
@@ -184,7 +186,7 @@ def collect_error_samples(
 
 
 def calibrate_error_models(
-    world: SimWorld, calib: StereoCalibration, poses: int = 80, progress: Progress | None = None
+    world: SimWorld, calib: StereoCalibration, poses: int = 80, progress: Progress | None = None, frames: int = 3
 ) -> dict[str, float]:
     """Learn each arm's systematic error and store the models in the calibration.
 
@@ -197,7 +199,7 @@ def calibrate_error_models(
     out: dict[str, float] = {}
     for arm in ARMS:
         t0, s0 = time.perf_counter(), world.t
-        qe, qo, ap = collect_error_samples(world, calib, arm, poses, progress=progress)
+        qe, qo, ap = collect_error_samples(world, calib, arm, poses, progress=progress, frames=frames)
         model = fit_joint_error_model(arm, qe, qo, ap)
         calib.models[arm] = model.to_dict()
         out[f"{arm}_samples"] = float(len(qe))

@@ -96,15 +96,14 @@ def run(seed: int = 0, poses: int = 80, moves: int = 30) -> dict[str, object]:
                     trial.arms[arm].move(qk)
                     trial.clock.wait_until_still()
                     ours.track(trial.arms[arm].joints())
-                    frame = trial.camera.capture()
-                    det = detect_gripper(
-                        ColourImage(frame.left, cfg.downscale), ColourImage(frame.right, cfg.downscale), calib, arm, cfg
-                    )
-                    qe = trial.arms[arm].joints()
-                    if det.seen:
-                        assert det.T_world_gripper is not None
-                        paper.observe(det.T_world_gripper, T_reg @ fk(qe, arm))
-                        ours.observe(det.T_world_gripper, qe, trial.t)
+                    for _ in range(LOOKS_PER_STOP):
+                        frame = trial.camera.capture()
+                        left, right = ColourImage(frame.left, cfg.downscale), ColourImage(frame.right, cfg.downscale)
+                        det = detect_gripper(left, right, calib, arm, cfg)
+                        qe = trial.arms[arm].joints()
+                        if det.T_world_gripper is not None:
+                            paper.observe(det.T_world_gripper, T_reg @ fk(qe, arm))
+                            ours.observe(det.T_world_gripper, qe, trial.t)
                 if not paper.ready:
                     continue
                 for k, qk in enumerate(qs[3:]):

@@ -133,10 +133,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     T_lr = np.linalg.inv(calib.T_world_rcm["left"]) @ calib.T_world_rcm["right"]
     print(f"  right base seen from the left base: {np.round(T_lr[:3, 3] * 1e3, 2).tolist()} mm")
     for arm in ARMS if took else ():
-        model = calib.models[arm]
+        b = np.asarray(calib.models[arm]["backlash_rad"])  # type: ignore[call-overload]
+        n = int(took[f"{arm}_samples"])
         print(
-            f"  {arm} arm error model: {int(took[f'{arm}_samples'])} observed poses in {took[f'{arm}_wall_s']:.0f} s"
-            f" ({took[f'{arm}_sim_s']:.0f} s of robot time); backlash {np.round(np.degrees(model['backlash_rad']), 2).tolist()} deg"  # type: ignore[call-overload]
+            f"  {arm} arm error model: {n // 2} poses seen from both directions ({n} observations) in"
+            f" {took[f'{arm}_wall_s']:.0f} s ({took[f'{arm}_sim_s']:.0f} s of robot time); backlash"
+            f" {np.round(np.degrees(b[[0, 1, 3, 4, 5]]), 2).tolist()} deg (shoulder, elbow, roll, wrist, jaw),"
+            f" {b[2] * 1e3:.2f} mm (insertion)"
         )
     print(f"wrote {args.out}")
     return 0

@@ -173,3 +173,34 @@ def test_filter_absorbs_a_new_trial_offset_and_its_uncertainty_covers_its_error(
         err = pose_error(est.estimate(q), T_rcm @ fk(cable.true_joints(q), ARM))[0]
         inside.append(err <= 2.0 * est.sigma_m(q, 3.0))
     assert np.mean(inside) >= 0.85
+
+
+@pytest.mark.slow
+def test_calibrate_learns_models_through_the_cameras_and_they_survive_the_file(tmp_path):
+    """End to end on the sim: observe each arm through the cameras, fit, save, load, estimate."""
+    from dataclasses import replace
+
+    from autonomy.config import SimConfig
+    from autonomy.estimation import JointErrorModel
+    from autonomy.perception.calibration import StereoCalibration
+    from autonomy.rig_calibration import calibrate_error_models, calibrate_sim_rig
+    from autonomy.sim.world import SimWorld
+
+    base = SimConfig()
+    world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=0)
+    calib = calibrate_sim_rig(world)
+    took = calibrate_error_models(world, calib, poses=12, frames=1)
+    assert took["left_samples"] == 24 and took["right_samples"] == 24
+    calib.save(tmp_path / "c.json")
+    back = StereoCalibration.load(tmp_path / "c.json")
+    for arm in ("left", "right"):
+        model = JointErrorModel.from_dict(back.models[arm])
+        assert model.samples == 24
+        assert np.all(model.backlash_rad >= 0) and np.all(np.isfinite(model.residual_rad))
+        # Where the model was fitted it explains most of the raw error (a new look fixes the rest).
+        q = world.arms[arm].joints()
+        truth = world.truth.T_world_gripper(arm)
+        raw = pose_error(back.T_world_rcm[arm] @ fk(q, arm), truth)[0]
+        est = CalibratedEstimator(model, back.T_world_rcm[arm])
+        ours = pose_error(est.estimate(q), truth)[0]
+        assert ours < raw

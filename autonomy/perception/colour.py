@@ -126,8 +126,8 @@ class ColourImage:
         if lo <= hi:
             in_hue = cv2.inRange(hsv, (max(lo - tol, 0), 0, 0), (hi + tol, 255, 255))
         else:
-            in_hue = cv2.inRange(hsv, (lo - tol, 0, 0), (180, 255, 255)) | cv2.inRange(
-                hsv, (0, 0, 0), (hi + tol, 255, 255)
+            in_hue = cv2.bitwise_or(
+                cv2.inRange(hsv, (lo - tol, 0, 0), (180, 255, 255)), cv2.inRange(hsv, (0, 0, 0), (hi + tol, 255, 255))
             )
         # The region, upsampled and (unless told otherwise) dilated over its anti-aliased edge.
         big = cv2.copyMakeBorder(region_small.astype(np.uint8), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)

@@ -113,9 +113,9 @@ def detect_gripper(
         return GripperDetection(arm, None, opening, "ambiguous: fingers in the wrong order", marks)
     model, measured = [], []
     for finger, sign in ((0, -1.0), (1, 1.0)):
-        a = sign * opening / 2
-        for k, s in enumerate(MARK_POSITIONS):
-            model.append([s * np.cos(a), s * np.sin(a), JAW_RADIUS])
+        angle = sign * opening / 2
+        for k, along in enumerate(MARK_POSITIONS):
+            model.append([along * np.cos(angle), along * np.sin(angle), JAW_RADIUS])
             measured.append(marks[(finger, k)])
     T, _ = kabsch(np.array(model), np.array(measured))
     return GripperDetection(arm, T, opening, "", marks)

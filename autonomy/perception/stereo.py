@@ -63,7 +63,7 @@ class DenseStereo:
     @cached_property
     def _matcher(self) -> cv2.StereoSGBM:
         block = 5
-        return cv2.StereoSGBM_create(
+        return cv2.StereoSGBM.create(
             minDisparity=self._min_disp,
             numDisparities=self._num_disp,
             blockSize=block,

@@ -218,7 +218,7 @@ def _backgrounds(rig: StereoRig, seed: int) -> list[Array]:
     extent = 0.32  # m, square texture patch centred on the world origin
     n = int(extent / TEXTURE_CELL_M)
     tex = cv2.GaussianBlur(rng.normal(0.0, 1.0, (n, n)).astype(np.float32), (0, 0), 1.2)
-    tex *= TEXTURE_AMPLITUDE / float(tex.std())
+    tex = tex * (TEXTURE_AMPLITUDE / float(tex.std()))
     out = []
     for cam in (rig.left, rig.right):
         h, w = cam.height, cam.width
@@ -236,7 +236,7 @@ def _backgrounds(rig: StereoRig, seed: int) -> list[Array]:
         fine = cv2.resize(grid, (gx.shape[1] * step, gy.shape[0] * step), interpolation=cv2.INTER_LINEAR)
         # cv2.resize aligns pixel centres; shift so that grid node k lands on pixel k * step.
         off = (step - 1) / 2.0
-        M = np.float32([[1, 0, off], [0, 1, off]])
+        M = np.array([[1.0, 0.0, off], [0.0, 1.0, off]], dtype=np.float32)
         fine = cv2.warpAffine(fine, M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
         texture = cv2.remap(tex, fine[:, :, 0], fine[:, :, 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
         ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
