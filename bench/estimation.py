@@ -3,8 +3,8 @@
     debride bench estimation [--seed S] [--poses P] [--moves M] [--json]
 
 Calibrates the rig (cameras, bases, and the learned error model from P observed poses per arm),
-then on held-out moves: three 2.5 cm steps with detections (real rendering and perception, two
-frames) at each stop, then 15 cm in a straight line at fixed orientation with no detection. At 0, 2.5, 5,
+then on held-out moves: three 2.5 cm steps with a detection (real rendering and perception, one
+frame) at each stop, then 15 cm in a straight line at fixed orientation with no detection. At 0, 2.5, 5,
 10 and 15 cm the estimated tip is compared with the sim's truth, for raw kinematics (encoders,
 registered bases), the paper's adjustment estimator and ours.
 """
@@ -31,7 +31,7 @@ from autonomy.sim.world import SimWorld
 
 TRAVEL_CM = (0.0, 2.5, 5.0, 10.0, 15.0)
 PAPER_ALPHA = 0.5
-LOOKS_PER_STOP = 2  # frames taken at each warm-up stop (0.1 s apart at 10 Hz)
+LOOKS_PER_STOP = 1  # frames taken at each warm-up stop, as the paper looked once per replanning stop
 
 
 def _say(msg: str) -> None:
