@@ -412,3 +412,20 @@ def ik_nearest(
         if np.linalg.norm(dq) < 1e-12:
             break
     return q
+
+
+def random_grasp(
+    arm: ArmSide,
+    T_world_rcm: Array,
+    rng: np.random.Generator,
+    xy_box: tuple[float, float, float, float] = (-0.06, 0.06, -0.06, 0.06),
+    tip_z: tuple[float, float] = (0.002, 0.04),
+) -> tuple[Array, Array]:
+    """A random reachable grasp (T_world_gripper, q) over the box, at any jaw angle."""
+    x0, x1, y0, y1 = xy_box
+    while True:
+        found = reach_grasp(
+            arm, T_world_rcm, rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(0, np.pi), rng.uniform(*tip_z)
+        )
+        if found is not None:
+            return found

@@ -17,7 +17,7 @@ import numpy as np
 
 from autonomy.camera import nominal_pair_poses
 from autonomy.geometry import exp_so3, invert, make
-from autonomy.kinematics import ARMS, ArmSide, reach_grasp
+from autonomy.kinematics import ARMS, ArmSide, random_grasp, reach_grasp
 from autonomy.perception.calibration import (
     Board,
     CalibrationError,
@@ -143,18 +143,8 @@ def collect_error_samples(
     q_enc, q_obs, approach = [], [], []
     done = 0
     while done < poses:
-        side = -1.0 if arm == "left" else 1.0
-        target = reach_grasp(
-            arm,
-            T_reg,
-            side * rng.uniform(-0.02, 0.06),
-            rng.uniform(-0.06, 0.06),
-            rng.uniform(0, np.pi),
-            rng.uniform(0.005, 0.05),
-        )
-        if target is None:
-            continue
-        q = target[1]
+        box = (-0.06, 0.02) if arm == "left" else (-0.02, 0.06)
+        _, q = random_grasp(arm, T_reg, rng, (*box, -0.06, 0.06), (0.005, 0.05))
         s = rng.choice([-1.0, 1.0], 6)
         pair = []
         for sign in (1.0, -1.0):

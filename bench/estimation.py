@@ -11,9 +11,6 @@ registered bases), the paper's adjustment estimator and ours.
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 import time
 from dataclasses import replace
 
@@ -23,29 +20,26 @@ import numpy as np
 from autonomy.config import PerceptionConfig, SimConfig
 from autonomy.estimation import AdjustmentEstimator, CalibratedEstimator, JointErrorModel
 from autonomy.geometry import invert, make, pose_error
-from autonomy.kinematics import ARMS, fk, ik, reach_grasp
+from autonomy.kinematics import ARMS, fk, ik, random_grasp
 from autonomy.perception.colour import ColourImage
 from autonomy.perception.markers import detect_gripper
 from autonomy.rig_calibration import calibrate_error_models, calibrate_sim_rig, park_arms
 from autonomy.sim.world import SimWorld
+from bench.common import finish, parser, say
 
 TRAVEL_CM = (0.0, 2.5, 5.0, 10.0, 15.0)
 PAPER_ALPHA = 0.5
 LOOKS_PER_STOP = 1  # frames taken at each warm-up stop, as the paper looked once per replanning stop
 
 
-def _say(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
-
-
 def run(seed: int = 0, poses: int = 80, moves: int = 30) -> dict[str, object]:
     cv2.setNumThreads(1)
     base = SimConfig()
     world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=seed)
-    _say("calibrating cameras and bases")
+    say("calibrating cameras and bases")
     calib = calibrate_sim_rig(world)
-    _say(f"learning the error model from {poses} poses per arm")
-    took = calibrate_error_models(world, calib, poses, progress=_say)
+    say(f"learning the error model from {poses} poses per arm")
+    took = calibrate_error_models(world, calib, poses, progress=say)
     cfg = PerceptionConfig()
     rng = np.random.default_rng([seed, 81])
     errs: dict[str, dict[float, list[float]]] = {
@@ -60,18 +54,8 @@ def run(seed: int = 0, poses: int = 80, moves: int = 30) -> dict[str, object]:
         T_reg = calib.T_world_rcm[arm]
         done = 0
         while done < moves:
-            side = -1.0 if arm == "left" else 1.0
-            start = reach_grasp(
-                arm,
-                T_reg,
-                side * rng.uniform(0.0, 0.04),
-                rng.uniform(-0.04, 0.03),
-                rng.uniform(0, np.pi),
-                rng.uniform(0.01, 0.03),
-            )
-            if start is None:
-                continue
-            T0 = start[0]
+            box = (-0.04, 0.0) if arm == "left" else (0.0, 0.04)
+            T0, _ = random_grasp(arm, T_reg, rng, (*box, -0.04, 0.03), (0.01, 0.03))
             u = rng.normal(size=3)
             u[2] *= 0.2
             u /= np.linalg.norm(u)
@@ -126,7 +110,7 @@ def run(seed: int = 0, poses: int = 80, moves: int = 30) -> dict[str, object]:
             except ValueError:
                 continue
             done += 1
-        _say(f"{arm} arm: {done} held-out moves")
+        say(f"{arm} arm: {done} held-out moves")
     out: dict[str, object] = {"seed": seed, "travel_cm": list(TRAVEL_CM)}
     for key, name in (("raw", "raw_mm"), ("paper", "paper_mm"), ("ours", "ours_mm")):
         out[name] = [float(np.mean(errs[key][d]) * 1e3) for d in TRAVEL_CM]
@@ -154,21 +138,15 @@ def report(r: dict[str, object]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="debride bench estimation", description=__doc__.split("\n")[0])
-    p.add_argument("--seed", type=int, default=0)
+    p = parser("debride bench estimation", __doc__)
     p.add_argument("--poses", type=int, default=80, help="calibration poses per arm (default 80)")
     p.add_argument("--moves", type=int, default=30, help="held-out moves per arm (default 30)")
-    p.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
     a = p.parse_args(argv)
     if a.poses < 10 or a.moves < 1:
         p.error("--poses must be at least 10 and --moves at least 1")
     t0 = time.time()
     res = run(a.seed, a.poses, a.moves)
-    print(report(res))
-    print(f"  ({time.time() - t0:.0f} s)")
-    if a.json:
-        print(json.dumps(res))
-    return 0
+    return finish(report(res), res, a.json, t0)
 
 
 if __name__ == "__main__":

@@ -11,9 +11,6 @@ layouts: random (separated), packed (touching pairs) and edge.
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 import time
 from dataclasses import replace
 
@@ -30,6 +27,7 @@ from autonomy.rig_calibration import calibrate_sim_rig, park_arms
 from autonomy.scene import polygon_distance
 from autonomy.sim.oracle import drive_true, true_grasp_pose
 from autonomy.sim.world import SimWorld
+from bench.common import finish, parser, say
 
 LAYOUTS = ("random", "random", "random", "packed", "edge")
 MATCH_M = 0.005  # a detection within 5 mm of a true fragment counts as finding it
@@ -42,10 +40,6 @@ TARGETS = {
     "gripper_deg": 2.0,
     "ms_per_pair": 10.0,
 }
-
-
-def _say(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
 
 
 def _narrow_angle(outline: Array) -> float:
@@ -148,7 +142,7 @@ def _blur(T: Array) -> Array:
 def run(seed: int = 0, n: int = 50) -> dict[str, object]:
     cv2.setNumThreads(1)
     base = SimConfig()
-    _say("calibrating the rig")
+    say("calibrating the rig")
     calib = calibrate_sim_rig(SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=seed))
     cfg = PerceptionConfig()
     rng = np.random.default_rng([seed, 61])
@@ -181,7 +175,7 @@ def run(seed: int = 0, n: int = 50) -> dict[str, object]:
                 reasons[g.reason] = reasons.get(g.reason, 0) + 1
         stats["pickup"].extend(_pickup_cases(world, perception, cfg))
         if (k + 1) % 10 == 0 or k + 1 == n:
-            _say(f"scene {k + 1}/{n}")
+            say(f"scene {k + 1}/{n}")
 
     def ratio(key: str, num: str, den: str) -> float:
         a = sum(x[num] for x in stats[key])
@@ -251,20 +245,14 @@ def report(r: dict[str, object]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="debride bench perception", description=__doc__.split("\n")[0])
-    p.add_argument("--seed", type=int, default=0)
+    p = parser("debride bench perception", __doc__)
     p.add_argument("--n", type=int, default=50, help="number of scenes (default 50)")
-    p.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
     a = p.parse_args(argv)
     if a.n < 1:
         p.error("--n must be at least 1")
     t0 = time.time()
     res = run(a.seed, a.n)
-    print(report(res))
-    print(f"  ({time.time() - t0:.0f} s)")
-    if a.json:
-        print(json.dumps(res))
-    return 0
+    return finish(report(res), res, a.json, t0)
 
 
 if __name__ == "__main__":

@@ -8,9 +8,6 @@ one JSON object. Rendering is timed on one core (OpenCV's thread pool set to one
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 import time
 
 import cv2
@@ -18,6 +15,7 @@ import numpy as np
 
 from autonomy.sim.error_stats import TRAVEL_CM, raw_errors, travel_errors
 from autonomy.sim.world import SimWorld
+from bench.common import finish, parser, say
 
 RENDER_TARGET_MS = 30.0
 
@@ -35,17 +33,13 @@ def render_times(seed: int, renders: int) -> np.ndarray:
     return np.array(times)
 
 
-def _progress(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
-
-
 def run(seed: int = 0, renders: int = 50, moves: int = 60) -> dict[str, object]:
-    _progress(f"[1/3] timing {renders} stereo renders")
+    say(f"[1/3] timing {renders} stereo renders")
     t = render_times(seed, renders)
-    _progress(f"[2/3] raw kinematic error at {moves} configurations per arm")
+    say(f"[2/3] raw kinematic error at {moves} configurations per arm")
     pos, ang = raw_errors(samples=moves, seed=seed)
     pos_reg, _ = raw_errors(samples=moves, seed=seed, registered=True)
-    _progress(f"[3/3] error against travel over {moves} moves per arm")
+    say(f"[3/3] error against travel over {moves} moves per arm")
     travel = travel_errors(moves=moves, seed=seed)
     return {
         "seed": seed,
@@ -80,17 +74,14 @@ def report(res: dict[str, object]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="debride bench world", description=__doc__.split("\n")[0])
-    p.add_argument("--seed", type=int, default=0)
+    p = parser("debride bench world", __doc__)
     p.add_argument("--renders", type=int, default=50, help="stereo pairs to time (default 50)")
     p.add_argument("--moves", type=int, default=60, help="moves per arm for the error statistics (default 60)")
-    p.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
     p.add_argument("--plot", metavar="PNG", help="write a chart of the error against travel")
     a = p.parse_args(argv)
     if a.renders < 1 or a.moves < 1:
         p.error("--renders and --moves must be at least 1")
     res = run(a.seed, a.renders, a.moves)
-    print(report(res))
     if a.plot:
         from bench.plot import line_chart
 
@@ -102,10 +93,8 @@ def main(argv: list[str] | None = None) -> int:
             [("raw kinematics, exact at the start", res["travel_cm"], res["tip_error_since_start_mm"])],  # type: ignore[list-item]
             band=(0.0, 2.0),
         )
-        print(f"wrote {a.plot}")
-    if a.json:
-        print(json.dumps(res))
-    return 0
+        say(f"wrote {a.plot}")
+    return finish(report(res), res, a.json)
 
 
 if __name__ == "__main__":

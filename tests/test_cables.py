@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from autonomy.config import CableConfig, RigConfig
-from autonomy.kinematics import ARMS, fk
+from autonomy.kinematics import ARMS, fk, random_grasp
 from autonomy.scene import nominal_mount
 from autonomy.sim.cables import CableErrorModel
-from autonomy.sim.error_stats import random_grasp, raw_errors
+from autonomy.sim.error_stats import raw_errors
 
 
 def workspace_configs(arm, n, seed=0):

@@ -6,7 +6,7 @@ import pytest
 from autonomy.config import CableConfig, RigConfig
 from autonomy.estimation import AdjustmentEstimator, CalibratedEstimator, fit_joint_error_model
 from autonomy.geometry import exp_so3, invert, make, pose_error
-from autonomy.kinematics import fk, reach_grasp
+from autonomy.kinematics import fk, random_grasp, reach_grasp
 from autonomy.scene import true_mounts
 from autonomy.sim.cables import CableErrorModel
 
@@ -92,17 +92,7 @@ def _samples(model, T_rcm, rng, n, noise=0.0):
     step = np.array([0.02, 0.02, 0.003, 0.05, 0.05, 0.05])
     qe, qo, ap = [], [], []
     while len(qe) < 2 * n:
-        found = reach_grasp(
-            ARM,
-            T_rcm,
-            rng.uniform(-0.06, 0.02),
-            rng.uniform(-0.06, 0.06),
-            rng.uniform(0, np.pi),
-            rng.uniform(0.005, 0.05),
-        )
-        if found is None:
-            continue
-        q = found[1]
+        _, q = random_grasp(ARM, T_rcm, rng, (-0.06, 0.02, -0.06, 0.06), (0.005, 0.05))
         s = rng.choice([-1.0, 1.0], 6)
         for sign in (1.0, -1.0):
             model.update_motor(q - sign * s * step)

@@ -14,7 +14,7 @@ import numpy as np
 
 from autonomy.config import CableConfig, RigConfig
 from autonomy.geometry import invert, make, pose_error
-from autonomy.kinematics import ARMS, ArmSide, JointLimits, fk, ik, reach_grasp
+from autonomy.kinematics import ARMS, ArmSide, JointLimits, fk, ik, random_grasp
 from autonomy.scene import nominal_mount, true_mounts
 from autonomy.sim.cables import CableErrorModel
 
@@ -25,23 +25,6 @@ def _model(rig: RigConfig, cfg: CableConfig, arm_index: int, trial: int) -> Cabl
     return CableErrorModel(
         cfg, np.random.default_rng([rig.seed, 21 + arm_index]), np.random.default_rng([trial, 31 + arm_index])
     )
-
-
-def random_grasp(
-    arm: ArmSide,
-    T_world_rcm: np.ndarray,
-    rng: np.random.Generator,
-    xy_box: tuple[float, float, float, float] = (-0.06, 0.06, -0.06, 0.06),
-    tip_z: tuple[float, float] = (0.002, 0.04),
-) -> tuple[np.ndarray, np.ndarray]:
-    """A random reachable grasp (T_world_gripper, q) over the box, at any jaw angle."""
-    x0, x1, y0, y1 = xy_box
-    while True:
-        found = reach_grasp(
-            arm, T_world_rcm, rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(0, np.pi), rng.uniform(*tip_z)
-        )
-        if found is not None:
-            return found
 
 
 def _tip_error(T_reg: np.ndarray, m: CableErrorModel, arm: ArmSide, q: np.ndarray) -> np.ndarray:
