@@ -29,7 +29,7 @@ from autonomy.scene import (
 from autonomy.sim.cables import CableErrorModel
 from autonomy.sim.contact import ContactChecker
 from autonomy.sim.grasp import fragment_samples, grip_quality
-from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, RenderView, make_rig
+from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, RenderView, StereoRig, make_rig
 from autonomy.trajectory import JointTrajectory, corner_speed, time_parameterize, unit_direction
 
 HOME_LEFT = (-0.045, 0.035, 0.05)  # m, where each arm starts: jaw tips above the workspace
@@ -176,7 +176,8 @@ class Truth:
         return self._w.scene
 
     @property
-    def rig(self):  # type: ignore[no-untyped-def]
+    def rig(self) -> StereoRig:
+        """The true stereo pair (intrinsics, distortion, poses)."""
         return self._w.rig
 
     def T_world_rcm(self, arm: ArmSide) -> Array:
