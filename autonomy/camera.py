@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autonomy.config import CameraConfig
-from autonomy.geometry import Array, invert, make
+from autonomy.geometry import Array, invert, make, transform_points
 
 
 @dataclass(frozen=True)
@@ -35,7 +35,7 @@ class CameraModel:
     def to_camera(self, points_world: Array) -> Array:
         """World points (N, 3) in the camera frame."""
         T = self.T_camera_world
-        return np.asarray(points_world, dtype=float) @ T[:3, :3].T + T[:3, 3]
+        return transform_points(T, points_world)
 
     def project_camera(self, P: Array) -> Array:
         """Pixel coordinates (N, 2) of camera-frame points (N, 3) with z > 0."""

@@ -113,12 +113,6 @@ def interp(T0: Array, T1: Array, alpha: float) -> Array:
     return make(slerp(T0[:3, :3], T1[:3, :3], alpha), p)
 
 
-def exp_se3_small(xi: ArrayLike) -> Array:
-    """Transform from a 6-vector (translation [m], axis-angle [rad]) applied as (p, R) directly."""
-    xi = np.asarray(xi, dtype=float)
-    return make(exp_so3(xi[3:]), xi[:3])
-
-
 def quat_wxyz(R: Array) -> Array:
     """Unit quaternion (w, x, y, z) of a rotation matrix, w >= 0."""
     m = R
@@ -137,18 +131,3 @@ def quat_wxyz(R: Array) -> Array:
         q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s])
     q = q / np.linalg.norm(q)
     return q if q[0] >= 0 else -q
-
-
-def look_at(eye: ArrayLike, target: ArrayLike, up_hint: ArrayLike) -> Array:
-    """T_world_camera for an OpenCV camera (z forward, x right, y down) at eye looking at target.
-
-    ``up_hint`` is a world direction that should appear towards the top of the image.
-    """
-    eye = np.asarray(eye, dtype=float)
-    z = np.asarray(target, dtype=float) - eye
-    z /= np.linalg.norm(z)
-    down = -np.asarray(up_hint, dtype=float)
-    x = np.cross(down, z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return make(np.column_stack([x, y, z]), eye)

@@ -21,7 +21,7 @@ from typing import Literal
 
 import numpy as np
 
-from autonomy.geometry import Array, invert, make, rot_y
+from autonomy.geometry import Array, invert, log_so3, make, rot_y
 
 ArmSide = Literal["left", "right"]
 ARMS: tuple[ArmSide, ArmSide] = ("left", "right")
@@ -390,8 +390,6 @@ def ik_nearest(
     metres per radian of orientation error. Limits are not enforced: this reads where the arm
     is, it does not command it.
     """
-    from autonomy.geometry import log_so3
-
     cands = ik_candidates(T_rcm_gripper, arm)
     seed = np.asarray(q_seed, dtype=float)
     q = min(cands, key=lambda c: float(np.sum((c - seed) ** 2))) if cands else seed.copy()

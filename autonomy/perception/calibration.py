@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from autonomy.camera import CameraModel
-from autonomy.geometry import Array, invert, make
+from autonomy.geometry import Array, invert, make, transform_points
 from autonomy.kinematics import ArmSide
 
 FORMAT_VERSION = 1
@@ -156,7 +156,7 @@ class StereoCalibration:
     def triangulate(self, uv_left: Array, uv_right: Array) -> Array:
         """World points (N, 3) from corresponding pixel points (N, 2) in the left and right images."""
         Xc = self.triangulate_camera(uv_left, uv_right)
-        return Xc @ self.T_world_left[:3, :3].T + self.T_world_left[:3, 3]
+        return transform_points(self.T_world_left, Xc)
 
     def triangulate_camera(self, uv_left: Array, uv_right: Array) -> Array:
         """Left-camera-frame points (N, 3) from corresponding pixel points (N, 2).

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from autonomy.config import PerceptionConfig
-from autonomy.geometry import Array
+from autonomy.geometry import Array, transform_points
 from autonomy.kinematics import JAW_LENGTH, JAW_RADIUS, MARK_COLOUR_NAMES, MARK_POSITIONS, ArmSide
 from autonomy.perception.calibration import StereoCalibration, kabsch
 from autonomy.perception.colour import ColourImage
@@ -144,7 +144,7 @@ def pickup_check(
     angs = np.linspace(-0.5, 0.5, 7) * max(opening, np.deg2rad(20.0))
     zs = (-0.002, 0.0, 0.002)
     pts = np.array([[r * np.cos(a), r * np.sin(a), z] for r in rs for a in angs for z in zs])
-    pw = pts @ T_world_gripper[:3, :3].T + T_world_gripper[:3, 3]
+    pw = transform_points(T_world_gripper, pts)
     fractions = []
     lo, hi = cfg.fragment_hue
     for side, img in (("left", frame_left), ("right", frame_right)):

@@ -14,7 +14,7 @@ from functools import cached_property
 import cv2
 import numpy as np
 
-from autonomy.geometry import Array
+from autonomy.geometry import Array, transform_points
 from autonomy.perception.calibration import StereoCalibration
 
 
@@ -104,8 +104,7 @@ class DenseStereo:
         X = np.column_stack([u, v, disp, np.ones_like(u)]) @ self._Q.T
         P_rect = X[:, :3] / X[:, 3:4]
         P_cam = P_rect @ self._R1  # rectified frame -> left camera frame (R1 maps camera to rectified)
-        T = self.calib.T_world_left
-        P = P_cam @ T[:3, :3].T + T[:3, 3]
+        P = transform_points(self.calib.T_world_left, P_cam)
         return PointCloud(P, rl[ys[ok], xs[ok]])
 
     def surface_height(self, cloud: PointCloud, area: tuple[float, float, float, float]) -> float:

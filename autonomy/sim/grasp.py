@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from autonomy.geometry import Array, invert
+from autonomy.geometry import Array, invert, transform_points
 from autonomy.kinematics import JAW_LENGTH, JAW_RADIUS, JAW_WIDTH
 from autonomy.scene import points_in_polygon
 
@@ -42,7 +42,7 @@ def grip_quality(samples_world: Array, T_world_gripper: Array, open_angle: float
 
     samples_world: the fragment's volume samples in the world (M, 3).
     """
-    P = samples_world @ invert(T_world_gripper)[:3, :3].T + invert(T_world_gripper)[:3, 3]
+    P = transform_points(invert(T_world_gripper), samples_world)
     half_width = JAW_WIDTH / 2 + JAW_RADIUS * 0.5
     in_slab = np.abs(P[:, 2]) <= half_width
     r = np.hypot(P[:, 0], P[:, 1])

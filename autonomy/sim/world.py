@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autonomy.config import SimConfig
-from autonomy.geometry import Array, invert, make
+from autonomy.geometry import Array, invert, make, rot_z, transform_points
 from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, JointLimits, capsules, fk, frames, jacobian, reach_grasp
 from autonomy.ports import StereoFrame
 from autonomy.scene import (
@@ -353,8 +353,9 @@ class SimWorld:
                 if st.grasp == st.grasp_target and st.closing_on is not None:
                     self._capture(arm, st.closing_on)
                     st.closing_on = None
-            self._carry(arm)
-            caps[arm] = capsules(self.mounts[arm], st.cable.true_joints(st.q_motor), arm, st.grasp)
+            q_true = st.cable.true_joints(st.q_motor)
+            self._carry(arm, self.mounts[arm] @ fk(q_true, arm))
+            caps[arm] = capsules(self.mounts[arm], q_true, arm, st.grasp)
         self._contacts(caps)
 
     # ---- grasping -------------------------------------------------------------------------
@@ -366,7 +367,7 @@ class SimWorld:
         for fid, fs in self.fragments.items():
             if fs.status != "surface":
                 continue
-            pts = self._samples[fid] @ fs.T_world_fragment[:3, :3].T + fs.T_world_fragment[:3, 3]
+            pts = transform_points(fs.T_world_fragment, self._samples[fid])
             if np.min(np.linalg.norm(pts - T[:3, 3], axis=1)) > 0.03:
                 continue
             quality, span = grip_quality(pts, T, open_angle)
@@ -421,7 +422,7 @@ class SimWorld:
         yaw = float(np.arctan2(T[1, 0], T[0, 0]))
         rec = self.scene.receptacle
         x, y = float(c[0]), float(c[1])
-        fs.T_world_fragment = make(_rz(yaw), (x, y, 0.0))
+        fs.T_world_fragment = make(rot_z(yaw), (x, y, 0.0))
         fs.status = "receptacle" if rec.contains_xy(x, y) else "surface"
         fs.carried_by = None
         fs.T_gripper_fragment = None
@@ -433,9 +434,9 @@ class SimWorld:
             )
         )
 
-    def _carry(self, arm: ArmSide) -> None:
+    def _carry(self, arm: ArmSide, T: Array) -> None:
+        """Move what the arm carries with its true gripper pose T; let weak grips slip."""
         st = self._arms[arm]
-        T = self.truth.T_world_gripper(arm)
         tip = T[:3, 3]
         travel = float(np.linalg.norm(tip - st.last_tip)) if st.last_tip is not None else 0.0
         st.last_tip = tip
@@ -487,11 +488,6 @@ class SimWorld:
     def render(self) -> tuple[Array, Array]:
         """Left and right images of the current true state."""
         return self.renderer.render(self.render_view(), self.rng)
-
-
-def _rz(a: float) -> Array:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def home_joints(arm: ArmSide, config: SimConfig) -> Array:
