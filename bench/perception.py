@@ -146,7 +146,9 @@ def run(seed: int = 0, n: int = 50) -> dict[str, object]:
     calib = calibrate_sim_rig(SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=seed))
     cfg = PerceptionConfig()
     rng = np.random.default_rng([seed, 61])
-    stats: dict[str, list] = {k: [] for k in ("sep", "all", "errors", "pairs", "gpos", "gdeg", "pickup", "ms")}  # type: ignore[type-arg]
+    stats: dict[str, list] = {
+        k: [] for k in ("sep", "all", "errors", "pairs", "gpos", "gdeg", "pickup", "ms", "stages")
+    }  # type: ignore[type-arg]
     reasons: dict[str, int] = {}
     for k in range(n):
         layout = LAYOUTS[k % len(LAYOUTS)]
@@ -159,8 +161,9 @@ def run(seed: int = 0, n: int = 50) -> dict[str, object]:
         _place_grippers(world, rng)
         frame = world.camera.capture()
         dets = perception.detect(frame)
-        times = [perception.detect(frame).timings["total"] for _ in range(3)]
-        stats["ms"].append(float(np.median(times)) * 1e3)
+        runs = [perception.detect(frame).timings for _ in range(3)]
+        stats["ms"].append(float(np.median([t["total"] for t in runs])) * 1e3)
+        stats["stages"].append({k: float(np.median([t[k] for t in runs])) * 1e3 for k in runs[0] if k != "total"})
         stats["all"].append(s)
         if layout != "packed":
             stats["sep"].append(s)
@@ -204,6 +207,7 @@ def run(seed: int = 0, n: int = 50) -> dict[str, object]:
         "pickup_cases": len(pickup),
         "ms_per_pair": float(np.median(stats["ms"])),
         "ms_per_pair_p95": float(np.percentile(stats["ms"], 95)),
+        "stage_ms": {k: float(np.median([st[k] for st in stats["stages"]])) for k in stats["stages"][0]},
     }
 
 
@@ -231,6 +235,9 @@ def report(r: dict[str, object]) -> str:
             "ms_per_pair",
         ),
     ]
+    stages = r["stage_ms"]
+    assert isinstance(stages, dict)
+    rows.append(("  by stage (medians) " + " / ".join(stages), " / ".join(f"{v:.1f}" for v in stages.values()), None))
     for name, value, key in rows:
         target = ""
         if key:

@@ -171,3 +171,45 @@ def test_dense_point_cloud_finds_the_worksurface(calibration):
     # The cloud spans the workspace in view, and it is where the cameras look.
     P = cloud.points
     assert P[:, 0].min() < -0.07 and P[:, 0].max() > 0.07 and P[:, 1].min() < -0.07 and P[:, 1].max() > 0.05
+
+
+def test_searching_boxes_finds_what_the_whole_image_shows(calibration):
+    """The boxed search (coarse boxes on the left, epipolar boxes on the right) reports the
+    same fragments and gripper poses as converting both images whole."""
+    from autonomy.perception.colour import ColourImage
+    from autonomy.perception.fragments import detect_fragments
+    from autonomy.perception.markers import detect_gripper
+
+    world = SimWorld(seed=4)
+    rng = np.random.default_rng(2)
+    for arm, x in (("left", -0.03), ("right", 0.03)):
+        drive_true(world, arm, true_grasp_pose(world, arm, x, 0.01, rng.uniform(0, np.pi), 0.03))
+    frame = world.camera.capture()
+    cfg = PerceptionConfig()
+    boxed = Perception(calibration, cfg).detect(frame)
+    left, right = ColourImage(frame.left, cfg.downscale), ColourImage(frame.right, cfg.downscale)
+    whole = detect_fragments(left, right, calibration, cfg)
+    assert len(boxed.fragments) == len(whole) == len(world.scene.fragments)
+    for a, b in zip(sorted(boxed.fragments, key=lambda d: d.centroid[0]), sorted(whole, key=lambda d: d.centroid[0])):
+        np.testing.assert_allclose(a.centroid, b.centroid, atol=1e-9)
+    for arm in ARMS:
+        g = detect_gripper(left, right, calibration, arm, cfg)
+        assert boxed.grippers[arm].seen and g.seen
+        np.testing.assert_allclose(boxed.grippers[arm].T_world_gripper, g.T_world_gripper, atol=1e-9)
+
+
+def test_a_region_cut_by_a_box_edge_is_dropped_not_cut(calibration, make_world):
+    from autonomy.perception.colour import ColourImage
+    from autonomy.perception.fragments import fragment_regions
+
+    world = make_world([Fragment(0, rect(0.012, 0.008), 0.003, 0.0, 0.02, 0.0)])
+    park_arms(world)
+    frame = world.camera.capture()
+    cfg = PerceptionConfig()
+    (whole,) = fragment_regions(ColourImage(frame.left, cfg.downscale), cfg)
+    x, y, w, h = whole.bbox
+    around = ColourImage(frame.left, cfg.downscale, [(x - 3, y - 3, x + w + 3, y + h + 3)])
+    half = ColourImage(frame.left, cfg.downscale, [(x - 3, y - 3, x + w // 2, y + h + 3)])
+    assert len(fragment_regions(around, cfg)) == 1
+    np.testing.assert_allclose(fragment_regions(around, cfg)[0].centroid, whole.centroid)
+    assert fragment_regions(half, cfg) == []

@@ -18,7 +18,7 @@ from scipy.optimize import linear_sum_assignment
 from autonomy.config import PerceptionConfig
 from autonomy.geometry import Array
 from autonomy.perception.calibration import StereoCalibration
-from autonomy.perception.colour import ColourImage, components, hue_mask
+from autonomy.perception.colour import ColourImage
 from autonomy.scene import Receptacle, polygon_area
 
 
@@ -38,7 +38,9 @@ class FragmentDetection:
 
 
 @dataclass(frozen=True)
-class _Region:
+class Region:
+    """One red region of one image (a fragment's lit top, or part of a lump), in pixels."""
+
     mask: Array  # boolean, reduced scale, within bbox
     bbox: tuple[int, int, int, int]  # reduced-scale x, y, w, h
     centroid: Array  # full-resolution pixel centroid
@@ -98,22 +100,20 @@ def _split_lump(mask: Array, cfg: PerceptionConfig, min_core_px: float = 4.0, ne
     return parts if len(parts) >= 2 else [mask]
 
 
-def _regions(img: ColourImage, cfg: PerceptionConfig) -> list[_Region]:
+def fragment_regions(img: ColourImage, cfg: PerceptionConfig) -> list[Region]:
+    """The red regions of one image, touching fragments split apart, with refined centroids."""
     lo, hi = cfg.fragment_hue
     # Keep the lit tops only: the shaded side wall of the taller of two touching fragments then
     # separates their regions.
-    mask = hue_mask(img.small_hsv, lo, hi, cfg, min_value=cfg.fragment_top_value[0])
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
-    comp = components(mask)
     s = img.scale
     min_area = cfg.min_fragment_area_px / (s * s)
     hsv = img.small_hsv
     out = []
-    for k in range(1, comp.n):
-        x, y, w, h, area = comp.stats[k]
-        if area < min_area:
+    for blob in img.blobs(lo, hi, cfg, min_value=cfg.fragment_top_value[0], open_px=2):
+        x, y, _, _ = blob.bbox
+        if blob.area < min_area:
             continue
-        region = comp.region(k)
+        region = blob.region
         contours, _ = cv2.findContours(region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         outline = max(contours, key=cv2.contourArea)
         parts = _split_lump(region, cfg) if _solidity(outline) < cfg.lump_solidity else [region]
@@ -138,7 +138,7 @@ def _regions(img: ColourImage, cfg: PerceptionConfig) -> list[_Region]:
                 cnt = max(contours, key=cv2.contourArea).reshape(-1, 2).astype(float)
             contour = (cnt + [px, py] + 0.5) * s - 0.5
             bottom = np.array([(x + bx + 0.5) * s - 0.5, (y + bottom_row + 1.0) * s - 0.5])
-            out.append(_Region(sub, (px, py, pw, ph), centroid, weight, bottom, touches, len(parts) > 1, contour))
+            out.append(Region(sub, (px, py, pw, ph), centroid, weight, bottom, touches, len(parts) > 1, contour))
     return out
 
 
@@ -158,7 +158,7 @@ def _touches_tool(hsv: Array, sub: Array, px: int, py: int, pad: int = 3) -> boo
 
 
 def _match(
-    calib: StereoCalibration, left: list[_Region], right: list[_Region], cfg: PerceptionConfig
+    calib: StereoCalibration, left: list[Region], right: list[Region], cfg: PerceptionConfig
 ) -> list[tuple[int, int]]:
     """Pairs (i_left, i_right) by rectified row, positive disparity and similar size."""
     if not left or not right:
@@ -199,9 +199,14 @@ def detect_fragments(
     calib: StereoCalibration,
     cfg: PerceptionConfig,
     receptacle: Receptacle | None = None,
+    regions_left: list[Region] | None = None,
 ) -> list[FragmentDetection]:
-    """Fragments seen by both cameras, in the world frame; those already in the receptacle are left out."""
-    rl, rr = _regions(left, cfg), _regions(right, cfg)
+    """Fragments seen by both cameras, in the world frame; those already in the receptacle are left out.
+
+    ``regions_left``: the left image's regions when the caller has found them already.
+    """
+    rl = fragment_regions(left, cfg) if regions_left is None else regions_left
+    rr = fragment_regions(right, cfg)
     pairs = _match(calib, rl, rr, cfg)
     if not pairs:
         return []
