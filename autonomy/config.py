@@ -214,6 +214,31 @@ class ExecutionConfig:
 
 
 @dataclass(frozen=True)
+class PlanningConfig:
+    """Trajectory optimisation (trajopt-style sequential convex optimisation) for one or two arms.
+
+    Joint steps per waypoint interval are capped (rotary joints [rad], insertion [m]); the
+    optimiser keeps ``buffer_m`` beyond the safety margin so that the dense check after it
+    passes; the camera-facing cone keeps the jaw marks (+z6 face) turned to the cameras.
+    """
+
+    waypoints: int = 10
+    safety_margin_m: float = 0.001
+    buffer_m: float = 0.0002
+    max_step_rad: float = 0.12
+    max_step_insertion_m: float = 0.012
+    camera_cone_deg: float = 75.0
+    position_tol_m: float = 0.0002
+    rotation_tol_deg: float = 0.5
+    sample_spacing_m: float = 0.001  # sub-samples between waypoints: at most this far apart (any point)
+    check_distance_m: float = 0.015  # pairs farther apart than this are left out of a step
+    env_slots: int = 4  # worst arm-environment pairs per arm and interval given to the QP
+    arm_slots: int = 3  # worst arm-arm pairs per interval
+    max_iterations: int = 30
+    max_penalty_rounds: int = 4
+
+
+@dataclass(frozen=True)
 class Config:
     """Everything a trial depends on besides its seed."""
 
@@ -221,6 +246,7 @@ class Config:
     sim: SimConfig = field(default_factory=SimConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     execution: ExecutionConfig = field(default_factory=ExecutionConfig)
+    planning: PlanningConfig = field(default_factory=PlanningConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -1,0 +1,181 @@
+"""Plan collision-free motions for one or two arms: centralized (12 DOF at once) or decentralized.
+
+Centralized, as in the paper: both arms' waypoints are optimised together. Decentralized: each
+arm is planned alone, treating the other's current plan as a moving obstacle (the left arm
+against the right's straight-line plan, then the right against the left's result), for the
+comparison the paper discusses. Every plan that comes back ``ok`` has been checked densely
+after optimisation: sub-samples no more than 0.3 mm of motion apart, each distance reduced by
+the motion bound to its neighbours, at least the safety margin everywhere.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+
+from autonomy.config import PlanningConfig
+from autonomy.geometry import Array, invert
+from autonomy.kinematics import ArmSide, JointLimits, fk, ik
+from autonomy.planning.collision import Box
+from autonomy.planning.problem import ArmTask, Problem
+from autonomy.planning.sco import optimise
+
+Mode = Literal["centralized", "decentralized"]
+VERIFY_SPACING_M = 0.0003
+
+
+@dataclass
+class Plan:
+    """The result of planning: waypoints per arm (T, 6) when ok, else the reason it failed.
+
+    status: "ok"; "unreachable" (a target outside the workspace or the joint limits: no plan
+    can exist); "invalid" (bad input); "failed" (the optimiser found no plan that holds).
+    """
+
+    status: str
+    reason: str = ""
+    paths: dict[ArmSide, Array] = field(default_factory=dict)
+    iterations: int = 0
+    qp_solves: int = 0
+    compute_s: float = 0.0
+    min_clearance_m: float = float("nan")
+    mode: Mode = "centralized"
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def goal_joints(task: ArmTask, limits: JointLimits) -> tuple[Array | None, str]:
+    """The IK solution for a task's target nearest its start, or why there is none."""
+    assert task.target is not None
+    T_rcm = invert(task.geometry.T_world_rcm) @ task.target
+    if task.position_only:
+        start = fk(task.q_start, task.geometry.arm)
+        T_rcm = T_rcm.copy()
+        T_rcm[:3, :3] = start[:3, :3]
+    res = ik(T_rcm, task.geometry.arm, limits, task.q_start)
+    return res.q, res.reason
+
+
+def straight_line(q0: Array, q1: Array, n: int) -> Array:
+    return q0 + np.linspace(0.0, 1.0, n)[:, None] * (q1 - q0)
+
+
+def plan(
+    tasks: list[ArmTask],
+    obstacles: list[Box],
+    cfg: PlanningConfig,
+    camera_position: Array,
+    mode: Mode = "centralized",
+    limits: JointLimits | None = None,
+) -> Plan:
+    """Plan the tasks (one or two arms; at most one of them given as a fixed path)."""
+    t0 = time.perf_counter()
+    limits = limits or JointLimits()
+    if not 1 <= len(tasks) <= 2:
+        return Plan("invalid", f"plan one or two arms, not {len(tasks)}", mode=mode)
+    if len({t.geometry.arm for t in tasks}) != len(tasks):
+        return Plan("invalid", "each arm may appear once", mode=mode)
+    goals: list[Array] = []
+    for task in tasks:
+        bad = limits.violations(task.q_start, tol=1e-6)
+        if bad:
+            return Plan("invalid", f"{task.geometry.arm} arm starts outside its joint limits: {'; '.join(bad)}", mode=mode)
+        if task.planned:
+            if task.target is None:
+                goals.append(task.q_start)
+                continue
+            q, why = goal_joints(task, limits)
+            if q is None:
+                return Plan("unreachable", f"{task.geometry.arm} arm: {why}", mode=mode)
+            goals.append(q)
+        else:
+            assert task.path is not None
+            goals.append(task.path[-1])
+    # Enough waypoints that the straight line respects the step limits.
+    step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3)
+    need = max(int(np.ceil(np.max(np.abs(g - t.q_start) / step))) + 1 for g, t in zip(goals, tasks))
+    fixed = [t.path for t in tasks if not t.planned]
+    T = max(cfg.waypoints, need) if not fixed else len(fixed[0])  # type: ignore[arg-type]
+    if fixed and need > T:
+        return Plan("invalid", f"the move needs {need} waypoints but the fixed path has {T}", mode=mode)
+    cfg = replace(cfg, waypoints=T)
+    initial = [straight_line(t.q_start, g, T) if t.planned else t.path for t, g in zip(tasks, goals)]
+    if mode == "centralized" or len(tasks) == 1 or fixed:
+        out = _optimise(tasks, obstacles, cfg, camera_position, initial, limits)  # type: ignore[arg-type]
+    else:
+        # Left arm against the right's current (straight) plan, then the right against the left's result.
+        first = _optimise(
+            [tasks[0], replace(tasks[1], target=None, path=initial[1])],
+            obstacles,
+            cfg,
+            camera_position,
+            initial,  # type: ignore[arg-type]
+            limits,
+        )
+        if not first.ok:
+            first.mode = mode
+            first.compute_s = time.perf_counter() - t0
+            return first
+        left_path = first.paths[tasks[0].geometry.arm]
+        second = _optimise(
+            [replace(tasks[0], target=None, path=left_path), tasks[1]],
+            obstacles,
+            cfg,
+            camera_position,
+            [left_path, initial[1]],  # type: ignore[list-item]
+            limits,
+        )
+        second.iterations += first.iterations
+        second.qp_solves += first.qp_solves
+        out = second
+    out.mode = mode
+    out.compute_s = time.perf_counter() - t0
+    return out
+
+
+def _optimise(
+    tasks: list[ArmTask],
+    obstacles: list[Box],
+    cfg: PlanningConfig,
+    camera_position: Array,
+    initial: list[Array],
+    limits: JointLimits,
+) -> Plan:
+    problem = Problem(tasks, obstacles, cfg, initial, camera_position)
+    conflict = problem.goal_conflict()
+    if conflict is not None:
+        return Plan(
+            "unreachable",
+            f"the targets put the arms {conflict * 1e3:.2f} mm apart, inside the {cfg.safety_margin_m * 1e3:.1f} mm margin",
+        )
+    res = optimise(problem, initial, limits)
+    paths = {t.geometry.arm: X for t, X in zip(tasks, res.X)}
+    if not res.ok:
+        return Plan("failed", res.reason, paths, res.iterations, res.qp_solves, min_clearance_m=res.final.min_clearance)
+    clearance, short, worst = verify(tasks, res.X, obstacles, cfg, camera_position)
+    if short < 0.0:
+        return Plan(
+            "failed",
+            f"dense check: {-short * 1e3:.2f} mm short of the {cfg.safety_margin_m * 1e3:.1f} mm margin ({worst})",
+            paths,
+            res.iterations,
+            res.qp_solves,
+            min_clearance_m=clearance,
+        )
+    return Plan("ok", "", paths, res.iterations, res.qp_solves, min_clearance_m=clearance)
+
+
+def verify(
+    tasks: list[ArmTask], X: list[Array], obstacles: list[Box], cfg: PlanningConfig, camera_position: Array
+) -> tuple[float, float, str]:
+    """Along the whole motion, sampled densely with the motion bound applied: the smallest
+    clearance [m], the smallest clearance beyond what each pair requires [m] (>= 0: safe), and
+    between what."""
+    dense = replace(cfg, sample_spacing_m=VERIFY_SPACING_M, buffer_m=0.0, waypoints=len(X[0]))
+    problem = Problem(tasks, obstacles, dense, X, camera_position, max_subsamples=2000)
+    return problem.clearance(X)

@@ -1,0 +1,558 @@
+"""The trajectory problem as data: variables, costs and linearised constraints.
+
+A plan is T waypoints per arm in joint space; the arm moves linearly in joint space between
+them (as the executor does). The first waypoint is the arm's current configuration. For each
+planned arm the variables are waypoints 1..T-1; an arm that is not planned (the other arm in
+decentralized mode) follows a given path and is an obstacle that moves.
+
+``Problem.linearize(X)`` evaluates everything at waypoints X and returns the numbers of a
+convex model around them; the sparsity of that model never changes (a fixed number of
+collision rows per interval, filled with the worst pairs found), so the QP solver only
+updates values between iterations.
+
+Collision is checked between waypoints, not only at them: each interval is sub-sampled so
+that no capsule point moves more than ``sample_spacing_m`` between samples, and every
+distance is reduced by half the motion to the neighbouring samples, which bounds how much
+closer the bodies can come between samples. Sub-samples follow the true joint-space motion,
+so the bulge of rotation about the remote centre past the chord is in them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from autonomy.config import PlanningConfig
+from autonomy.geometry import Array, log_so3
+from autonomy.planning.arm_model import CAPSULE_NAMES, CAPSULE_RADII, ArmGeometry
+from autonomy.planning.collision import Box, segment_box, segment_plane_z, segment_segment
+
+JOINT_WEIGHT = np.array([1.0, 1.0, 10.0, 1.0, 1.0, 1.0])  # insertion [m] counts 10x a radian
+COLLISION_SCALE = 1e3  # collision and position residuals in mm inside the QP
+ROTATION_SCALE = 10.0  # rotation residuals in units of 0.1 rad
+CAMERA_SCALE = 10.0
+SURFACE = "worksurface"
+
+
+@dataclass(frozen=True)
+class ArmTask:
+    """One arm in a planning problem.
+
+    target: T_world_gripper to reach (orientation ignored when ``position_only``); ignore: the
+    obstacle names this arm may touch (the fragment it is about to grasp, the receptacle walls
+    when it reaches in). ``path`` (T, 6) instead of a target: the arm is not planned but
+    follows this path, and the planned arm must keep clear of it.
+    """
+
+    geometry: ArmGeometry
+    q_start: Array
+    target: Array | None = None
+    position_only: bool = False
+    ignore: frozenset[str] = frozenset()
+    path: Array | None = None
+
+    @property
+    def planned(self) -> bool:
+        return self.path is None
+
+
+@dataclass
+class Linearization:
+    """Everything the QP needs at one set of waypoints, and the true violations there."""
+
+    X: list[Array]  # per arm (T, 6) waypoints, including the start
+    smoothness: float
+    target_err: Array  # (n_planned, 6) scaled residuals (mm, 0.1 rad)
+    target_jac: Array  # (n_planned, 6, 6) scaled Jacobians of the residuals
+    coll_d: Array  # (n_coll_rows,) scaled signed clearance minus required (>= 0 is fine)
+    coll_g: Array  # (n_coll_rows, n_cols_per_row) scaled gradients, in the fixed column order
+    cam_c: Array  # (n_cam_rows,) scaled facing minus required
+    cam_g: Array  # (n_cam_rows, 6)
+    min_clearance: float  # [m] smallest sampled clearance, motion bound applied
+    clearance_slack: float  # [m] smallest clearance beyond what each pair requires, buffer included (>= 0: kept)
+    worst: str = ""
+
+    def violation(self) -> float:
+        """l1 violation in the QP's scaled units (what the penalty multiplies)."""
+        return float(
+            np.abs(self.target_err).sum()
+            + np.maximum(-self.coll_d, 0.0).sum()
+            + np.maximum(-self.cam_c, 0.0).sum()
+        )
+
+
+@dataclass(frozen=True)
+class Sampling:
+    """Sub-samples of a plan: sample j lies in waypoint interval ``interval[j]`` at fraction
+    ``tau[j]``; ``interval_samples[i]`` are the samples of interval i, both ends included."""
+
+    interval: Array
+    tau: Array
+    interval_samples: Array
+
+    @classmethod
+    def uniform(cls, T: int, k: int) -> Sampling:
+        j = np.arange((T - 1) * k + 1)
+        interval = np.minimum(j // k, T - 2)
+        tau = (j - interval * k) / k
+        return cls(interval, tau, np.arange(T - 1)[:, None] * k + np.arange(k + 1)[None, :])
+
+    def configurations(self, Xa: Array) -> Array:
+        """Joints at every sample (S, 6), moving linearly in joint space between waypoints."""
+        t = self.tau[:, None]
+        return (1.0 - t) * Xa[self.interval] + t * Xa[self.interval + 1]
+
+
+class Problem:
+    """The planning problem for one or two arms (see module docstring)."""
+
+    def __init__(
+        self,
+        tasks: list[ArmTask],
+        obstacles: list[Box],
+        cfg: PlanningConfig,
+        initial: list[Array],
+        camera_position: Array,
+        max_subsamples: int = 24,
+    ) -> None:
+        self.tasks = tasks
+        self.max_subsamples = max_subsamples
+        self.cfg = cfg
+        self.T = cfg.waypoints
+        self.obstacles = obstacles
+        self.camera = np.asarray(camera_position, dtype=float)
+        self.planned = [k for k, t in enumerate(tasks) if t.planned]
+        self.initial = initial
+        self.pairs_arm = len(tasks) == 2
+        self._laid_out = False
+        self._cam_min = self._camera_requirement()
+        self._allow_env, self._allow_arm = self._allowances()
+        # Fixed for the optimisation (so that the merit is smooth); room for intervals to grow.
+        self.smp = self.sampling(initial, headroom=1.5)
+
+    def layout(self) -> None:
+        """Build the variable and row layout and the fixed sparsity (once, when a QP is needed)."""
+        if not self._laid_out:
+            self._build_layout()
+            self._laid_out = True
+
+    # ----- layout and fixed sparsity -------------------------------------------------------
+
+    def q_index(self, arm_slot: int, t: int) -> int:
+        """First variable index of waypoint t (1..T-1) of the arm_slot-th planned arm."""
+        return (arm_slot * (self.T - 1) + (t - 1)) * 6
+
+    def _build_layout(self) -> None:
+        T, cfg = self.T, self.cfg
+        P = len(self.planned)
+        n_q = P * (T - 1) * 6
+        n_env = P * (T - 1) * cfg.env_slots
+        n_arm = (T - 1) * cfg.arm_slots if self.pairs_arm else 0
+        n_cam = P * max(T - 2, 0)
+        n_tgt = P * 6
+        self.n_q = n_q
+        self.slack_tgt = n_q
+        self.slack_coll = n_q + n_tgt
+        self.slack_cam = self.slack_coll + n_env + n_arm
+        self.n = self.slack_cam + n_cam
+        self.n_env, self.n_arm, self.n_cam = n_env, n_arm, n_cam
+        rows: list[int] = []
+        cols: list[int] = []
+        r = 0
+        # Bounds on every variable (trust region, joint limits, slack >= 0).
+        for i in range(self.n):
+            rows.append(r)
+            cols.append(i)
+            r += 1
+        self.row_steps = r
+        # Steps: q_t - q_{t-1} within the step limit.
+        for a in range(P):
+            for t in range(1, T):
+                for d in range(6):
+                    rows.append(r)
+                    cols.append(self.q_index(a, t) + d)
+                    if t > 1:
+                        rows.append(r)
+                        cols.append(self.q_index(a, t - 1) + d)
+                    r += 1
+        self.row_target = r
+        self.nnz_fixed = len(rows)
+        # Target: +-(J q_T) - s <= ..., 12 rows per planned arm.
+        for a in range(P):
+            for _side in range(2):
+                for d in range(6):
+                    for c in range(6):
+                        rows.append(r)
+                        cols.append(self.q_index(a, T - 1) + c)
+                    rows.append(r)
+                    cols.append(self.slack_tgt + 6 * a + d)
+                    r += 1
+        self.row_coll = r
+        # Collision rows: fixed columns per slot.
+        self.coll_cols: list[list[int]] = []
+        for a in range(P):
+            for i in range(T - 1):
+                for _ in range(cfg.env_slots):
+                    self.coll_cols.append(self._interval_cols([a], i))
+        for i in range(T - 1 if self.pairs_arm else 0):
+            for _ in range(cfg.arm_slots):
+                self.coll_cols.append(self._interval_cols(list(range(P)), i))
+        self.coll_width = max((len(c) for c in self.coll_cols), default=0)
+        for s, cc in enumerate(self.coll_cols):
+            for c in cc:
+                rows.append(r)
+                cols.append(c)
+            rows.append(r)
+            cols.append(self.slack_coll + s)
+            r += 1
+        self.row_cam = r
+        for a in range(P):
+            for t in range(1, T - 1):
+                for d in range(6):
+                    rows.append(r)
+                    cols.append(self.q_index(a, t) + d)
+                rows.append(r)
+                cols.append(self.slack_cam + a * (T - 2) + (t - 1))
+                r += 1
+        self.m = r
+        order = np.arange(len(rows))
+        A = sp.csc_matrix((order + 1.0, (rows, cols)), shape=(self.m, self.n))
+        self.csc_perm = A.data.astype(int) - 1  # CSC position -> entry order
+        self.A_pattern = A
+        self.entry_rows = np.array(rows)
+
+    def _interval_cols(self, arm_slots: list[int], i: int) -> list[int]:
+        """Columns of waypoints i (when a variable) and i+1 of the given planned arms."""
+        out: list[int] = []
+        for a in arm_slots:
+            for t in (i, i + 1):
+                if t >= 1:
+                    out.extend(range(self.q_index(a, t), self.q_index(a, t) + 6))
+        return out
+
+    # ----- cost ------------------------------------------------------------------------------
+
+    def cost_matrices(self) -> tuple[sp.csc_matrix, Array, float]:
+        """0.5 x'Px + c'x + const = smoothness (weighted squared joint steps); P full (symmetric)."""
+        T, P = self.T, len(self.planned)
+        w = JOINT_WEIGHT**2
+        diag = np.zeros(self.n)
+        off_r, off_c, off_v = [], [], []
+        c = np.zeros(self.n)
+        const = 0.0
+        for a, k in enumerate(self.planned):
+            q0 = self.tasks[k].q_start
+            for t in range(1, T):
+                i = self.q_index(a, t)
+                diag[i : i + 6] += 2 * w
+                if t < T - 1:
+                    diag[i : i + 6] += 2 * w
+                    j = self.q_index(a, t + 1)
+                    off_r.extend(range(i, i + 6))
+                    off_c.extend(range(j, j + 6))
+                    off_v.extend(-2 * w)
+            i1 = self.q_index(a, 1)
+            c[i1 : i1 + 6] = -2 * w * q0
+            const += float(w @ q0**2)
+        del P
+        off = sp.csc_matrix((off_v, (off_r, off_c)), shape=(self.n, self.n))
+        return sp.csc_matrix(sp.diags(diag) + off + off.T), c, const
+
+    def smoothness(self, X: list[Array]) -> float:
+        return float(sum(np.sum((JOINT_WEIGHT * np.diff(X[k], axis=0)) ** 2) for k in self.planned))
+
+    # ----- variables <-> waypoints -----------------------------------------------------------
+
+    def pack(self, X: list[Array]) -> Array:
+        x = np.zeros(self.n)
+        for a, k in enumerate(self.planned):
+            x[self.q_index(a, 1) : self.q_index(a, 1) + (self.T - 1) * 6] = X[k][1:].ravel()
+        return x
+
+    def unpack(self, x: Array) -> list[Array]:
+        out = []
+        for k, task in enumerate(self.tasks):
+            if task.planned:
+                a = self.planned.index(k)
+                q = x[self.q_index(a, 1) : self.q_index(a, 1) + (self.T - 1) * 6].reshape(self.T - 1, 6)
+                out.append(np.vstack([task.q_start, q]))
+            else:
+                assert task.path is not None
+                out.append(task.path)
+        return out
+
+    # ----- evaluation ------------------------------------------------------------------------
+
+    def sampling(self, X: list[Array], headroom: float = 1.0) -> Sampling:
+        """Sub-samples per interval so that no capsule point moves more than the spacing between samples."""
+        worst = 0.0
+        for task, Xa in zip(self.tasks, X):
+            a, b = task.geometry.capsules(task.geometry.world_frames(Xa))
+            move = np.maximum(np.linalg.norm(np.diff(a, axis=0), axis=2), np.linalg.norm(np.diff(b, axis=0), axis=2))
+            worst = max(worst, float(move.max()))
+        k = int(np.clip(np.ceil(headroom * worst / self.cfg.sample_spacing_m), 2, self.max_subsamples))
+        return Sampling.uniform(self.T, k)
+
+    def _geometry(self, X: list[Array], smp: Sampling, padded: bool = True) -> list[tuple[Array, Array, Array, Array]]:
+        """Per arm at every sub-sample: frames, capsule ends a, b, and the motion pad (S, C).
+
+        The pad is half the motion to the neighbouring samples: how much closer a point can
+        come between samples. The first and last samples are the start and the goal, where
+        the arm is at rest, and get none.
+        """
+        geo = []
+        for task, Xa in zip(self.tasks, X):
+            F = task.geometry.world_frames(smp.configurations(Xa))
+            a, b = task.geometry.capsules(F)
+            move = np.maximum(np.linalg.norm(np.diff(a, axis=0), axis=2), np.linalg.norm(np.diff(b, axis=0), axis=2))
+            pad = np.zeros_like(a[:, :, 0])
+            pad[:-1] = np.maximum(pad[:-1], move)
+            pad[1:] = np.maximum(pad[1:], move)
+            pad[0] = pad[-1] = 0.0
+            geo.append((F, a, b, 0.5 * 1.05 * pad if padded else np.zeros_like(pad)))
+        return geo
+
+    def _arm_distances(self, geo: list[tuple[Array, Array, Array, Array]]) -> tuple[Array, Array, Array, Array]:
+        """Arm-arm clearances (S, C*C) with the motion pads applied, fractions s0, s1 and normals."""
+        (_, a0, b0, p0), (_, a1, b1, p1) = geo
+        S, C = a0.shape[:2]
+        A0 = np.repeat(a0, C, axis=1).reshape(-1, 3)
+        B0 = np.repeat(b0, C, axis=1).reshape(-1, 3)
+        A1 = np.tile(a1, (1, C, 1)).reshape(-1, 3)
+        B1 = np.tile(b1, (1, C, 1)).reshape(-1, 3)
+        dist, s0, s1, n = segment_segment(A0, B0, A1, B1)
+        rad = (CAPSULE_RADII[:, None] + CAPSULE_RADII[None, :]).ravel()
+        padsum = (p0[:, :, None] + p1[:, None, :]).reshape(S, C * C)
+        d = dist.reshape(S, C * C) - rad[None] - padsum
+        return d, s0.reshape(S, C * C), s1.reshape(S, C * C), n.reshape(S, C * C, 3)
+
+    def _env(self, k: int, a: Array, b: Array, pad: Array) -> tuple[Array, Array, Array, list[str]]:
+        """Arm k's clearances to the surface and boxes (S, C, O) with pads applied, fractions, normals."""
+        d, s, n, names = self._env_distances(self.tasks[k], a, b)
+        return d - CAPSULE_RADII[None, :, None] - pad[:, :, None], s, n, names
+
+    def _allowances(self) -> tuple[dict[int, Array], Array | None]:
+        """Clearance required per pair [m]: the margin, or less where the start or goal itself is closer.
+
+        An arm that starts with its jaws on the surface (after a grasp) or must end there (to
+        grasp) is allowed that close to the surface or the box it reaches; such a pair may not
+        come closer than it is at its start or goal. The two arms are allowed inside the margin
+        of each other only where they start so (they must be able to part); goals that close
+        are a conflict the caller reports (see ``goal_conflict``).
+        """
+        geo = self._geometry(self._ends(), Sampling(np.array([0, 0]), np.array([0.0, 1.0]), np.array([[0, 1]])))
+        margin = self.cfg.safety_margin_m
+        env = {}
+        for k in self.planned:
+            d, _, _, _ = self._env(k, geo[k][1], geo[k][2], geo[k][3])
+            env[k] = np.minimum(margin, d.min(axis=0) - 1e-4)
+        arm = None
+        if self.pairs_arm:
+            d, _, _, _ = self._arm_distances(geo)
+            arm = np.minimum(margin, d[0] - 1e-4)
+        return env, arm
+
+    def _ends(self) -> list[Array]:
+        return [np.vstack([t.q_start, X[-1]]) for t, X in zip(self.tasks, self.initial)]
+
+    def goal_conflict(self) -> float | None:
+        """The two arms' clearance [m] at their goals when it is below the margin, else None."""
+        if not self.pairs_arm:
+            return None
+        geo = self._geometry(self._ends(), Sampling(np.array([0, 0]), np.array([0.0, 1.0]), np.array([[0, 1]])))
+        d = float(self._arm_distances(geo)[0][1].min())
+        return d if d < self.cfg.safety_margin_m else None
+
+    def clearance(self, X: list[Array], smp: Sampling | None = None) -> tuple[float, float, str]:
+        """(smallest clearance [m], smallest clearance beyond what each pair requires [m], between what).
+
+        Over the sampled motion with the motion bound applied; >= 0 in the second means the
+        plan keeps every required clearance.
+        """
+        smp = smp or self.sampling(X)
+        geo = self._geometry(X, smp)
+        best, slack, worst = np.inf, np.inf, ""
+        for k in self.planned:
+            _, a, b, pad = geo[k]
+            d, _, _, names = self._env(k, a, b, pad)
+            if not d.size:
+                continue
+            best = min(best, float(d.min()))
+            e = d - self._allow_env[k][None]
+            if float(e.min()) < slack:
+                _, c, o = np.unravel_index(int(np.argmin(e)), e.shape)
+                slack, worst = float(e.min()), f"{self.tasks[k].geometry.arm}.{CAPSULE_NAMES[c]} - {names[o]}"
+        if self.pairs_arm:
+            assert self._allow_arm is not None
+            d, _, _, _ = self._arm_distances(geo)
+            best = min(best, float(d.min()))
+            e = d - self._allow_arm[None]
+            if float(e.min()) < slack:
+                _, p = np.unravel_index(int(np.argmin(e)), e.shape)
+                C = len(CAPSULE_NAMES)
+                slack = float(e.min())
+                arms = [t.geometry.arm for t in self.tasks]
+                worst = f"{arms[0]}.{CAPSULE_NAMES[p // C]} - {arms[1]}.{CAPSULE_NAMES[p % C]}"
+        return best, slack, worst
+
+    def linearize(self, X: list[Array]) -> Linearization:
+        self.layout()
+        cfg = self.cfg
+        T = self.T
+        smp = self.smp
+        # Smooth in X: no motion pads here; the buffer holds half a sample spacing for them, and
+        # the dense check after optimisation applies the pads themselves.
+        geo = self._geometry(X, smp, padded=False)
+        buffer = cfg.buffer_m + 0.5 * cfg.sample_spacing_m
+        coll_d = np.full(len(self.coll_cols), 1e3)
+        coll_g = np.zeros((len(self.coll_cols), self.coll_width))
+        best, slack, worst = np.inf, np.inf, ""
+        row = 0
+        for k in self.planned:
+            task = self.tasks[k]
+            F, a, b, pad = geo[k]
+            d, s, n, names = self._env(k, a, b, pad)
+            full = self._allow_env[k] >= cfg.safety_margin_m
+            e = d - self._allow_env[k][None] - buffer * full[None]  # >= 0 wanted
+            best = min(best, float(d.min()))
+            if float(e.min()) < slack:
+                _, c, o = np.unravel_index(int(np.argmin(e)), e.shape)
+                slack, worst = float(e.min()), f"{task.geometry.arm}.{CAPSULE_NAMES[c]} - {names[o]}"
+            C, n_obj = d.shape[1], d.shape[2]
+            for i in range(T - 1):
+                idx = smp.interval_samples[i]
+                ei = e[idx].reshape(len(idx), C * n_obj)
+                jbest = np.argmin(ei, axis=0)
+                ebest = ei[jbest, np.arange(C * n_obj)]
+                order = np.argsort(ebest)[: cfg.env_slots]
+                for p in order:
+                    if ebest[p] <= cfg.check_distance_m:
+                        j = idx[jbest[p]]
+                        c, o = divmod(int(p), n_obj)
+                        J = task.geometry.capsule_point_jacobian(
+                            F[j : j + 1], a[j, c][None], b[j, c][None], np.array([s[j, c, o]]), np.array([c])
+                        )[0]
+                        coll_d[row] = COLLISION_SCALE * ebest[p]
+                        g = self._spread(n[j, c, o] @ J, i, smp.tau[j])
+                        coll_g[row, : len(g)] = COLLISION_SCALE * g
+                    row += 1
+                row += cfg.env_slots - len(order)
+        if self.pairs_arm:
+            assert self._allow_arm is not None
+            (F0, a0, b0, _), (F1, a1, b1, _) = geo
+            C = a0.shape[1]
+            d, s0, s1, n = self._arm_distances(geo)
+            e = d - self._allow_arm[None] - buffer * (self._allow_arm >= cfg.safety_margin_m)[None]
+            best = min(best, float(d.min()))
+            if float(e.min()) < slack:
+                _, p = np.unravel_index(int(np.argmin(e)), e.shape)
+                slack = float(e.min())
+                arms = [t.geometry.arm for t in self.tasks]
+                worst = f"{arms[0]}.{CAPSULE_NAMES[p // C]} - {arms[1]}.{CAPSULE_NAMES[p % C]}"
+            for i in range(T - 1):
+                idx = smp.interval_samples[i]
+                ei = e[idx]
+                jbest = np.argmin(ei, axis=0)
+                ebest = ei[jbest, np.arange(C * C)]
+                order = np.argsort(ebest)[: cfg.arm_slots]
+                for p in order:
+                    if ebest[p] <= cfg.check_distance_m:
+                        j = idx[jbest[p]]
+                        c0, c1 = divmod(int(p), C)
+                        grads = []
+                        for k, (F, a, b, sc, sign, c) in enumerate(
+                            ((F0, a0, b0, s0, 1.0, c0), (F1, a1, b1, s1, -1.0, c1))
+                        ):
+                            if not self.tasks[k].planned:
+                                continue
+                            J = self.tasks[k].geometry.capsule_point_jacobian(
+                                F[j : j + 1], a[j, c][None], b[j, c][None], np.array([sc[j, p]]), np.array([c])
+                            )[0]
+                            grads.append(self._spread(sign * n[j, p] @ J, i, smp.tau[j]))
+                        g = np.concatenate(grads)
+                        coll_d[row] = COLLISION_SCALE * ebest[p]
+                        coll_g[row, : len(g)] = COLLISION_SCALE * g
+                    row += 1
+                row += cfg.arm_slots - len(order)
+        t_err, t_jac, cam_c, cam_g = self._target_and_camera(X)
+        return Linearization(
+            X, self.smoothness(X), t_err, t_jac, coll_d, coll_g, cam_c, cam_g, float(best), float(slack), worst
+        )
+
+    def _target_and_camera(self, X: list[Array]) -> tuple[Array, Array, Array, Array]:
+        T = self.T
+        P = len(self.planned)
+        t_err = np.zeros((P, 6))
+        t_jac = np.zeros((P, 6, 6))
+        cam_c = np.full(self.n_cam, 1e3)
+        cam_g = np.zeros((self.n_cam, 6))
+        for slot_arm, k in enumerate(self.planned):
+            task = self.tasks[k]
+            Tg, Jg = task.geometry.gripper(task.geometry.world_frames(X[k]))
+            if task.target is not None:
+                t_err[slot_arm, :3] = COLLISION_SCALE * (Tg[-1, :3, 3] - task.target[:3, 3])
+                t_jac[slot_arm, :3] = COLLISION_SCALE * Jg[-1, :3]
+                if not task.position_only:
+                    t_err[slot_arm, 3:] = ROTATION_SCALE * log_so3(Tg[-1, :3, :3] @ task.target[:3, :3].T)
+                    t_jac[slot_arm, 3:] = ROTATION_SCALE * Jg[-1, 3:]
+            for t in range(1, T - 1):
+                r = slot_arm * (T - 2) + (t - 1)
+                z6 = Tg[t, :3, 2]
+                v = self.camera - Tg[t, :3, 3]
+                v /= np.linalg.norm(v)
+                cam_c[r] = CAMERA_SCALE * (z6 @ v - self._cam_min[slot_arm])
+                cam_g[r] = CAMERA_SCALE * (Jg[t, 3:].T @ np.cross(z6, v))
+        return t_err, t_jac, cam_c, cam_g
+
+    def _spread(self, g: Array, i: int, tau: float) -> Array:
+        """A gradient at a sample between waypoints i and i+1, split over their variables."""
+        out = []
+        if i >= 1:
+            out.append((1.0 - tau) * g)
+        out.append(tau * g)
+        return np.concatenate(out)
+
+    def _env_distances(self, task: ArmTask, a: Array, b: Array) -> tuple[Array, Array, Array, list[str]]:
+        """Axis distances (S, C, O), closest fractions s, normals (S, C, O, 3) to the surface and boxes."""
+        S, C = a.shape[:2]
+        obstacles = [o for o in self.obstacles if o.name not in task.ignore]
+        names = [SURFACE] + [o.name for o in obstacles]
+        n_obj = len(names)
+        d = np.full((S, C, n_obj), np.inf)
+        s = np.zeros((S, C, n_obj))
+        n = np.zeros((S, C, n_obj, 3))
+        A, B = a.reshape(-1, 3), b.reshape(-1, 3)
+        dz, sz, nz = segment_plane_z(A, B)
+        d[:, :, 0], s[:, :, 0], n[:, :, 0] = dz.reshape(S, C), sz.reshape(S, C), nz.reshape(S, C, 3)
+        if obstacles:
+            centre = np.array([o.centre for o in obstacles])  # (O', 3)
+            R = np.array([o.R for o in obstacles])
+            half = np.array([o.half for o in obstacles])
+            # Lower bound: the gap between the segment's and the box's boxes, in the box's frame.
+            al = np.einsum("oji,koj->koi", R, A[:, None, :] - centre[None])
+            bl = np.einsum("oji,koj->koi", R, B[:, None, :] - centre[None])
+            gap = np.maximum(np.minimum(al, bl) - half[None], -half[None] - np.maximum(al, bl))
+            bound = np.linalg.norm(np.maximum(gap, 0.0), axis=2)  # (S*C, O')
+            seg, obj = np.nonzero(bound < self.cfg.check_distance_m + 0.005)
+            if len(seg):
+                dd, ss, nn = segment_box(A[seg], B[seg], centre[obj], R[obj], half[obj])
+                jj, cc = np.divmod(seg, C)
+                d[jj, cc, obj + 1], s[jj, cc, obj + 1], n[jj, cc, obj + 1] = dd, ss, nn
+        return d, s, n, names
+
+    def _camera_requirement(self) -> Array:
+        """Facing (cosine) required per planned arm: the cone, or what its start and target allow."""
+        need = np.cos(np.deg2rad(self.cfg.camera_cone_deg))
+        out = []
+        for k in self.planned:
+            task = self.tasks[k]
+            Fw = task.geometry.world_frames(np.vstack([task.q_start, self.initial[k][-1]]))
+            Tg, _ = task.geometry.gripper(Fw)
+            worst = need
+            for T in Tg:
+                v = self.camera - T[:3, 3]
+                worst = min(worst, float(T[:3, 2] @ v / np.linalg.norm(v)))
+            out.append(worst - 0.02)
+        return np.array(out)
