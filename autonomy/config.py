@@ -225,8 +225,8 @@ class PlanningConfig:
     waypoints: int = 10
     safety_margin_m: float = 0.001
     buffer_m: float = 0.0002
-    max_step_rad: float = 0.12
-    max_step_insertion_m: float = 0.012
+    max_step_rad: float = 0.3
+    max_step_insertion_m: float = 0.02
     camera_cone_deg: float = 75.0
     position_tol_m: float = 0.0002
     rotation_tol_deg: float = 0.5

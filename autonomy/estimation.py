@@ -145,6 +145,7 @@ def fit_joint_error_model(
     length_scales: tuple[float, ...] = (0.3, 0.5, 0.8, 1.2, 2.0, 3.0),
     noise: float = 1e-2,
     limits: JointLimits | None = None,
+    frames: int = 1,
 ) -> JointErrorModel:
     """Fit the systematic error from observations (one arm).
 
@@ -152,7 +153,8 @@ def fit_joint_error_model(
     detected pose; approach (N, 6): the sign (+1/-1) of each joint's last motion before the
     sample. Samples come in pairs at the same pose approached from opposite directions (rows 2k
     and 2k+1), from which the backlash half-widths are read. The length scale is chosen by
-    held-out error (every fifth pose held out).
+    held-out error (every fifth pose held out). ``frames``: camera frames averaged per sample;
+    the detection noise stored is that of one frame, what the online filter sees.
     """
     limits = limits or JointLimits()
     E = np.asarray(q_observed) - np.asarray(q_encoder)
@@ -162,7 +164,8 @@ def fit_joint_error_model(
     backlash = np.clip(np.median(pairs, axis=0), 0.0, None)
     # What is left of a pair's difference once backlash is accounted for is observation noise.
     left_over = (E[0::2] - E[1::2]) + 2.0 * backlash * s[0::2]
-    detection_noise = np.sqrt(np.mean(left_over**2, axis=0) / 2.0)
+    # Each sample averaged ``frames`` frames; one detection alone is sqrt(frames) noisier.
+    detection_noise = np.sqrt(np.mean(left_over**2, axis=0) / 2.0 * frames)
     target = E + s * backlash  # remove the play offset (-b s) of each sample
     X = _normalise(np.asarray(q_encoder), limits)
     poses = np.arange(len(X)) // 2

@@ -190,7 +190,7 @@ def calibrate_error_models(
     for arm in ARMS:
         t0, s0 = time.perf_counter(), world.t
         qe, qo, ap = collect_error_samples(world, calib, arm, poses, progress=progress, frames=frames)
-        model = fit_joint_error_model(arm, qe, qo, ap)
+        model = fit_joint_error_model(arm, qe, qo, ap, frames=frames)
         calib.models[arm] = model.to_dict()
         out[f"{arm}_samples"] = float(len(qe))
         out[f"{arm}_wall_s"] = time.perf_counter() - t0

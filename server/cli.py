@@ -2,7 +2,7 @@
 
 debride scene  --seed S [--layout random|packed|edge] [--fragments N] [--json]
 debride render --seed S --out DIR [--layout ...] [--fragments N] [--bracket left|right]
-debride bench world [...]
+debride bench world|perception|estimation|planning [...]
 """
 
 from __future__ import annotations
@@ -92,6 +92,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from bench.estimation import main as bench_estimation
 
         return bench_estimation(args.rest)
+    if args.what == "planning":
+        from bench.planning import main as bench_planning
+
+        return bench_planning(args.rest)
     raise AssertionError(args.what)
 
 
@@ -171,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.set_defaults(func=cmd_calibrate)
     b = sub.add_parser("bench", help="run a benchmark", add_help=True)
-    b.add_argument("what", choices=("world", "perception", "estimation"), help="which benchmark")
+    b.add_argument("what", choices=("world", "perception", "estimation", "planning"), help="which benchmark")
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see debride bench world --help)")
     b.set_defaults(func=cmd_bench)
     return p
