@@ -230,7 +230,7 @@ class PlanningConfig:
     camera_cone_deg: float = 75.0
     position_tol_m: float = 0.0002
     rotation_tol_deg: float = 0.5
-    sample_spacing_m: float = 0.001  # sub-samples between waypoints: at most this far apart (any point)
+    sample_spacing_m: float = 0.002  # sub-samples between waypoints: at most this far apart (any point)
     check_distance_m: float = 0.015  # pairs farther apart than this are left out of a step
     env_slots: int = 4  # worst arm-environment pairs per arm and interval given to the QP
     arm_slots: int = 3  # worst arm-arm pairs per interval

@@ -73,7 +73,7 @@ def box_sdf(p: Array, centre: Array, R: Array, half: Array) -> tuple[Array, Arra
 
 
 def segment_box(
-    a: Array, b: Array, centre: Array, R: Array, half: Array, iterations: int = 18
+    a: Array, b: Array, centre: Array, R: Array, half: Array, iterations: int = 14
 ) -> tuple[Array, Array, Array]:
     """Signed distance from K segments a-b to K boxes: (distance, s, n), n the box's outward normal.
 

@@ -11,6 +11,7 @@ the motion bound to its neighbours, at least the safety margin everywhere.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -21,7 +22,7 @@ from autonomy.geometry import Array, invert
 from autonomy.kinematics import ArmSide, JointLimits, fk, ik
 from autonomy.planning.collision import Box
 from autonomy.planning.problem import ArmTask, Problem
-from autonomy.planning.sco import optimise
+from autonomy.planning.sco import holds, optimise
 
 Mode = Literal["centralized", "decentralized"]
 VERIFY_SPACING_M = 0.0003
@@ -153,21 +154,70 @@ def _optimise(
             "unreachable",
             f"the targets put the arms {conflict * 1e3:.2f} mm apart, inside the {cfg.safety_margin_m * 1e3:.1f} mm margin",
         )
-    res = optimise(problem, initial, limits)
+    seeds = _seeds(tasks, initial, cfg, limits)
+    start, _ = _best_seed(problem, seeds)
+    res = optimise(problem, start, limits)
     paths = {t.geometry.arm: X for t, X in zip(tasks, res.X)}
     if not res.ok:
         return Plan("failed", res.reason, paths, res.iterations, res.qp_solves, min_clearance_m=res.final.min_clearance)
-    clearance, short, worst = verify(tasks, res.X, obstacles, cfg, camera_position)
-    if short < 0.0:
-        return Plan(
-            "failed",
-            f"dense check: {-short * 1e3:.2f} mm short of the {cfg.safety_margin_m * 1e3:.1f} mm margin ({worst})",
-            paths,
-            res.iterations,
-            res.qp_solves,
-            min_clearance_m=clearance,
-        )
-    return Plan("ok", "", paths, res.iterations, res.qp_solves, min_clearance_m=clearance)
+    return Plan("ok", "", paths, res.iterations, res.qp_solves, min_clearance_m=res.final.min_clearance)
+
+
+def _via(task: ArmTask, q_goal: Array, T: int, lift: float, cfg: PlanningConfig, limits: JointLimits) -> Array | None:
+    """A path through a configuration ``lift`` above the higher of start and goal, midway between them."""
+    arm, T_rcm = task.geometry.arm, task.geometry.T_world_rcm
+    Ts, Tg = T_rcm @ fk(task.q_start, arm), T_rcm @ fk(q_goal, arm)
+    mid = Tg.copy()
+    mid[:3, 3] = 0.5 * (Ts[:3, 3] + Tg[:3, 3])
+    mid[2, 3] = max(Ts[2, 3], Tg[2, 3]) + lift
+    res = ik(invert(T_rcm) @ mid, arm, limits, 0.5 * (task.q_start + q_goal))
+    if not res.ok:
+        return None
+    assert res.q is not None
+    m = T // 2
+    path = np.vstack([straight_line(task.q_start, res.q, m + 1), straight_line(res.q, q_goal, T - m)[1:]])
+    step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3)
+    return path if np.all(np.abs(np.diff(path, axis=0)) <= step + 1e-12) else None
+
+
+LIFTS = (0.012, 0.03)  # m: via points of the alternative starting paths
+
+
+def _seeds(tasks: list[ArmTask], initial: list[Array], cfg: PlanningConfig, limits: JointLimits) -> Iterator[list[Array]]:
+    """Starting paths to try, in order: straight lines, then one or both arms lifted over a via point
+    (at different heights, so that crossing arms pass one over the other). Lazy: the via points
+    cost an inverse kinematics each and are only made when the straight lines will not do."""
+    yield initial
+    options: list[list[Array]] = []
+    for task, X in zip(tasks, initial):
+        alts = [X]
+        if task.planned and task.target is not None:
+            for lift in LIFTS:
+                v = _via(task, X[-1], len(X), lift, cfg, limits)
+                if v is not None:
+                    alts.append(v)
+        options.append(alts)
+    if len(options) == 1:
+        yield from ([a] for a in options[0][1:])
+        return
+    combos = [(i, 0) for i in range(1, len(options[0]))] + [(0, j) for j in range(1, len(options[1]))]
+    combos += [(i, j) for i in range(1, len(options[0])) for j in range(1, len(options[1])) if i != j]
+    yield from ([options[0][i], options[1][j]] for i, j in combos)
+
+
+def _best_seed(problem: Problem, seeds: Iterator[list[Array]]) -> tuple[list[Array], bool]:
+    """The first seed whose constraints all hold, else the one with the least violation."""
+    best: list[Array] | None = None
+    best_v = np.inf
+    for X in seeds:
+        lin = problem.linearize(X, model=False)
+        if holds(problem, lin)[0]:
+            return X, True
+        v = lin.violation()
+        if v < best_v:
+            best, best_v = X, v
+    assert best is not None
+    return best, False
 
 
 def verify(

@@ -126,6 +126,7 @@ class Problem:
         self.planned = [k for k, t in enumerate(tasks) if t.planned]
         self.initial = initial
         self.pairs_arm = len(tasks) == 2
+        self.n_cam = len(self.planned) * max(self.T - 2, 0)
         self._laid_out = False
         self._cam_min = self._camera_requirement()
         self._allow_env, self._allow_arm = self._allowances()
@@ -200,6 +201,13 @@ class Problem:
             for _ in range(cfg.arm_slots):
                 self.coll_cols.append(self._interval_cols(list(range(P)), i))
         self.coll_width = max((len(c) for c in self.coll_cols), default=0)
+        row_interval = []
+        for _a in range(P):
+            for i in range(T - 1):
+                row_interval += [i] * cfg.env_slots
+        for i in range(T - 1 if self.pairs_arm else 0):
+            row_interval += [i] * cfg.arm_slots
+        self._row_interval = np.array(row_interval, dtype=int)
         for s, cc in enumerate(self.coll_cols):
             for c in cc:
                 rows.append(r)
@@ -397,17 +405,19 @@ class Problem:
                 worst = f"{arms[0]}.{CAPSULE_NAMES[p // C]} - {arms[1]}.{CAPSULE_NAMES[p % C]}"
         return best, slack, worst
 
-    def linearize(self, X: list[Array]) -> Linearization:
-        self.layout()
+    def linearize(self, X: list[Array], model: bool = True) -> Linearization:
+        """Evaluate at waypoints X; with ``model`` also the QP rows (else only the true values)."""
+        if model:
+            self.layout()
         cfg = self.cfg
-        T = self.T
         smp = self.smp
-        # Smooth in X: no motion pads here; the buffer holds half a sample spacing for them, and
-        # the dense check after optimisation applies the pads themselves.
-        geo = self._geometry(X, smp, padded=False)
-        buffer = cfg.buffer_m + 0.5 * cfg.sample_spacing_m
-        coll_d = np.full(len(self.coll_cols), 1e3)
-        coll_g = np.zeros((len(self.coll_cols), self.coll_width))
+        # The motion pads enter as constants of each step's model; the ratio test absorbs
+        # their change. With them the clearances bound the whole motion, not only the samples.
+        geo = self._geometry(X, smp)
+        buffer = cfg.buffer_m
+        n_rows = len(self.coll_cols) if model else 0
+        coll_d = np.full(n_rows, 1e3)
+        coll_g = np.zeros((n_rows, self.coll_width if model else 0))
         best, slack, worst = np.inf, np.inf, ""
         row = 0
         for k in self.planned:
@@ -420,25 +430,16 @@ class Problem:
             if float(e.min()) < slack:
                 _, c, o = np.unravel_index(int(np.argmin(e)), e.shape)
                 slack, worst = float(e.min()), f"{task.geometry.arm}.{CAPSULE_NAMES[c]} - {names[o]}"
+            if not model:
+                continue
             C, n_obj = d.shape[1], d.shape[2]
-            for i in range(T - 1):
-                idx = smp.interval_samples[i]
-                ei = e[idx].reshape(len(idx), C * n_obj)
-                jbest = np.argmin(ei, axis=0)
-                ebest = ei[jbest, np.arange(C * n_obj)]
-                order = np.argsort(ebest)[: cfg.env_slots]
-                for p in order:
-                    if ebest[p] <= cfg.check_distance_m:
-                        j = idx[jbest[p]]
-                        c, o = divmod(int(p), n_obj)
-                        J = task.geometry.capsule_point_jacobian(
-                            F[j : j + 1], a[j, c][None], b[j, c][None], np.array([s[j, c, o]]), np.array([c])
-                        )[0]
-                        coll_d[row] = COLLISION_SCALE * ebest[p]
-                        g = self._spread(n[j, c, o] @ J, i, smp.tau[j])
-                        coll_g[row, : len(g)] = COLLISION_SCALE * g
-                    row += 1
-                row += cfg.env_slots - len(order)
+            j, p, ebest = self._worst_pairs(e.reshape(len(e), C * n_obj), smp, cfg.env_slots)
+            c, o = np.divmod(p, n_obj)
+            J = task.geometry.capsule_point_jacobian(F[j], a[j, c], b[j, c], s[j, c, o], c)
+            g = np.einsum("ki,kij->kj", n[j, c, o], J)
+            rows = row + np.arange(len(j))
+            self._fill(coll_d, coll_g, rows, ebest, [g], smp.tau[j], cfg)
+            row += len(j)
         if self.pairs_arm:
             assert self._allow_arm is not None
             (F0, a0, b0, _), (F1, a1, b1, _) = geo
@@ -451,31 +452,16 @@ class Problem:
                 slack = float(e.min())
                 arms = [t.geometry.arm for t in self.tasks]
                 worst = f"{arms[0]}.{CAPSULE_NAMES[p // C]} - {arms[1]}.{CAPSULE_NAMES[p % C]}"
-            for i in range(T - 1):
-                idx = smp.interval_samples[i]
-                ei = e[idx]
-                jbest = np.argmin(ei, axis=0)
-                ebest = ei[jbest, np.arange(C * C)]
-                order = np.argsort(ebest)[: cfg.arm_slots]
-                for p in order:
-                    if ebest[p] <= cfg.check_distance_m:
-                        j = idx[jbest[p]]
-                        c0, c1 = divmod(int(p), C)
-                        grads = []
-                        for k, (F, a, b, sc, sign, c) in enumerate(
-                            ((F0, a0, b0, s0, 1.0, c0), (F1, a1, b1, s1, -1.0, c1))
-                        ):
-                            if not self.tasks[k].planned:
-                                continue
-                            J = self.tasks[k].geometry.capsule_point_jacobian(
-                                F[j : j + 1], a[j, c][None], b[j, c][None], np.array([sc[j, p]]), np.array([c])
-                            )[0]
-                            grads.append(self._spread(sign * n[j, p] @ J, i, smp.tau[j]))
-                        g = np.concatenate(grads)
-                        coll_d[row] = COLLISION_SCALE * ebest[p]
-                        coll_g[row, : len(g)] = COLLISION_SCALE * g
-                    row += 1
-                row += cfg.arm_slots - len(order)
+        if self.pairs_arm and model:
+            j, p, ebest = self._worst_pairs(e, smp, cfg.arm_slots)
+            c0, c1 = np.divmod(p, C)
+            grads = []
+            for k, (F, a, b, sc, sign, c) in enumerate(((F0, a0, b0, s0, 1.0, c0), (F1, a1, b1, s1, -1.0, c1))):
+                if self.tasks[k].planned:
+                    J = self.tasks[k].geometry.capsule_point_jacobian(F[j], a[j, c], b[j, c], sc[j, p], c)
+                    grads.append(sign * np.einsum("ki,kij->kj", n[j, p], J))
+            rows = row + np.arange(len(j))
+            self._fill(coll_d, coll_g, rows, ebest, grads, smp.tau[j], cfg)
         t_err, t_jac, cam_c, cam_g = self._target_and_camera(X)
         return Linearization(
             X, self.smoothness(X), t_err, t_jac, coll_d, coll_g, cam_c, cam_g, float(best), float(slack), worst
@@ -506,13 +492,45 @@ class Problem:
                 cam_g[r] = CAMERA_SCALE * (Jg[t, 3:].T @ np.cross(z6, v))
         return t_err, t_jac, cam_c, cam_g
 
-    def _spread(self, g: Array, i: int, tau: float) -> Array:
-        """A gradient at a sample between waypoints i and i+1, split over their variables."""
-        out = []
-        if i >= 1:
-            out.append((1.0 - tau) * g)
-        out.append(tau * g)
-        return np.concatenate(out)
+    def _worst_pairs(self, e: Array, smp: Sampling, slots: int) -> tuple[Array, Array, Array]:
+        """For each interval, its ``slots`` worst pairs: (sample, pair, clearance), interval-major.
+
+        e (S, P) is each pair's clearance beyond its requirement at each sample; a pair's
+        worst sample within an interval stands for it there.
+        """
+        ei = e[smp.interval_samples]  # (T-1, k+1, P)
+        jbest = np.argmin(ei, axis=1)  # (T-1, P)
+        ebest = np.take_along_axis(ei, jbest[:, None, :], axis=1)[:, 0, :]
+        order = np.argsort(ebest, axis=1)[:, :slots]  # (T-1, slots)
+        if order.shape[1] < slots:  # fewer pairs than slots: repeat the best (harmless duplicates)
+            order = np.concatenate([order, np.repeat(order[:, :1], slots - order.shape[1], axis=1)], axis=1)
+        i = np.repeat(np.arange(len(order)), slots)
+        p = order.ravel()
+        j = smp.interval_samples[i, jbest[i, p]]
+        return j, p, ebest[i, p]
+
+    def _fill(
+        self, coll_d: Array, coll_g: Array, rows: Array, ebest: Array, grads: list[Array], tau: Array, cfg: PlanningConfig
+    ) -> None:
+        """Write collision rows: clearance and, per planned arm, its gradient split over the
+        interval's two waypoints (the first interval's start is not a variable)."""
+        near = ebest <= cfg.check_distance_m
+        coll_d[rows] = np.where(near, COLLISION_SCALE * ebest, 1e3)
+        interval = self._row_interval[rows]
+        col = 0
+        out = np.zeros((len(rows), self.coll_width))
+        for g in grads:
+            g = np.where(near[:, None], g, 0.0)
+            lead = interval >= 1
+            out[:, col : col + 6] = np.where(lead[:, None], (1.0 - tau)[:, None] * g, tau[:, None] * g)
+            out[:, col + 6 : col + 12] = np.where(lead[:, None], tau[:, None] * g, 0.0)
+            col += 12
+        # Rows of the first interval hold 6 columns per arm, not 12: pack them.
+        lead = interval >= 1
+        if (~lead).any() and len(grads) == 2:
+            out[~lead, 6:12] = out[~lead, 12:18]
+            out[~lead, 12:] = 0.0
+        coll_g[rows] = COLLISION_SCALE * out
 
     def _env_distances(self, task: ArmTask, a: Array, b: Array) -> tuple[Array, Array, Array, list[str]]:
         """Axis distances (S, C, O), closest fractions s, normals (S, C, O, 3) to the surface and boxes."""

@@ -69,11 +69,12 @@ def optimise(problem: Problem, X0: list[Array], limits: JointLimits | None = Non
     """Run SCO from waypoints X0 (per arm, (T, 6), first row the start)."""
     limits = limits or JointLimits()
     t_eval = time.perf_counter()
-    lin = problem.linearize(X0)
+    lin = problem.linearize(X0, model=False)
     eval_s = time.perf_counter() - t_eval
     ok, why = holds(problem, lin)
-    if ok:
+    if ok:  # the straight line already does: nothing to optimise
         return SCOResult(X0, True, "", 0, 0, lin, 0.0, eval_s)
+    lin = problem.linearize(X0)
     qp = _QP(problem, limits)
     x = problem.pack(X0)
     mu = PENALTY_INIT
