@@ -232,8 +232,8 @@ class PlanningConfig:
     rotation_tol_deg: float = 0.5
     sample_spacing_m: float = 0.002  # sub-samples between waypoints: at most this far apart (any point)
     check_distance_m: float = 0.015  # pairs farther apart than this are left out of a step
-    env_slots: int = 4  # worst arm-environment pairs per arm and interval given to the QP
-    arm_slots: int = 3  # worst arm-arm pairs per interval
+    env_slots: int = 6  # worst arm-environment (sample, pair) entries per arm and interval given to the QP
+    arm_slots: int = 4  # worst arm-arm entries per interval
     max_iterations: int = 30
     max_penalty_rounds: int = 4
 

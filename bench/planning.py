@@ -7,9 +7,12 @@ the arms crossing over towards opposite halves of the receptacle; targets at the
 reachable workspace; starts just above the worksurface. Obstacles are the worksurface, the
 receptacle's walls and the fragments not being grasped. Each problem is planned centralized
 (12 DOF) and decentralized, on one core. Every successful plan is then checked by code that
-shares nothing with the planner: python-fcl continuous collision (linear motion model) between
-the capsules of ``autonomy.kinematics`` at 8 sub-steps per waypoint interval, inflated by the
-margin, plus the worksurface at those sub-steps, the joint limits and the targets.
+shares nothing with the planner: python-fcl GJK distances between the capsules of
+``autonomy.kinematics``, densely along the motion (no capsule end moves more than 0.1 mm between
+checks), plus the worksurface, the joint and step limits and the targets. fcl's own continuous
+collision (conservative advancement, linear motion) was tried first and dropped: in some
+processes it reported contact at t = 0 for capsules centimetres apart, depending on what had
+been imported before, with every request field set.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from autonomy.geometry import Array, pose_error
 from autonomy.kinematics import ARMS, GRASP_OPEN, Capsule, JointLimits, capsules, fk, reach_grasp
 from autonomy.planning.arm_model import ArmGeometry
 from autonomy.planning.collision import Box
-from autonomy.planning.planner import Mode, plan
+from autonomy.planning.planner import plan
 from autonomy.planning.problem import ArmTask
 from autonomy.scene import Scene, generate_scene, nominal_mount
 from autonomy.sim.contact import _fcl_capsule
@@ -34,7 +37,6 @@ from bench.common import finish, parser, say
 
 KINDS = ("adjacent", "crossing", "edge", "surface")
 CAMERA = np.array([0.0, 0.0, 0.29])
-SUBSTEPS = 8
 TARGETS = {"success_rate": 0.995, "violations": 0, "median_ms": 20.0, "p95_ms": 60.0}
 
 
@@ -51,7 +53,9 @@ def obstacles(scene: Scene, margin: float = 0.0) -> list[Box]:
     return out
 
 
-def _grasp(arm: str, T_rcm: Array, x: float, y: float, z: float, rng: np.random.Generator) -> tuple[Array, Array] | None:
+def _grasp(
+    arm: str, T_rcm: Array, x: float, y: float, z: float, rng: np.random.Generator
+) -> tuple[Array, Array] | None:
     return reach_grasp(arm, T_rcm, x, y, rng.uniform(0.0, np.pi), z)  # type: ignore[arg-type]
 
 
@@ -140,80 +144,146 @@ def independent_check(
 ) -> list[str]:
     """What is wrong with a plan under a check that shares nothing with the planner (empty: fine).
 
-    The shaft capsule changes length with insertion; over each sub-step it is taken at its
-    longer length, anchored at the wrist (conservative).
+    The arms move linearly in joint space between waypoints; each interval is cut into
+    sub-steps over which no capsule end of ``autonomy.kinematics`` moves more than
+    RESOLUTION_M, and at every sub-step fcl's GJK distance is taken between the arms' capsules
+    and from each capsule to every box it may not touch, and the capsules' lowest points to the
+    worksurface; closer than the margin anywhere is a violation. Also checked: joint limits,
+    step limits, and that the targets are reached.
     """
     problems: list[str] = []
     limits = JointLimits()
     m = cfg.safety_margin_m
-    request = fcl.ContinuousCollisionRequest(ccd_motion_type=fcl.CCDMotionType.CCDM_LINEAR)
+    step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3)
     for task in tasks:
         X = paths[task.geometry.arm]
         for q in X:
             bad = limits.violations(q, tol=1e-6)
             if bad:
                 problems.append(f"{task.geometry.arm} outside joint limits: {bad[0]}")
+        if np.any(np.abs(np.diff(X, axis=0)) > step + 1e-9):
+            problems.append(f"{task.geometry.arm} exceeds the step limit between waypoints")
         if task.target is not None:
             dp, dr = pose_error(task.geometry.T_world_rcm @ fk(X[-1], task.geometry.arm), task.target)
             if dp > cfg.position_tol_m * 1.01 or np.degrees(dr) > cfg.rotation_tol_deg * 1.01:
                 problems.append(f"{task.geometry.arm} misses its target by {dp * 1e3:.2f} mm, {np.degrees(dr):.2f} deg")
+    statics = {b.name: fcl.CollisionObject(fcl.Box(*(2 * b.half)), fcl.Transform(b.R, b.centre)) for b in boxes}
     T = len(paths[tasks[0].geometry.arm])
-    statics = {
-        b.name: fcl.CollisionObject(fcl.Box(*(2 * b.half)), fcl.Transform(b.R, b.centre)) for b in boxes
-    }
     for i in range(T - 1):
-        for k in range(SUBSTEPS):
-            t0, t1 = k / SUBSTEPS, (k + 1) / SUBSTEPS
-            caps0, caps1 = [], []
-            for task in tasks:
-                X = paths[task.geometry.arm]
-                qa, qb = X[i] + t0 * (X[i + 1] - X[i]), X[i] + t1 * (X[i + 1] - X[i])
-                ca, cb = _caps(task, qa), _caps(task, qb)
-                # Shaft: the longer of the two, anchored at the wrist.
-                for c in (ca, cb):
-                    L = max(np.linalg.norm(ca[0].b - ca[0].a), np.linalg.norm(cb[0].b - cb[0].a))
-                    u = (c[0].b - c[0].a) / np.linalg.norm(c[0].b - c[0].a)
-                    c[0] = Capsule(c[0].name, c[0].b - L * u, c[0].b, c[0].radius)
-                caps0.append(ca)
-                caps1.append(cb)
-                for c in cb:
-                    lowest = min(c.a[2], c.b[2]) - c.radius
-                    if lowest < m - 1e-9 and not (i == T - 2 and k == SUBSTEPS - 1):
-                        problems.append(f"{c.name} {lowest * 1e3:.2f} mm over the worksurface")
-            # Arm against arm, both moving.
-            if len(tasks) == 2:
-                for ca0, cb0 in zip(caps0[0], caps1[0]):
-                    for ca1, cb1 in zip(caps0[1], caps1[1]):
-                        if _far(ca0, cb0, ca1, cb1, m):
-                            continue
-                        o0, o1 = _fcl(ca0, m / 2), _fcl(ca1, m / 2)
-                        res = fcl.ContinuousCollisionResult()
-                        fcl.continuousCollide(
-                            o0, _transform(_fcl(cb0, m / 2)), o1, _transform(_fcl(cb1, m / 2)), request, res
-                        )
-                        if res.is_collide:
-                            problems.append(f"{ca0.name} within the margin of {ca1.name} (interval {i})")
-            for task, c0s, c1s in zip(tasks, caps0, caps1):
-                for ca, cb in zip(c0s, c1s):
-                    for name, obj in statics.items():
-                        if name in task.ignore:
-                            continue
-                        o = _fcl(ca, m)
-                        res = fcl.ContinuousCollisionResult()
-                        fcl.continuousCollide(o, _transform(_fcl(cb, m)), obj, _transform(obj), request, res)
-                        if res.is_collide:
-                            problems.append(f"{ca.name} within the margin of {name} (interval {i})")
+        problems += _check_interval(tasks, paths, i, boxes, statics, m)
     return sorted(set(problems))
 
 
-def _far(a0: Capsule, b0: Capsule, a1: Capsule, b1: Capsule, m: float) -> bool:
-    """Bounding spheres of the two swept capsules are apart by more than the margin."""
-    pts0 = np.array([a0.a, a0.b, b0.a, b0.b])
-    pts1 = np.array([a1.a, a1.b, b1.a, b1.b])
-    c0, c1 = pts0.mean(axis=0), pts1.mean(axis=0)
-    r0 = np.linalg.norm(pts0 - c0, axis=1).max() + a0.radius
-    r1 = np.linalg.norm(pts1 - c1, axis=1).max() + a1.radius
-    return bool(np.linalg.norm(c0 - c1) - r0 - r1 > m + 1e-3)
+RESOLUTION_M = 0.00005  # sub-steps are split until the bodies move less than this over one
+
+
+def _check_interval(
+    tasks: list[ArmTask],
+    paths: dict[str, Array],
+    i: int,
+    boxes: list[Box],
+    statics: dict,
+    m: float,  # type: ignore[type-arg]
+) -> list[str]:
+    """Violations within waypoint interval i, found by conservative bisection per pair.
+
+    Over a sub-step [t0, t1] a pair cannot come closer than min(d(t0), d(t1)) less half the
+    motion of the two bodies (their capsule ends' chords, doubled for the bend of joint-space
+    motion). A pair clear of the margin by that much is done; one already inside it at a
+    sub-step is a violation; otherwise the sub-step is halved, down to RESOLUTION_M of motion.
+    """
+    cache: dict[float, list[list[Capsule]]] = {}
+
+    def at(t: float) -> list[list[Capsule]]:
+        if t not in cache:
+            cache[t] = [
+                _caps(
+                    task,
+                    paths[task.geometry.arm][i] + t * (paths[task.geometry.arm][i + 1] - paths[task.geometry.arm][i]),
+                )
+                for task in tasks
+            ]
+        return cache[t]
+
+    def moved(k: int, c: int, t0: float, t1: float) -> float:
+        a, b = at(t0)[k][c], at(t1)[k][c]
+        return 2.0 * max(float(np.linalg.norm(a.a - b.a)), float(np.linalg.norm(a.b - b.b)))
+
+    req = fcl.DistanceRequest()
+
+    def dist(kind: tuple, t: float) -> float:  # type: ignore[type-arg]
+        cs = at(t)
+        if kind[0] == "surface":
+            c = cs[kind[1]][kind[2]]
+            return float(min(c.a[2], c.b[2]) - c.radius)
+        if kind[0] == "box":
+            return float(fcl.distance(_fcl(cs[kind[1]][kind[2]], 0.0), statics[kind[3]], req, fcl.DistanceResult()))
+        return float(fcl.distance(_fcl(cs[0][kind[1]], 0.0), _fcl(cs[1][kind[2]], 0.0), req, fcl.DistanceResult()))
+
+    def motion(kind: tuple, t0: float, t1: float) -> float:  # type: ignore[type-arg]
+        if kind[0] == "arms":
+            return moved(0, kind[1], t0, t1) + moved(1, kind[2], t0, t1)
+        return moved(kind[1], kind[2], t0, t1)
+
+    def label(kind: tuple) -> str:  # type: ignore[type-arg]
+        cs = at(0.0)
+        if kind[0] == "surface":
+            return f"{cs[kind[1]][kind[2]].name} within the margin of the worksurface"
+        if kind[0] == "box":
+            return f"{cs[kind[1]][kind[2]].name} within the margin of {kind[3]}"
+        return f"{cs[0][kind[1]].name} within the margin of {cs[1][kind[2]].name}"
+
+    kinds: list[tuple] = []  # type: ignore[type-arg]
+    for k, task in enumerate(tasks):
+        for c in range(4):
+            kinds.append(("surface", k, c))
+            for b in boxes:
+                if b.name not in task.ignore:
+                    kinds.append(("box", k, c, b.name))
+    if len(tasks) == 2:
+        kinds += [("arms", c0, c1) for c0 in range(4) for c1 in range(4)]
+    out = []
+    grid = np.linspace(0.0, 1.0, 9)
+    for kind in kinds:
+        if kind[0] == "box" and not any(
+            _near_box(at(t)[kind[1]][kind[2]], next(b for b in boxes if b.name == kind[3]), m + 0.02)
+            for t in (0.0, 0.5, 1.0)
+        ):
+            continue
+        stack = list(zip(grid[:-1], grid[1:]))
+        ends: dict[float, float] = {}
+        bad = False
+        while stack and not bad:
+            t0, t1 = stack.pop()
+            for t in (t0, t1):
+                if t not in ends:
+                    ends[t] = dist(kind, t)
+                if ends[t] < m:
+                    bad = True
+            if bad:
+                break
+            mv = motion(kind, t0, t1)
+            if min(ends[t0], ends[t1]) - 0.5 * mv >= m or mv < RESOLUTION_M:
+                continue
+            tm = 0.5 * (t0 + t1)
+            stack += [(t0, tm), (tm, t1)]
+        if bad:
+            out.append(f"{label(kind)} (interval {i})")
+    return out
+
+
+def _near_box(c: Capsule, b: Box, m: float) -> bool:
+    """Cheap test: the capsule's bounding sphere comes within the margin of the box's."""
+    mid = 0.5 * (c.a + c.b)
+    r = 0.5 * float(np.linalg.norm(c.b - c.a)) + c.radius
+    return bool(np.linalg.norm(mid - b.centre) - r - float(np.linalg.norm(b.half)) < m + 1e-4)
+
+
+def _apart(c0: Capsule, c1: Capsule, m: float) -> bool:
+    """Cheap test: the capsules' bounding spheres are more than the margin apart."""
+    r0 = 0.5 * float(np.linalg.norm(c0.b - c0.a)) + c0.radius
+    r1 = 0.5 * float(np.linalg.norm(c1.b - c1.a)) + c1.radius
+    return bool(np.linalg.norm(0.5 * (c0.a + c0.b) - 0.5 * (c1.a + c1.b)) - r0 - r1 > m + 1e-4)
 
 
 def run(seed: int = 0, n: int = 200) -> dict[str, object]:
@@ -226,7 +296,7 @@ def run(seed: int = 0, n: int = 200) -> dict[str, object]:
         kind = KINDS[len(suite) % len(KINDS)]
         p = make_problem(kind, seed * 100000 + k)
         k += 1
-        if p is not None and _goals_apart(p[0], cfg):
+        if p is not None and goals_apart(p[0], cfg):
             suite.append((kind, *p))
     for mode in ("centralized", "decentralized"):
         say(f"planning {n} problems, {mode}")
@@ -268,7 +338,7 @@ def run(seed: int = 0, n: int = 200) -> dict[str, object]:
     return out
 
 
-def _goals_apart(tasks: list[ArmTask], cfg: PlanningConfig) -> bool:
+def goals_apart(tasks: list[ArmTask], cfg: PlanningConfig) -> bool:
     """The two goal configurations keep the margin (checked with fcl), else the problem has no answer."""
     goals = []
     for task in tasks:

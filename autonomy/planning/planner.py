@@ -21,7 +21,7 @@ from autonomy.config import PlanningConfig
 from autonomy.geometry import Array, invert
 from autonomy.kinematics import ArmSide, JointLimits, fk, ik
 from autonomy.planning.collision import Box
-from autonomy.planning.problem import ArmTask, Problem
+from autonomy.planning.problem import ArmTask, Linearization, Problem
 from autonomy.planning.sco import holds, optimise
 
 Mode = Literal["centralized", "decentralized"]
@@ -85,7 +85,9 @@ def plan(
     for task in tasks:
         bad = limits.violations(task.q_start, tol=1e-6)
         if bad:
-            return Plan("invalid", f"{task.geometry.arm} arm starts outside its joint limits: {'; '.join(bad)}", mode=mode)
+            return Plan(
+                "invalid", f"{task.geometry.arm} arm starts outside its joint limits: {'; '.join(bad)}", mode=mode
+            )
         if task.planned:
             if task.target is None:
                 goals.append(task.q_start)
@@ -155,8 +157,10 @@ def _optimise(
             f"the targets put the arms {conflict * 1e3:.2f} mm apart, inside the {cfg.safety_margin_m * 1e3:.1f} mm margin",
         )
     seeds = _seeds(tasks, initial, cfg, limits)
-    start, _ = _best_seed(problem, seeds)
-    res = optimise(problem, start, limits)
+    start, lin0, holds_now = _best_seed(problem, seeds)
+    if holds_now:
+        return Plan("ok", "", {t.geometry.arm: X for t, X in zip(tasks, start)}, min_clearance_m=lin0.min_clearance)
+    res = optimise(problem, start, limits, lin0)
     paths = {t.geometry.arm: X for t, X in zip(tasks, res.X)}
     if not res.ok:
         return Plan("failed", res.reason, paths, res.iterations, res.qp_solves, min_clearance_m=res.final.min_clearance)
@@ -183,7 +187,9 @@ def _via(task: ArmTask, q_goal: Array, T: int, lift: float, cfg: PlanningConfig,
 LIFTS = (0.012, 0.03)  # m: via points of the alternative starting paths
 
 
-def _seeds(tasks: list[ArmTask], initial: list[Array], cfg: PlanningConfig, limits: JointLimits) -> Iterator[list[Array]]:
+def _seeds(
+    tasks: list[ArmTask], initial: list[Array], cfg: PlanningConfig, limits: JointLimits
+) -> Iterator[list[Array]]:
     """Starting paths to try, in order: straight lines, then one or both arms lifted over a via point
     (at different heights, so that crossing arms pass one over the other). Lazy: the via points
     cost an inverse kinematics each and are only made when the straight lines will not do."""
@@ -205,19 +211,20 @@ def _seeds(tasks: list[ArmTask], initial: list[Array], cfg: PlanningConfig, limi
     yield from ([options[0][i], options[1][j]] for i, j in combos)
 
 
-def _best_seed(problem: Problem, seeds: Iterator[list[Array]]) -> tuple[list[Array], bool]:
-    """The first seed whose constraints all hold, else the one with the least violation."""
-    best: list[Array] | None = None
+def _best_seed(problem: Problem, seeds: Iterator[list[Array]]) -> tuple[list[Array], Linearization, bool]:
+    """The first seed whose constraints all hold, else the one with the least violation
+    (with its evaluation, and whether it holds)."""
+    best: tuple[list[Array], Linearization] | None = None
     best_v = np.inf
     for X in seeds:
         lin = problem.linearize(X, model=False)
         if holds(problem, lin)[0]:
-            return X, True
+            return X, lin, True
         v = lin.violation()
         if v < best_v:
-            best, best_v = X, v
+            best, best_v = (X, lin), v
     assert best is not None
-    return best, False
+    return best[0], best[1], False
 
 
 def verify(

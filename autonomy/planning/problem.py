@@ -25,7 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from autonomy.config import PlanningConfig
-from autonomy.geometry import Array, log_so3
+from autonomy.geometry import Array, log_so3, skew
 from autonomy.planning.arm_model import CAPSULE_NAMES, CAPSULE_RADII, ArmGeometry
 from autonomy.planning.collision import Box, segment_box, segment_plane_z, segment_segment
 
@@ -70,6 +70,7 @@ class Linearization:
     coll_g: Array  # (n_coll_rows, n_cols_per_row) scaled gradients, in the fixed column order
     cam_c: Array  # (n_cam_rows,) scaled facing minus required
     cam_g: Array  # (n_cam_rows, 6)
+    coll_source: Array  # (n_coll_rows, 3) per row: (task index or -1 for arm-arm, sample, pair); -1 when unused
     min_clearance: float  # [m] smallest sampled clearance, motion bound applied
     clearance_slack: float  # [m] smallest clearance beyond what each pair requires, buffer included (>= 0: kept)
     worst: str = ""
@@ -77,9 +78,7 @@ class Linearization:
     def violation(self) -> float:
         """l1 violation in the QP's scaled units (what the penalty multiplies)."""
         return float(
-            np.abs(self.target_err).sum()
-            + np.maximum(-self.coll_d, 0.0).sum()
-            + np.maximum(-self.cam_c, 0.0).sum()
+            np.abs(self.target_err).sum() + np.maximum(-self.coll_d, 0.0).sum() + np.maximum(-self.cam_c, 0.0).sum()
         )
 
 
@@ -416,6 +415,7 @@ class Problem:
         geo = self._geometry(X, smp)
         buffer = cfg.buffer_m
         n_rows = len(self.coll_cols) if model else 0
+        source = np.full((n_rows, 3), -1, dtype=int)
         coll_d = np.full(n_rows, 1e3)
         coll_g = np.zeros((n_rows, self.coll_width if model else 0))
         best, slack, worst = np.inf, np.inf, ""
@@ -433,12 +433,13 @@ class Problem:
             if not model:
                 continue
             C, n_obj = d.shape[1], d.shape[2]
-            j, p, ebest = self._worst_pairs(e.reshape(len(e), C * n_obj), smp, cfg.env_slots)
+            j, p, ebest, tau = self._worst_pairs(e.reshape(len(e), C * n_obj), smp, cfg.env_slots)
             c, o = np.divmod(p, n_obj)
             J = task.geometry.capsule_point_jacobian(F[j], a[j, c], b[j, c], s[j, c, o], c)
             g = np.einsum("ki,kij->kj", n[j, c, o], J)
             rows = row + np.arange(len(j))
-            self._fill(coll_d, coll_g, rows, ebest, [g], smp.tau[j], cfg)
+            self._fill(coll_d, coll_g, rows, ebest, [g], tau, cfg)
+            source[rows] = np.stack([np.full(len(j), k), j, p], axis=1)
             row += len(j)
         if self.pairs_arm:
             assert self._allow_arm is not None
@@ -453,7 +454,7 @@ class Problem:
                 arms = [t.geometry.arm for t in self.tasks]
                 worst = f"{arms[0]}.{CAPSULE_NAMES[p // C]} - {arms[1]}.{CAPSULE_NAMES[p % C]}"
         if self.pairs_arm and model:
-            j, p, ebest = self._worst_pairs(e, smp, cfg.arm_slots)
+            j, p, ebest, tau = self._worst_pairs(e, smp, cfg.arm_slots)
             c0, c1 = np.divmod(p, C)
             grads = []
             for k, (F, a, b, sc, sign, c) in enumerate(((F0, a0, b0, s0, 1.0, c0), (F1, a1, b1, s1, -1.0, c1))):
@@ -461,10 +462,11 @@ class Problem:
                     J = self.tasks[k].geometry.capsule_point_jacobian(F[j], a[j, c], b[j, c], sc[j, p], c)
                     grads.append(sign * np.einsum("ki,kij->kj", n[j, p], J))
             rows = row + np.arange(len(j))
-            self._fill(coll_d, coll_g, rows, ebest, grads, smp.tau[j], cfg)
+            self._fill(coll_d, coll_g, rows, ebest, grads, tau, cfg)
+            source[rows] = np.stack([np.full(len(j), -1), j, p], axis=1)
         t_err, t_jac, cam_c, cam_g = self._target_and_camera(X)
         return Linearization(
-            X, self.smoothness(X), t_err, t_jac, coll_d, coll_g, cam_c, cam_g, float(best), float(slack), worst
+            X, self.smoothness(X), t_err, t_jac, coll_d, coll_g, cam_c, cam_g, source, float(best), float(slack), worst
         )
 
     def _target_and_camera(self, X: list[Array]) -> tuple[Array, Array, Array, Array]:
@@ -481,8 +483,9 @@ class Problem:
                 t_err[slot_arm, :3] = COLLISION_SCALE * (Tg[-1, :3, 3] - task.target[:3, 3])
                 t_jac[slot_arm, :3] = COLLISION_SCALE * Jg[-1, :3]
                 if not task.position_only:
-                    t_err[slot_arm, 3:] = ROTATION_SCALE * log_so3(Tg[-1, :3, :3] @ task.target[:3, :3].T)
-                    t_jac[slot_arm, 3:] = ROTATION_SCALE * Jg[-1, 3:]
+                    e = log_so3(Tg[-1, :3, :3] @ task.target[:3, :3].T)
+                    t_err[slot_arm, 3:] = ROTATION_SCALE * e
+                    t_jac[slot_arm, 3:] = ROTATION_SCALE * _inverse_left_jacobian(e) @ Jg[-1, 3:]
             for t in range(1, T - 1):
                 r = slot_arm * (T - 2) + (t - 1)
                 z6 = Tg[t, :3, 2]
@@ -492,25 +495,40 @@ class Problem:
                 cam_g[r] = CAMERA_SCALE * (Jg[t, 3:].T @ np.cross(z6, v))
         return t_err, t_jac, cam_c, cam_g
 
-    def _worst_pairs(self, e: Array, smp: Sampling, slots: int) -> tuple[Array, Array, Array]:
-        """For each interval, its ``slots`` worst pairs: (sample, pair, clearance), interval-major.
+    def _worst_pairs(self, e: Array, smp: Sampling, slots: int) -> tuple[Array, Array, Array, Array]:
+        """For each interval, its ``slots`` worst (sample, pair) entries: (sample, pair, clearance,
+        fraction along the interval), interval-major.
 
-        e (S, P) is each pair's clearance beyond its requirement at each sample; a pair's
-        worst sample within an interval stands for it there.
+        e (S, P) is each pair's clearance beyond its requirement at each sample. The worst
+        entries may be several samples of one pair: a jaw crossing a wall is held back along
+        its whole passage, not only where it is deepest now.
         """
         ei = e[smp.interval_samples]  # (T-1, k+1, P)
-        jbest = np.argmin(ei, axis=1)  # (T-1, P)
-        ebest = np.take_along_axis(ei, jbest[:, None, :], axis=1)[:, 0, :]
-        order = np.argsort(ebest, axis=1)[:, :slots]  # (T-1, slots)
-        if order.shape[1] < slots:  # fewer pairs than slots: repeat the best (harmless duplicates)
-            order = np.concatenate([order, np.repeat(order[:, :1], slots - order.shape[1], axis=1)], axis=1)
-        i = np.repeat(np.arange(len(order)), slots)
-        p = order.ravel()
-        j = smp.interval_samples[i, jbest[i, p]]
-        return j, p, ebest[i, p]
+        n_int, width, n_pairs = ei.shape
+        flat = ei.reshape(n_int, width * n_pairs)
+        take = min(slots, flat.shape[1])
+        order = (
+            np.argpartition(flat, take - 1, axis=1)[:, :take]
+            if take < flat.shape[1]
+            else np.tile(np.arange(take), (n_int, 1))
+        )
+        if take < slots:  # fewer entries than slots: repeat the worst (harmless duplicates)
+            order = np.concatenate([order, np.repeat(order[:, :1], slots - take, axis=1)], axis=1)
+        i = np.repeat(np.arange(n_int), slots)
+        within, p = np.divmod(order.ravel(), n_pairs)
+        j = smp.interval_samples[i, within]
+        tau = within / (width - 1)  # along the row's own interval (its last sample is the next one's first)
+        return j, p, flat[i, order.ravel()], tau
 
     def _fill(
-        self, coll_d: Array, coll_g: Array, rows: Array, ebest: Array, grads: list[Array], tau: Array, cfg: PlanningConfig
+        self,
+        coll_d: Array,
+        coll_g: Array,
+        rows: Array,
+        ebest: Array,
+        grads: list[Array],
+        tau: Array,
+        cfg: PlanningConfig,
     ) -> None:
         """Write collision rows: clearance and, per planned arm, its gradient split over the
         interval's two waypoints (the first interval's start is not a variable)."""
@@ -574,3 +592,13 @@ class Problem:
                 worst = min(worst, float(T[:3, 2] @ v / np.linalg.norm(v)))
             out.append(worst - 0.02)
         return np.array(out)
+
+
+def _inverse_left_jacobian(phi: Array) -> Array:
+    """d log(exp(w) R) / dw at log(R) = phi: how a world-frame rotation moves a rotation vector."""
+    theta = float(np.linalg.norm(phi))
+    K = skew(phi)
+    if theta < 1e-6:
+        return np.eye(3) - 0.5 * K + K @ K / 12.0
+    c = 1.0 / theta**2 - (1.0 + np.cos(theta)) / (2.0 * theta * np.sin(theta))
+    return np.eye(3) - 0.5 * K + c * K @ K

@@ -29,6 +29,7 @@ MIN_MODEL_IMPROVE_FRAC = 0.02  # stop polishing smoothness when the model promis
 PENALTY_INIT, PENALTY_GROWTH = 1.0, 10.0
 INF = 1e30  # what OSQP takes for infinity
 SLACK_CURVATURE = 1e-2
+BOUND_TIGHTEN = 2e-3  # rad (insertion: m) inside the joint limits
 DEBUG = False
 
 
@@ -65,11 +66,13 @@ def holds(problem: Problem, lin: Linearization) -> tuple[bool, str]:
     return True, ""
 
 
-def optimise(problem: Problem, X0: list[Array], limits: JointLimits | None = None) -> SCOResult:
-    """Run SCO from waypoints X0 (per arm, (T, 6), first row the start)."""
+def optimise(
+    problem: Problem, X0: list[Array], limits: JointLimits | None = None, first: Linearization | None = None
+) -> SCOResult:
+    """Run SCO from waypoints X0 (per arm, (T, 6), first row the start); ``first``: X0 evaluated already."""
     limits = limits or JointLimits()
     t_eval = time.perf_counter()
-    lin = problem.linearize(X0, model=False)
+    lin = first if first is not None else problem.linearize(X0, model=False)
     eval_s = time.perf_counter() - t_eval
     ok, why = holds(problem, lin)
     if ok:  # the straight line already does: nothing to optimise
@@ -103,7 +106,9 @@ def optimise(problem: Problem, X0: list[Array], limits: JointLimits | None = Non
                 eval_s += time.perf_counter() - t0
                 merit_new = lin_new.smoothness + mu * lin_new.violation()
                 if DEBUG:
-                    print(f"mu {mu:g} trust {trust:.4f} merit {merit:.4f} model {model:.4f} new {merit_new:.4f} slack {lin_new.clearance_slack*1e3:.2f} {lin_new.worst}")
+                    print(
+                        f"mu {mu:g} trust {trust:.4f} merit {merit:.4f} model {model:.4f} new {merit_new:.4f} slack {lin_new.clearance_slack * 1e3:.2f} {lin_new.worst}"
+                    )
                 if merit - merit_new > IMPROVE_RATIO * predicted:
                     x, lin, merit = x_new, lin_new, merit_new
                     trust = min(trust * TRUST_EXPAND, TRUST_MAX)
@@ -117,7 +122,26 @@ def optimise(problem: Problem, X0: list[Array], limits: JointLimits | None = Non
             break
         mu *= PENALTY_GROWTH
         trust = max(trust, TRUST_INIT * 0.5)
-    return SCOResult(problem.unpack(x), ok, why, iterations, solves, lin, qp_s, eval_s)
+    X = _project(problem, problem.unpack(x), limits)
+    lin = problem.linearize(X, model=False)
+    ok, why = holds(problem, lin)
+    return SCOResult(X, ok, why, iterations, solves, lin, qp_s, eval_s)
+
+
+def _project(problem: Problem, X: list[Array], limits: JointLimits) -> list[Array]:
+    """Waypoints clipped into the joint limits and the step limits (what the QP's tolerance left)."""
+    cfg = problem.cfg
+    step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3)
+    out = []
+    for task, Xa in zip(problem.tasks, X):
+        if not task.planned:
+            out.append(Xa)
+            continue
+        Y = Xa.copy()
+        for t in range(1, len(Y)):
+            Y[t] = np.clip(np.clip(Y[t], Y[t - 1] - step, Y[t - 1] + step), limits.lo(), limits.hi())
+        out.append(Y)
+    return out
 
 
 class _QP:
@@ -134,10 +158,11 @@ class _QP:
         self.P = self.P + sp.diags(reg, format="csc")
         T = problem.T
         n_planned = len(problem.planned)
-        self.lo_q = np.tile(limits.lo(), n_planned * (T - 1))
-        self.hi_q = np.tile(limits.hi(), n_planned * (T - 1))
+        # Bounds a little inside the true ones: OSQP meets constraints to its tolerance only.
+        self.lo_q = np.tile(limits.lo() + BOUND_TIGHTEN, n_planned * (T - 1))
+        self.hi_q = np.tile(limits.hi() - BOUND_TIGHTEN, n_planned * (T - 1))
         cfg = problem.cfg
-        step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3)
+        step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3) * 0.99
         self.trust_scale = np.tile(1.0 / JOINT_WEIGHT, n_planned * (T - 1))
         # Constant parts of A and of the bounds (variable bounds and step rows).
         vals = [np.ones(n)]
@@ -236,7 +261,7 @@ class _QP:
         c[p.n_q :] = mu
         lo, hi = np.clip(np.concatenate(l_parts), -INF, INF), np.clip(np.concatenate(u_parts), -INF, INF)
         self.solver.update(q=c, l=lo, u=hi, Ax=entries[p.csc_perm])
-        res = self.solver.solve()
+        res = self.solver.solve(raise_error=False)
         if res.info.status not in ("solved", "solved inaccurate"):
             return None, np.inf
         xn = np.asarray(res.x)
