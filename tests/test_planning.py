@@ -10,7 +10,7 @@ from autonomy.config import PlanningConfig, SimConfig
 from autonomy.geometry import invert
 from autonomy.kinematics import GRASP_OPEN, Capsule, JointLimits, capsules, fk, jacobian, reach_grasp
 from autonomy.planning.arm_model import ArmGeometry
-from autonomy.planning.collision import Box, segment_box, segment_segment
+from autonomy.planning.collision import segment_box, segment_segment
 from autonomy.planning.planner import goal_joints, plan, straight_line
 from autonomy.planning.problem import ArmTask, Problem
 from autonomy.planning.sco import _QP
@@ -191,6 +191,7 @@ def test_qp_step_matches_cvxpy():
     pr = Problem(tasks, walls, PlanningConfig(), init, CAMERA)
     lin = pr.linearize(init)
     qp = _QP(pr, JointLimits())
+    qp.solver.update_settings(eps_abs=1e-5, eps_rel=1e-5)  # the planner runs looser; here the answer must match
     x0 = pr.pack(init)
     captured = {}
     update = qp.solver.update

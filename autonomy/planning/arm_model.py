@@ -61,6 +61,15 @@ def batch_frames(Q: Array, arm: ArmSide) -> Array:
     return out
 
 
+def cross(a: Array, b: Array) -> Array:
+    """Cross product over the last axis (numpy's is slow on many small vectors)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 @dataclass(frozen=True)
 class ArmGeometry:
     """One arm as the planner sees it: its registered base and the jaws' opening [rad]."""
@@ -96,7 +105,7 @@ class ArmGeometry:
         """
         z = F[:, :, :3, 2]  # (K, 6, 3)
         o = F[:, :, :3, 3]
-        J = np.cross(z, p[:, None, :] - o)  # (K, 6, 3)
+        J = cross(z, p[:, None, :] - o)  # (K, 6, 3)
         J[:, PRISMATIC] = z[:, PRISMATIC]
         mask = np.arange(1, 7)[None, :] <= np.asarray(link)[:, None]
         return np.transpose(J * mask[:, :, None], (0, 2, 1))
@@ -106,7 +115,7 @@ class ArmGeometry:
         T = F[:, 5]
         z = F[:, :, :3, 2]
         o = F[:, :, :3, 3]
-        Jv = np.cross(z, T[:, None, :3, 3] - o)
+        Jv = cross(z, T[:, None, :3, 3] - o)
         Jv[:, PRISMATIC] = z[:, PRISMATIC]
         Jw = z.copy()
         Jw[:, PRISMATIC] = 0.0

@@ -209,6 +209,31 @@ def _seeds(
     combos = [(i, 0) for i in range(1, len(options[0]))] + [(0, j) for j in range(1, len(options[1]))]
     combos += [(i, j) for i in range(1, len(options[0])) for j in range(1, len(options[1])) if i != j]
     yield from ([options[0][i], options[1][j]] for i, j in combos)
+    # Take turns: one arm makes its move while the other holds, then the other (both orders).
+    if all(t.planned for t in tasks):
+        for first in (0, 1):
+            turns = []
+            for k, X in enumerate(initial):
+                T = len(X)
+                half = _compress(X, T // 2 + 1)
+                hold_start = np.repeat(X[:1], T - len(half), axis=0)
+                hold_end = np.repeat(X[-1:], T - len(half), axis=0)
+                turns.append(np.vstack([half, hold_end]) if k == first else np.vstack([hold_start, half]))
+            if all(_within_steps(Y, cfg) for Y in turns):
+                yield turns
+
+
+def _compress(X: Array, n: int) -> Array:
+    """The same joint-space path resampled to n waypoints."""
+    s = np.linspace(0.0, len(X) - 1, n)
+    i = np.minimum(s.astype(int), len(X) - 2)
+    f = (s - i)[:, None]
+    return (1.0 - f) * X[i] + f * X[i + 1]
+
+
+def _within_steps(X: Array, cfg: PlanningConfig) -> bool:
+    step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3)
+    return bool(np.all(np.abs(np.diff(X, axis=0)) <= step + 1e-12))
 
 
 def _best_seed(problem: Problem, seeds: Iterator[list[Array]]) -> tuple[list[Array], Linearization, bool]:

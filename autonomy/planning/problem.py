@@ -26,7 +26,7 @@ import scipy.sparse as sp
 
 from autonomy.config import PlanningConfig
 from autonomy.geometry import Array, log_so3, skew
-from autonomy.planning.arm_model import CAPSULE_NAMES, CAPSULE_RADII, ArmGeometry
+from autonomy.planning.arm_model import CAPSULE_NAMES, CAPSULE_RADII, ArmGeometry, cross
 from autonomy.planning.collision import Box, segment_box, segment_plane_z, segment_segment
 
 JOINT_WEIGHT = np.array([1.0, 1.0, 10.0, 1.0, 1.0, 1.0])  # insertion [m] counts 10x a radian
@@ -464,12 +464,14 @@ class Problem:
             rows = row + np.arange(len(j))
             self._fill(coll_d, coll_g, rows, ebest, grads, tau, cfg)
             source[rows] = np.stack([np.full(len(j), -1), j, p], axis=1)
-        t_err, t_jac, cam_c, cam_g = self._target_and_camera(X)
+        waypoints = np.arange(self.T) * (smp.interval_samples.shape[1] - 1)
+        t_err, t_jac, cam_c, cam_g = self._target_and_camera(X, [g[0][waypoints] for g in geo])
         return Linearization(
             X, self.smoothness(X), t_err, t_jac, coll_d, coll_g, cam_c, cam_g, source, float(best), float(slack), worst
         )
 
-    def _target_and_camera(self, X: list[Array]) -> tuple[Array, Array, Array, Array]:
+    def _target_and_camera(self, X: list[Array], frames: list[Array]) -> tuple[Array, Array, Array, Array]:
+        """Target residuals and Jacobians, and camera-facing rows; ``frames`` per arm at the waypoints."""
         T = self.T
         P = len(self.planned)
         t_err = np.zeros((P, 6))
@@ -478,7 +480,7 @@ class Problem:
         cam_g = np.zeros((self.n_cam, 6))
         for slot_arm, k in enumerate(self.planned):
             task = self.tasks[k]
-            Tg, Jg = task.geometry.gripper(task.geometry.world_frames(X[k]))
+            Tg, Jg = task.geometry.gripper(frames[k])
             if task.target is not None:
                 t_err[slot_arm, :3] = COLLISION_SCALE * (Tg[-1, :3, 3] - task.target[:3, 3])
                 t_jac[slot_arm, :3] = COLLISION_SCALE * Jg[-1, :3]
@@ -486,13 +488,13 @@ class Problem:
                     e = log_so3(Tg[-1, :3, :3] @ task.target[:3, :3].T)
                     t_err[slot_arm, 3:] = ROTATION_SCALE * e
                     t_jac[slot_arm, 3:] = ROTATION_SCALE * _inverse_left_jacobian(e) @ Jg[-1, 3:]
-            for t in range(1, T - 1):
-                r = slot_arm * (T - 2) + (t - 1)
-                z6 = Tg[t, :3, 2]
-                v = self.camera - Tg[t, :3, 3]
-                v /= np.linalg.norm(v)
-                cam_c[r] = CAMERA_SCALE * (z6 @ v - self._cam_min[slot_arm])
-                cam_g[r] = CAMERA_SCALE * (Jg[t, 3:].T @ np.cross(z6, v))
+            if T > 2:
+                z6 = Tg[1:-1, :3, 2]
+                v = self.camera - Tg[1:-1, :3, 3]
+                v /= np.linalg.norm(v, axis=1, keepdims=True)
+                rows = slice(slot_arm * (T - 2), (slot_arm + 1) * (T - 2))
+                cam_c[rows] = CAMERA_SCALE * (np.einsum("ij,ij->i", z6, v) - self._cam_min[slot_arm])
+                cam_g[rows] = CAMERA_SCALE * np.einsum("tji,tj->ti", Jg[1:-1, 3:], cross(z6, v))
         return t_err, t_jac, cam_c, cam_g
 
     def _worst_pairs(self, e: Array, smp: Sampling, slots: int) -> tuple[Array, Array, Array, Array]:

@@ -164,6 +164,13 @@ class _QP:
         cfg = problem.cfg
         step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3) * 0.99
         self.trust_scale = np.tile(1.0 / JOINT_WEIGHT, n_planned * (T - 1))
+        pinned = []
+        for a, k in enumerate(problem.planned):
+            task = problem.tasks[k]
+            if task.target is not None and not task.position_only:
+                i = problem.q_index(a, T - 1)
+                pinned.extend(range(i, i + 6))
+        self.pinned = np.array(pinned, dtype=int)
         # Constant parts of A and of the bounds (variable bounds and step rows).
         vals = [np.ones(n)]
         step_l, step_u = [], []
@@ -210,6 +217,8 @@ class _QP:
         xq = x[: p.n_q]
         lo = np.minimum(np.maximum(self.lo_q, xq - trust * self.trust_scale), xq)
         hi = np.maximum(np.minimum(self.hi_q, xq + trust * self.trust_scale), xq)
+        # A full-pose target pins the last waypoint to its inverse kinematics (it starts there).
+        lo[self.pinned], hi[self.pinned] = xq[self.pinned], xq[self.pinned]
         l_parts += [lo, np.zeros(p.n - p.n_q), self.step_l]
         u_parts += [hi, np.full(p.n - p.n_q, np.inf), self.step_u]
         # Target rows.
