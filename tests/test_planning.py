@@ -201,7 +201,10 @@ def test_qp_step_matches_cvxpy():
         update(**kw)
 
     qp.solver.update = spy
-    xn, model = qp.solve(lin, x0, 0.05, 10.0)
+    try:
+        xn, model = qp.solve(lin, x0, 0.05, 10.0)
+    finally:
+        qp.solver.update_settings(eps_abs=1e-3, eps_rel=1e-3)  # the solver is shared by problems of this shape
     assert xn is not None
     A = pr.A_pattern.copy()
     A.data = captured["Ax"]

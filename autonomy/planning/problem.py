@@ -104,6 +104,14 @@ class Sampling:
         return (1.0 - t) * Xa[self.interval] + t * Xa[self.interval + 1]
 
 
+_LAYOUT_FIELDS = (
+    "n_q", "slack_tgt", "slack_coll", "slack_cam", "n", "n_env", "n_arm", "row_steps", "row_target",
+    "nnz_fixed", "row_coll", "coll_cols", "coll_width", "_row_interval", "row_cam", "m", "csc_perm",
+    "A_pattern", "entry_rows",
+)  # fmt: skip
+_LAYOUTS: dict[tuple[int, int, bool, int, int], dict[str, object]] = {}
+
+
 class Problem:
     """The planning problem for one or two arms (see module docstring)."""
 
@@ -132,11 +140,21 @@ class Problem:
         # Fixed for the optimisation (so that the merit is smooth); room for intervals to grow.
         self.smp = self.sampling(initial, headroom=1.5)
 
+    def shape_key(self) -> tuple[int, int, bool, int, int]:
+        """What the layout depends on: problems with the same key share it (and their QP's sparsity)."""
+        return (self.T, len(self.planned), self.pairs_arm, self.cfg.env_slots, self.cfg.arm_slots)
+
     def layout(self) -> None:
-        """Build the variable and row layout and the fixed sparsity (once, when a QP is needed)."""
-        if not self._laid_out:
+        """Build the variable and row layout and the fixed sparsity (once per problem shape)."""
+        if self._laid_out:
+            return
+        key = self.shape_key()
+        if key not in _LAYOUTS:
             self._build_layout()
-            self._laid_out = True
+            _LAYOUTS[key] = {name: getattr(self, name) for name in _LAYOUT_FIELDS}
+        else:
+            self.__dict__.update(_LAYOUTS[key])
+        self._laid_out = True
 
     # ----- layout and fixed sparsity -------------------------------------------------------
 

@@ -122,9 +122,11 @@ def optimise(
             break
         mu *= PENALTY_GROWTH
         trust = max(trust, TRUST_INIT * 0.5)
-    X = _project(problem, problem.unpack(x), limits)
-    lin = problem.linearize(X, model=False)
-    ok, why = holds(problem, lin)
+    X0 = problem.unpack(x)
+    X = _project(problem, X0, limits)
+    if any(float(np.abs(a - b).max()) > 0.0 for a, b in zip(X, X0)):
+        lin = problem.linearize(X, model=False)
+        ok, why = holds(problem, lin)
     return SCOResult(X, ok, why, iterations, solves, lin, qp_s, eval_s)
 
 
@@ -142,6 +144,9 @@ def _project(problem: Problem, X: list[Array], limits: JointLimits) -> list[Arra
             Y[t] = np.clip(np.clip(Y[t], Y[t - 1] - step, Y[t - 1] + step), limits.lo(), limits.hi())
         out.append(Y)
     return out
+
+
+_SOLVERS: dict[tuple[int, int, bool, int, int], osqp.OSQP] = {}
 
 
 class _QP:
@@ -188,7 +193,12 @@ class _QP:
                         step_u.append(step[d])
         self.fixed_vals = np.concatenate(vals)
         self.step_l, self.step_u = np.array(step_l), np.array(step_u)
+        key = problem.shape_key()
+        if key in _SOLVERS:  # same shape: same P and sparsity; only numbers change
+            self.solver = _SOLVERS[key]
+            return
         self.solver = osqp.OSQP()
+        _SOLVERS[key] = self.solver
         A = problem.A_pattern.copy()
         A.data = np.ones_like(A.data)  # placeholder numbers with the final pattern
         self.solver.setup(
