@@ -184,7 +184,7 @@ def _via(task: ArmTask, q_goal: Array, T: int, lift: float, cfg: PlanningConfig,
     return path if np.all(np.abs(np.diff(path, axis=0)) <= step + 1e-12) else None
 
 
-LIFTS = (0.012, 0.03)  # m: via points of the alternative starting paths
+LIFTS = (0.012, 0.03, 0.05)  # m: via points of the alternative starting paths
 
 
 def _seeds(
@@ -209,18 +209,21 @@ def _seeds(
     combos = [(i, 0) for i in range(1, len(options[0]))] + [(0, j) for j in range(1, len(options[1]))]
     combos += [(i, j) for i in range(1, len(options[0])) for j in range(1, len(options[1])) if i != j]
     yield from ([options[0][i], options[1][j]] for i, j in combos)
-    # Take turns: one arm makes its move while the other holds, then the other (both orders).
+    # Take turns: one arm makes its move (straight or lifted) while the other holds, then the other.
     if all(t.planned for t in tasks):
         for first in (0, 1):
-            turns = []
-            for k, X in enumerate(initial):
-                T = len(X)
-                half = _compress(X, T // 2 + 1)
-                hold_start = np.repeat(X[:1], T - len(half), axis=0)
-                hold_end = np.repeat(X[-1:], T - len(half), axis=0)
-                turns.append(np.vstack([half, hold_end]) if k == first else np.vstack([hold_start, half]))
-            if all(_within_steps(Y, cfg) for Y in turns):
-                yield turns
+            for alt in range(max(len(o) for o in options)):
+                turns = []
+                for k in (0, 1):
+                    X = options[k][min(alt, len(options[k]) - 1)]
+                    T = len(X)
+                    half = _compress(X, T // 2 + 1)
+                    if k == first:
+                        turns.append(np.vstack([half, np.repeat(X[-1:], T - len(half), axis=0)]))
+                    else:
+                        turns.append(np.vstack([np.repeat(X[:1], T - len(half), axis=0), half]))
+                if all(_within_steps(Y, cfg) for Y in turns):
+                    yield turns
 
 
 def _compress(X: Array, n: int) -> Array:
