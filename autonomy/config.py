@@ -227,15 +227,20 @@ class PlanningConfig:
     buffer_m: float = 0.0002
     max_step_rad: float = 0.3
     max_step_insertion_m: float = 0.02
-    camera_cone_deg: float = 75.0
+    camera_cone_deg: float = 80.0
     position_tol_m: float = 0.0002
     rotation_tol_deg: float = 0.5
     sample_spacing_m: float = 0.002  # sub-samples between waypoints: at most this far apart (any point)
-    check_distance_m: float = 0.015  # pairs farther apart than this are left out of a step
+    check_distance_m: float = 0.008  # pairs farther apart than this are left out of a step
     env_slots: int = 6  # worst arm-environment (sample, pair) entries per arm and interval given to the QP
     arm_slots: int = 4  # worst arm-arm entries per interval
-    max_iterations: int = 30
+    max_iterations: int = 15
     max_penalty_rounds: int = 4
+
+    def step_limits(self, share: float = 1.0) -> tuple[float, ...]:
+        """Per-joint step limit per waypoint interval (rotary [rad], insertion [m]), times ``share``."""
+        r, d = self.max_step_rad * share, self.max_step_insertion_m * share
+        return (r, r, d, r, r, r)
 
 
 @dataclass(frozen=True)

@@ -154,7 +154,7 @@ def independent_check(
     problems: list[str] = []
     limits = JointLimits()
     m = cfg.safety_margin_m
-    step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3)
+    step = np.array(cfg.step_limits())
     for task in tasks:
         X = paths[task.geometry.arm]
         for q in X:

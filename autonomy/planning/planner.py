@@ -25,6 +25,7 @@ from autonomy.planning.problem import ArmTask, Linearization, Problem
 from autonomy.planning.sco import holds, optimise
 
 Mode = Literal["centralized", "decentralized"]
+SEED_STEP_SHARE = 0.98  # seeds keep inside the QP's step bounds (99% of the limit), so they are feasible
 VERIFY_SPACING_M = 0.0003
 
 
@@ -99,8 +100,8 @@ def plan(
         else:
             assert task.path is not None
             goals.append(task.path[-1])
-    # Enough waypoints that the straight line respects the step limits.
-    step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3)
+    # Enough waypoints that the straight line keeps (a little inside) the step limits.
+    step = np.array(cfg.step_limits(SEED_STEP_SHARE))
     need = max(int(np.ceil(np.max(np.abs(g - t.q_start) / step))) + 1 for g, t in zip(goals, tasks))
     fixed = [t.path for t in tasks if not t.planned]
     T = max(cfg.waypoints, need) if not fixed else len(fixed[0])  # type: ignore[arg-type]
@@ -156,15 +157,34 @@ def _optimise(
             "unreachable",
             f"the targets put the arms {conflict * 1e3:.2f} mm apart, inside the {cfg.safety_margin_m * 1e3:.1f} mm margin",
         )
+    # The straight lines; if they fail, a short optimisation from them (most problems end here);
+    # only then the other seeds, and a full optimisation from the best of them.
     seeds = _seeds(tasks, initial, cfg, limits)
-    start, lin0, holds_now = _best_seed(problem, seeds)
+    straight = next(seeds)
+    lin0 = problem.linearize(straight, model=False)
+    if holds(problem, lin0)[0]:
+        return _plan(tasks, straight, lin0, 0, 0)
+    quick = optimise(problem, straight, limits, lin0, QUICK_ROUNDS, QUICK_ITERATIONS)
+    if quick.ok:
+        return _plan(tasks, quick.X, quick.final, quick.iterations, quick.qp_solves)
+    start, lin1, holds_now = _best_seed(problem, seeds)
     if holds_now:
-        return Plan("ok", "", {t.geometry.arm: X for t, X in zip(tasks, start)}, min_clearance_m=lin0.min_clearance)
-    res = optimise(problem, start, limits, lin0)
-    paths = {t.geometry.arm: X for t, X in zip(tasks, res.X)}
-    if not res.ok:
-        return Plan("failed", res.reason, paths, res.iterations, res.qp_solves, min_clearance_m=res.final.min_clearance)
-    return Plan("ok", "", paths, res.iterations, res.qp_solves, min_clearance_m=res.final.min_clearance)
+        return _plan(tasks, start, lin1, quick.iterations, quick.qp_solves)
+    res = optimise(problem, start, limits, lin1)
+    iterations, solves = quick.iterations + res.iterations, quick.qp_solves + res.qp_solves
+    if res.ok:
+        return _plan(tasks, res.X, res.final, iterations, solves)
+    best = min((quick, res), key=lambda r: r.final.violation())
+    paths = {t.geometry.arm: X for t, X in zip(tasks, best.X)}
+    return Plan("failed", best.reason, paths, iterations, solves, min_clearance_m=best.final.min_clearance)
+
+
+QUICK_ROUNDS, QUICK_ITERATIONS = 2, 6  # the budget of the first, short optimisation
+
+
+def _plan(tasks: list[ArmTask], X: list[Array], lin: Linearization, iterations: int, solves: int) -> Plan:
+    paths = {t.geometry.arm: Xa for t, Xa in zip(tasks, X)}
+    return Plan("ok", "", paths, iterations, solves, min_clearance_m=lin.min_clearance)
 
 
 def _via(task: ArmTask, q_goal: Array, T: int, lift: float, cfg: PlanningConfig, limits: JointLimits) -> Array | None:
@@ -180,11 +200,12 @@ def _via(task: ArmTask, q_goal: Array, T: int, lift: float, cfg: PlanningConfig,
     assert res.q is not None
     m = T // 2
     path = np.vstack([straight_line(task.q_start, res.q, m + 1), straight_line(res.q, q_goal, T - m)[1:]])
-    step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3)
+    step = np.array(cfg.step_limits(SEED_STEP_SHARE))
     return path if np.all(np.abs(np.diff(path, axis=0)) <= step + 1e-12) else None
 
 
-LIFTS = (0.012, 0.03, 0.05)  # m: via points of the alternative starting paths
+LIFTS = (0.012, 0.03)  # m: via points of the alternative starting paths
+MAX_SEEDS = 6  # seeds tried before optimising from the best of them
 
 
 def _seeds(
@@ -235,7 +256,7 @@ def _compress(X: Array, n: int) -> Array:
 
 
 def _within_steps(X: Array, cfg: PlanningConfig) -> bool:
-    step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3)
+    step = np.array(cfg.step_limits(SEED_STEP_SHARE))
     return bool(np.all(np.abs(np.diff(X, axis=0)) <= step + 1e-12))
 
 
@@ -244,7 +265,9 @@ def _best_seed(problem: Problem, seeds: Iterator[list[Array]]) -> tuple[list[Arr
     (with its evaluation, and whether it holds)."""
     best: tuple[list[Array], Linearization] | None = None
     best_v = np.inf
-    for X in seeds:
+    for tried, X in enumerate(seeds):
+        if tried == MAX_SEEDS:
+            break
         lin = problem.linearize(X, model=False)
         if holds(problem, lin)[0]:
             return X, lin, True

@@ -353,9 +353,11 @@ class Problem:
         d = dist.reshape(S, C * C) - rad[None] - padsum
         return d, s0.reshape(S, C * C), s1.reshape(S, C * C), n.reshape(S, C * C, 3)
 
-    def _env(self, k: int, a: Array, b: Array, pad: Array) -> tuple[Array, Array, Array, list[str]]:
+    def _env(
+        self, k: int, a: Array, b: Array, pad: Array, reach: float | None = None
+    ) -> tuple[Array, Array, Array, list[str]]:
         """Arm k's clearances to the surface and boxes (S, C, O) with pads applied, fractions, normals."""
-        d, s, n, names = self._env_distances(self.tasks[k], a, b)
+        d, s, n, names = self._env_distances(self.tasks[k], a, b, reach)
         return d - CAPSULE_RADII[None, :, None] - pad[:, :, None], s, n, names
 
     def _allowances(self) -> tuple[dict[int, Array], Array | None]:
@@ -441,7 +443,10 @@ class Problem:
         for k in self.planned:
             task = self.tasks[k]
             F, a, b, pad = geo[k]
-            d, s, n, names = self._env(k, a, b, pad)
+            # Without the QP's rows only clearances near the requirement matter; farther boxes
+            # (by a cheap lower bound) are left at infinity.
+            reach = None if model else cfg.safety_margin_m + cfg.buffer_m + float(CAPSULE_RADII.max() + pad.max())
+            d, s, n, names = self._env(k, a, b, pad, reach)
             full = self._allow_env[k] >= cfg.safety_margin_m
             e = d - self._allow_env[k][None] - buffer * full[None]  # >= 0 wanted
             best = min(best, float(d.min()))
@@ -570,7 +575,9 @@ class Problem:
             out[~lead, 12:] = 0.0
         coll_g[rows] = COLLISION_SCALE * out
 
-    def _env_distances(self, task: ArmTask, a: Array, b: Array) -> tuple[Array, Array, Array, list[str]]:
+    def _env_distances(
+        self, task: ArmTask, a: Array, b: Array, reach: float | None = None
+    ) -> tuple[Array, Array, Array, list[str]]:
         """Axis distances (S, C, O), closest fractions s, normals (S, C, O, 3) to the surface and boxes."""
         S, C = a.shape[:2]
         obstacles = [o for o in self.obstacles if o.name not in task.ignore]
@@ -591,7 +598,7 @@ class Problem:
             bl = np.einsum("oji,koj->koi", R, B[:, None, :] - centre[None])
             gap = np.maximum(np.minimum(al, bl) - half[None], -half[None] - np.maximum(al, bl))
             bound = np.linalg.norm(np.maximum(gap, 0.0), axis=2)  # (S*C, O')
-            seg, obj = np.nonzero(bound < self.cfg.check_distance_m + 0.005)
+            seg, obj = np.nonzero(bound < (self.cfg.check_distance_m + 0.005 if reach is None else reach))
             if len(seg):
                 dd, ss, nn = segment_box(A[seg], B[seg], centre[obj], R[obj], half[obj])
                 jj, cc = np.divmod(seg, C)

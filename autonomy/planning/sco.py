@@ -23,12 +23,14 @@ from autonomy.planning.problem import COLLISION_SCALE, JOINT_WEIGHT, ROTATION_SC
 
 IMPROVE_RATIO = 0.25  # accept a step when the merit fell by at least this share of what the model promised
 TRUST_SHRINK, TRUST_EXPAND = 0.2, 1.5
-TRUST_INIT, TRUST_MIN, TRUST_MAX = 0.1, 1e-4, 0.5  # rad (insertion: a tenth, in m)
+TRUST_INIT, TRUST_MIN, TRUST_MAX = 0.2, 1e-4, 0.5  # rad (insertion: a tenth, in m)
 MIN_MODEL_IMPROVE = 1e-5
 MIN_MODEL_IMPROVE_FRAC = 0.02  # stop polishing smoothness when the model promises under 2%
 PENALTY_INIT, PENALTY_GROWTH = 1.0, 10.0
 INF = 1e30  # what OSQP takes for infinity
 SLACK_CURVATURE = 1e-2
+STOP_WHEN_FEASIBLE = True
+QP_EPS = 1e-2  # OSQP tolerance: SCO's ratio test tolerates inexact steps; limits are projected after
 BOUND_TIGHTEN = 2e-3  # rad (insertion: m) inside the joint limits
 DEBUG = False
 
@@ -67,9 +69,15 @@ def holds(problem: Problem, lin: Linearization) -> tuple[bool, str]:
 
 
 def optimise(
-    problem: Problem, X0: list[Array], limits: JointLimits | None = None, first: Linearization | None = None
+    problem: Problem,
+    X0: list[Array],
+    limits: JointLimits | None = None,
+    first: Linearization | None = None,
+    rounds: int | None = None,
+    iterations_per_round: int | None = None,
 ) -> SCOResult:
-    """Run SCO from waypoints X0 (per arm, (T, 6), first row the start); ``first``: X0 evaluated already."""
+    """Run SCO from waypoints X0 (per arm, (T, 6), first row the start); ``first``: X0 evaluated
+    already; ``rounds`` and ``iterations_per_round`` override the configured budget."""
     limits = limits or JointLimits()
     t_eval = time.perf_counter()
     lin = first if first is not None else problem.linearize(X0, model=False)
@@ -84,9 +92,9 @@ def optimise(
     trust = TRUST_INIT
     iterations = solves = 0
     qp_s = 0.0
-    for _round in range(problem.cfg.max_penalty_rounds):
+    for _round in range(rounds or problem.cfg.max_penalty_rounds):
         merit = lin.smoothness + mu * lin.violation()
-        for _ in range(problem.cfg.max_iterations):
+        for _ in range(iterations_per_round or problem.cfg.max_iterations):
             iterations += 1
             improved = False
             while trust >= TRUST_MIN:
@@ -117,6 +125,8 @@ def optimise(
                 trust *= TRUST_SHRINK
             if not improved:
                 break
+            if STOP_WHEN_FEASIBLE and holds(problem, lin)[0]:
+                break  # a plan that keeps every constraint: smoothing it further costs replanning time
         ok, why = holds(problem, lin)
         if ok:
             break
@@ -133,7 +143,7 @@ def optimise(
 def _project(problem: Problem, X: list[Array], limits: JointLimits) -> list[Array]:
     """Waypoints clipped into the joint limits and the step limits (what the QP's tolerance left)."""
     cfg = problem.cfg
-    step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3)
+    step = np.array(cfg.step_limits())
     out = []
     for task, Xa in zip(problem.tasks, X):
         if not task.planned:
@@ -142,6 +152,11 @@ def _project(problem: Problem, X: list[Array], limits: JointLimits) -> list[Arra
         Y = Xa.copy()
         for t in range(1, len(Y)):
             Y[t] = np.clip(np.clip(Y[t], Y[t - 1] - step, Y[t - 1] + step), limits.lo(), limits.hi())
+        if task.target is not None and not task.position_only:
+            # The last waypoint is pinned to the goal: bring the others to it, backwards.
+            Y[-1] = Xa[-1]
+            for t in range(len(Y) - 2, 0, -1):
+                Y[t] = np.clip(Y[t], Y[t + 1] - step, Y[t + 1] + step)
         out.append(Y)
     return out
 
@@ -167,7 +182,7 @@ class _QP:
         self.lo_q = np.tile(limits.lo() + BOUND_TIGHTEN, n_planned * (T - 1))
         self.hi_q = np.tile(limits.hi() - BOUND_TIGHTEN, n_planned * (T - 1))
         cfg = problem.cfg
-        step = np.array([cfg.max_step_rad] * 2 + [cfg.max_step_insertion_m] + [cfg.max_step_rad] * 3) * 0.99
+        step = np.array(cfg.step_limits()) * 0.99
         self.trust_scale = np.tile(1.0 / JOINT_WEIGHT, n_planned * (T - 1))
         pinned = []
         for a, k in enumerate(problem.planned):
@@ -208,9 +223,9 @@ class _QP:
             l=np.full(m, -np.inf),
             u=np.full(m, np.inf),
             verbose=False,
-            eps_abs=1e-3,
-            eps_rel=1e-3,
-            max_iter=4000,
+            eps_abs=QP_EPS,
+            eps_rel=QP_EPS,
+            max_iter=1000,
             polishing=True,
             warm_starting=True,
             adaptive_rho=True,
