@@ -167,7 +167,8 @@ def _optimise(
     quick = optimise(problem, straight, limits, lin0, QUICK_ROUNDS, QUICK_ITERATIONS)
     if quick.ok:
         return _plan(tasks, quick.X, quick.final, quick.iterations, quick.qp_solves)
-    start, lin1, holds_now = _best_seed(problem, seeds)
+    found = _best_seed(problem, seeds)
+    start, lin1, holds_now = found if found is not None else (straight, lin0, False)
     if holds_now:
         return _plan(tasks, start, lin1, quick.iterations, quick.qp_solves)
     res = optimise(problem, start, limits, lin1)
@@ -260,9 +261,9 @@ def _within_steps(X: Array, cfg: PlanningConfig) -> bool:
     return bool(np.all(np.abs(np.diff(X, axis=0)) <= step + 1e-12))
 
 
-def _best_seed(problem: Problem, seeds: Iterator[list[Array]]) -> tuple[list[Array], Linearization, bool]:
+def _best_seed(problem: Problem, seeds: Iterator[list[Array]]) -> tuple[list[Array], Linearization, bool] | None:
     """The first seed whose constraints all hold, else the one with the least violation
-    (with its evaluation, and whether it holds)."""
+    (with its evaluation, and whether it holds); None when there are no seeds left."""
     best: tuple[list[Array], Linearization] | None = None
     best_v = np.inf
     for tried, X in enumerate(seeds):
@@ -274,8 +275,7 @@ def _best_seed(problem: Problem, seeds: Iterator[list[Array]]) -> tuple[list[Arr
         v = lin.violation()
         if v < best_v:
             best, best_v = (X, lin), v
-    assert best is not None
-    return best[0], best[1], False
+    return None if best is None else (best[0], best[1], False)
 
 
 def verify(
