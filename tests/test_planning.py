@@ -13,7 +13,7 @@ from autonomy.planning.arm_model import ArmGeometry
 from autonomy.planning.collision import segment_box, segment_segment
 from autonomy.planning.planner import goal_joints, plan, straight_line
 from autonomy.planning.problem import ArmTask, Problem
-from autonomy.planning.sco import QP_EPS, QP_MAX_ITER, _QP
+from autonomy.planning.sco import _QP, QP_EPS, QP_MAX_ITER
 from autonomy.scene import generate_scene, nominal_mount
 from autonomy.sim.contact import _fcl_capsule
 from autonomy.sim.world import home_joints
@@ -204,7 +204,9 @@ def test_qp_step_matches_cvxpy():
     try:
         xn, model = qp.solve(lin, x0, 0.05, 10.0)
     finally:
-        qp.solver.update_settings(eps_abs=QP_EPS, eps_rel=QP_EPS, max_iter=QP_MAX_ITER)  # the solver is shared by problems of this shape
+        qp.solver.update_settings(
+            eps_abs=QP_EPS, eps_rel=QP_EPS, max_iter=QP_MAX_ITER
+        )  # the solver is shared by problems of this shape
     assert xn is not None
     A = pr.A_pattern.copy()
     A.data = captured["Ax"]

@@ -30,6 +30,7 @@ PENALTY_INIT, PENALTY_GROWTH = 1.0, 10.0
 INF = 1e30  # what OSQP takes for infinity
 SLACK_CURVATURE = 1e-2
 STOP_WHEN_FEASIBLE = True
+QP_POLISH = False  # polishing costs a factorisation per solve; the true evaluation after each step decides
 QP_MAX_ITER = 1000  # bounds the time of a hopeless step; SCO shrinks the trust region instead
 QP_EPS = 1e-2  # OSQP tolerance: SCO's ratio test tolerates inexact steps; limits are projected after
 BOUND_TIGHTEN = 2e-3  # rad (insertion: m) inside the joint limits
@@ -227,7 +228,7 @@ class _QP:
             eps_abs=QP_EPS,
             eps_rel=QP_EPS,
             max_iter=QP_MAX_ITER,
-            polishing=True,
+            polishing=QP_POLISH,
             warm_starting=True,
             adaptive_rho=True,
         )
