@@ -203,6 +203,7 @@ class PerceptionConfig:
     max_row_error_px: float = 3.0  # rectified rows of a left-right match must agree this well
     height_range_m: tuple[float, float] = (-0.005, 0.045)  # where fragments can be (above the surface)
     receptacle_margin_m: float = 0.004
+    refine_gripper_in_pixels: bool = True  # fit the gripper pose to the marks' pixels in both views
 
 
 @dataclass(frozen=True)

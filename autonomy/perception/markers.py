@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from autonomy.config import PerceptionConfig
-from autonomy.geometry import Array, transform_points
+from autonomy.geometry import Array, exp_so3, make, transform_points
 from autonomy.kinematics import JAW_LENGTH, JAW_RADIUS, MARK_COLOUR_NAMES, MARK_POSITIONS, ArmSide
 from autonomy.perception.calibration import StereoCalibration, kabsch
 from autonomy.perception.colour import ColourImage
@@ -58,6 +58,7 @@ def detect_gripper(
 ) -> GripperDetection:
     """The gripper pose of one arm from its four marks seen in both views."""
     points: dict[tuple[int, int], Array] = {}
+    pixels: dict[tuple[int, int], tuple[Array, Array]] = {}
     pairs: dict[int, tuple[list[Array], list[Array]]] = {}
     for finger in (0, 1):
         name = MARK_COLOUR_NAMES[(arm, finger)]
@@ -83,6 +84,7 @@ def detect_gripper(
             return GripperDetection(arm, None, reason=f"ambiguous: finger {finger} marks do not match across views")
         P = calib.triangulate(np.array(bl), np.array(br))
         points[(finger, 0)], points[(finger, 1)] = P[0], P[1]
+        pixels[(finger, 0)], pixels[(finger, 1)] = (bl[0], br[0]), (bl[1], br[1])
     # The marks nearest the jaw axis ("upper" marks) are the closest pair across the fingers.
     best = None
     for a in (0, 1):
@@ -102,6 +104,7 @@ def detect_gripper(
     d0, d1 = v0 / np.linalg.norm(v0), v1 / np.linalg.norm(v1)
     opening = float(np.arccos(np.clip(d0 @ d1, -1.0, 1.0)))
     marks = {(0, 0): u0, (0, 1): t0, (1, 0): u1, (1, 1): t1}
+    seen = {(0, 0): pixels[(0, a)], (0, 1): pixels[(0, 1 - a)], (1, 0): pixels[(1, b)], (1, 1): pixels[(1, 1 - b)]}
     if opening < MIN_OPENING:
         return GripperDetection(arm, None, opening, "jaws too closed: the finger normal is undefined", marks)
     # The paper's construction (centre line from the mean finger vector, normal from their cross
@@ -118,7 +121,87 @@ def detect_gripper(
             model.append([along * np.cos(angle), along * np.sin(angle), JAW_RADIUS])
             measured.append(marks[(finger, k)])
     T, _ = kabsch(np.array(model), np.array(measured))
+    if cfg.refine_gripper_in_pixels:
+        T, opening = _refine(calib, T, opening, seen)
     return GripperDetection(arm, T, opening, "", marks)
+
+
+def _mark_model(opening: float) -> Array:
+    """Mark centres (4, 3) in the gripper frame for a jaw opening [rad], in (finger, near/tip) order."""
+    out = []
+    for sign in (-1.0, 1.0):
+        angle = sign * opening / 2
+        for along in MARK_POSITIONS:
+            out.append([along * np.cos(angle), along * np.sin(angle), JAW_RADIUS])
+    return np.array(out)
+
+
+def _mark_model_rate(opening: float) -> Array:
+    """d(mark centres)/d(opening) (4, 3) in the gripper frame."""
+    out = []
+    for sign in (-1.0, 1.0):
+        angle = sign * opening / 2
+        for along in MARK_POSITIONS:
+            out.append([-along * np.sin(angle) * sign / 2, along * np.cos(angle) * sign / 2, 0.0])
+    return np.array(out)
+
+
+def _skews(v: Array) -> Array:
+    """Skew matrices (N, 3, 3) of vectors (N, 3)."""
+    out = np.zeros((len(v), 3, 3))
+    out[:, 0, 1], out[:, 0, 2] = -v[:, 2], v[:, 1]
+    out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
+    out[:, 2, 0], out[:, 2, 1] = -v[:, 1], v[:, 0]
+    return out
+
+
+def _refine(
+    calib: StereoCalibration, T: Array, opening: float, seen: dict[tuple[int, int], tuple[Array, Array]]
+) -> tuple[Array, float]:
+    """Pose and opening that best reproject the four marks into both images (Gauss-Newton).
+
+    Triangulated marks are several times less certain along the viewing ray than across it, so
+    fitting them in 3D lets depth noise tilt the pose; fitting the pixels weighs every direction
+    by what the cameras actually measured.
+    """
+    order = [(0, 0), (0, 1), (1, 0), (1, 1)]
+    uv = np.vstack([np.array([seen[k][0] for k in order]), np.array([seen[k][1] for k in order])])
+    cams = (calib.camera("left"), calib.camera("right"))
+    T_cw = [c.T_camera_world for c in cams]
+
+    def project(T_: Array, g: float) -> Array:
+        P = transform_points(T_, _mark_model(g))
+        return np.vstack([cams[0].project(P), cams[1].project(P)])
+
+    x_T, x_g = T, opening
+    r = (project(x_T, x_g) - uv).ravel()
+    for _ in range(3):
+        # Jacobian of the pixels in (body-frame translation, body-frame rotation, opening); the
+        # lens distortion is left out of it (it only slows convergence, the residual is exact).
+        m, dm = _mark_model(x_g), _mark_model_rate(x_g)
+        R = x_T[:3, :3]
+        dP = np.concatenate(
+            [np.repeat(R[None], 4, axis=0), -R[None] @ _skews(m), (R @ dm.T).T[:, :, None]], axis=2
+        )  # (4, 3, 7): world point change per parameter
+        rows = []
+        for cam, Tc in zip(cams, T_cw):
+            Pc = transform_points(Tc @ x_T, m)
+            fx, fy = cam.K[0, 0], cam.K[1, 1]
+            z = Pc[:, 2]
+            Jp = np.zeros((4, 2, 3))
+            Jp[:, 0, 0], Jp[:, 0, 2] = fx / z, -fx * Pc[:, 0] / z**2
+            Jp[:, 1, 1], Jp[:, 1, 2] = fy / z, -fy * Pc[:, 1] / z**2
+            rows.append(Jp @ Tc[:3, :3] @ dP)  # (4, 2, 7)
+        J = np.concatenate(rows, axis=0).reshape(-1, 7)
+        step = np.linalg.lstsq(J, -r, rcond=None)[0]
+        n_T, n_g = x_T @ make(exp_so3(step[3:6]), step[:3]), x_g + float(step[6])
+        n_r = (project(n_T, n_g) - uv).ravel()
+        if n_r @ n_r >= r @ r:
+            break
+        x_T, x_g, r = n_T, n_g, n_r
+        if np.abs(step).max() < 1e-8:
+            break
+    return x_T, float(x_g)
 
 
 @dataclass(frozen=True)
