@@ -116,7 +116,7 @@ def test_gripper_poses_match_the_truth(calibration):
         g = dets.grippers[arm]
         assert g.seen, g.reason
         dp, dr = pose_error(g.T_world_gripper, world.truth.T_world_gripper(arm))
-        assert dp < 0.001 and np.degrees(dr) < 2.0
+        assert dp < 0.0005 and np.degrees(dr) < 1.0
         assert g.opening == pytest.approx(world.truth.grasp(arm), abs=np.deg2rad(3))
 
 
@@ -213,3 +213,21 @@ def test_a_region_cut_by_a_box_edge_is_dropped_not_cut(calibration, make_world):
     assert len(fragment_regions(around, cfg)) == 1
     np.testing.assert_allclose(fragment_regions(around, cfg)[0].centroid, whole.centroid)
     assert fragment_regions(half, cfg) == []
+
+
+def test_pixel_refinement_recovers_a_pose_from_exact_mark_pixels(calibration):
+    """Marks projected from a known pose and opening; the refinement, started 2 deg, 1 mm and
+    3 deg of opening off, returns the pose and opening that projected them."""
+    from autonomy.geometry import exp_so3, make, transform_points
+    from autonomy.perception.markers import _mark_model, _refine
+
+    T_true = make(exp_so3(np.array([2.4, 0.3, -0.2])), np.array([0.01, 0.02, 0.015]))
+    g_true = np.deg2rad(60.0)
+    P = transform_points(T_true, _mark_model(g_true))
+    left, right = calibration.camera("left").project(P), calibration.camera("right").project(P)
+    seen = {k: (left[i], right[i]) for i, k in enumerate([(0, 0), (0, 1), (1, 0), (1, 1)])}
+    T0 = T_true @ make(exp_so3(np.deg2rad([1.5, -1.0, 0.8])), np.array([0.0007, -0.0005, 0.0004]))
+    T, g = _refine(calibration, T0, g_true + np.deg2rad(3.0), seen)
+    dp, dr = pose_error(T, T_true)
+    assert dp < 1e-6 and np.degrees(dr) < 1e-4
+    assert g == pytest.approx(g_true, abs=1e-6)
