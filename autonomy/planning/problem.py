@@ -264,7 +264,9 @@ class Problem:
         T, P = self.T, len(self.planned)
         w = JOINT_WEIGHT**2
         diag = np.zeros(self.n)
-        off_r, off_c, off_v = [], [], []
+        off_r: list[int] = []
+        off_c: list[int] = []
+        off_v: list[float] = []
         c = np.zeros(self.n)
         const = 0.0
         for a, k in enumerate(self.planned):
@@ -457,9 +459,9 @@ class Problem:
                 continue
             C, n_obj = d.shape[1], d.shape[2]
             j, p, ebest, tau = self._worst_pairs(e.reshape(len(e), C * n_obj), smp, cfg.env_slots)
-            c, o = np.divmod(p, n_obj)
-            J = task.geometry.capsule_point_jacobian(F[j], a[j, c], b[j, c], s[j, c, o], c)
-            g = np.einsum("ki,kij->kj", n[j, c, o], J)
+            caps, objs = np.divmod(p, n_obj)
+            J = task.geometry.capsule_point_jacobian(F[j], a[j, caps], b[j, caps], s[j, caps, objs], caps)
+            g = np.einsum("ki,kij->kj", n[j, caps, objs], J)
             rows = row + np.arange(len(j))
             self._fill(coll_d, coll_g, rows, ebest, [g], tau, cfg)
             source[rows] = np.stack([np.full(len(j), k), j, p], axis=1)
@@ -472,17 +474,17 @@ class Problem:
             e = d - self._allow_arm[None] - buffer * (self._allow_arm >= cfg.safety_margin_m)[None]
             best = min(best, float(d.min()))
             if float(e.min()) < slack:
-                _, p = np.unravel_index(int(np.argmin(e)), e.shape)
+                _, q = np.unravel_index(int(np.argmin(e)), e.shape)
                 slack = float(e.min())
                 arms = [t.geometry.arm for t in self.tasks]
-                worst = f"{arms[0]}.{CAPSULE_NAMES[p // C]} - {arms[1]}.{CAPSULE_NAMES[p % C]}"
+                worst = f"{arms[0]}.{CAPSULE_NAMES[q // C]} - {arms[1]}.{CAPSULE_NAMES[q % C]}"
         if self.pairs_arm and model:
             j, p, ebest, tau = self._worst_pairs(e, smp, cfg.arm_slots)
             c0, c1 = np.divmod(p, C)
             grads = []
-            for k, (F, a, b, sc, sign, c) in enumerate(((F0, a0, b0, s0, 1.0, c0), (F1, a1, b1, s1, -1.0, c1))):
+            for k, (F, a, b, sc, sign, cs) in enumerate(((F0, a0, b0, s0, 1.0, c0), (F1, a1, b1, s1, -1.0, c1))):
                 if self.tasks[k].planned:
-                    J = self.tasks[k].geometry.capsule_point_jacobian(F[j], a[j, c], b[j, c], sc[j, p], c)
+                    J = self.tasks[k].geometry.capsule_point_jacobian(F[j], a[j, cs], b[j, cs], sc[j, p], cs)
                     grads.append(sign * np.einsum("ki,kij->kj", n[j, p], J))
             rows = row + np.arange(len(j))
             self._fill(coll_d, coll_g, rows, ebest, grads, tau, cfg)

@@ -186,7 +186,7 @@ class _QP:
         cfg = problem.cfg
         step = np.array(cfg.step_limits()) * 0.99
         self.trust_scale = np.tile(1.0 / JOINT_WEIGHT, n_planned * (T - 1))
-        pinned = []
+        pinned: list[int] = []
         for a, k in enumerate(problem.planned):
             task = problem.tasks[k]
             if task.target is not None and not task.position_only:
