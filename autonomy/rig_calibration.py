@@ -41,6 +41,9 @@ STEREO_BOARD = Board((9, 7), 0.006)
 WORLD_BOARD = Board(WORLD_BOARD_SQUARES, WORLD_BOARD_SQUARE_M)
 BRACKET_BOARD = Board(BRACKET_BOARD_SQUARES, BRACKET_BOARD_SQUARE_M)
 PARK_TIPS = {"left": (-0.085, 0.07, 0.07), "right": (0.085, 0.07, 0.07)}
+# Poses per arm for the learned error model: 120 hold 10 cm of travel to 0.8 deg and 0.5 mm
+# (80 gave 0.95 deg; `debride bench estimation --poses N`), for about 8 min of robot time per arm.
+ERROR_POSES = 120
 
 Progress = Callable[[str], None]
 
@@ -176,7 +179,11 @@ def collect_error_samples(
 
 
 def calibrate_error_models(
-    world: SimWorld, calib: StereoCalibration, poses: int = 80, progress: Progress | None = None, frames: int = 3
+    world: SimWorld,
+    calib: StereoCalibration,
+    poses: int = ERROR_POSES,
+    progress: Progress | None = None,
+    frames: int = 3,
 ) -> dict[str, float]:
     """Learn each arm's systematic error and store the models in the calibration.
 

@@ -23,7 +23,7 @@ from autonomy.geometry import invert, make, pose_error
 from autonomy.kinematics import ARMS, fk, ik, random_grasp
 from autonomy.perception.colour import ColourImage
 from autonomy.perception.markers import detect_gripper
-from autonomy.rig_calibration import calibrate_error_models, calibrate_sim_rig, park_arms
+from autonomy.rig_calibration import ERROR_POSES, calibrate_error_models, calibrate_sim_rig, park_arms
 from autonomy.sim.world import SimWorld
 from bench.common import finish, parser, say
 
@@ -32,7 +32,7 @@ PAPER_ALPHA = 0.5
 LOOKS_PER_STOP = 1  # frames taken at each warm-up stop, as the paper looked once per replanning stop
 
 
-def run(seed: int = 0, poses: int = 80, moves: int = 30) -> dict[str, object]:
+def run(seed: int = 0, poses: int = ERROR_POSES, moves: int = 30) -> dict[str, object]:
     cv2.setNumThreads(1)
     base = SimConfig()
     world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=seed)
@@ -139,7 +139,7 @@ def report(r: dict[str, object]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = parser("debride bench estimation", __doc__)
-    p.add_argument("--poses", type=int, default=80, help="calibration poses per arm (default 80)")
+    p.add_argument("--poses", type=int, default=ERROR_POSES, help=f"calibration poses per arm (default {ERROR_POSES})")
     p.add_argument("--moves", type=int, default=30, help="held-out moves per arm (default 30)")
     a = p.parse_args(argv)
     if a.poses < 10 or a.moves < 1:

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from autonomy.config import SimConfig
+from autonomy.rig_calibration import ERROR_POSES
 
 
 def _scene_config(args: argparse.Namespace) -> SimConfig:
@@ -170,8 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--error-poses",
         type=int,
-        default=80,
-        help="poses per arm to learn the kinematic error from (0: skip; default 80)",
+        default=ERROR_POSES,
+        help=f"poses per arm to learn the kinematic error from (0: skip; default {ERROR_POSES})",
     )
     c.set_defaults(func=cmd_calibrate)
     b = sub.add_parser("bench", help="run a benchmark", add_help=True)
