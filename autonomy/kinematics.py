@@ -104,7 +104,8 @@ class JointLimits:
         return out
 
     def contains(self, q: Array, tol: float = 1e-9) -> bool:
-        return not self.violations(q, tol)
+        v = np.asarray(q, dtype=float)
+        return bool(np.all(v >= np.asarray(self.lower) - tol) and np.all(v <= np.asarray(self.upper) + tol))
 
 
 @dataclass(frozen=True)

@@ -135,6 +135,7 @@ class Problem:
         self.pairs_arm = len(tasks) == 2
         self.n_cam = len(self.planned) * max(self.T - 2, 0)
         self._laid_out = False
+        self._ends_geo: list[tuple[Array, Array, Array, Array]] | None = None
         self._cam_min = self._camera_requirement()
         self._allow_env, self._allow_arm = self._allowances()
         # Fixed for the optimisation (so that the merit is smooth); room for intervals to grow.
@@ -371,7 +372,7 @@ class Problem:
         of each other only where they start so (they must be able to part); goals that close
         are a conflict the caller reports (see ``goal_conflict``).
         """
-        geo = self._geometry(self._ends(), Sampling(np.array([0, 0]), np.array([0.0, 1.0]), np.array([[0, 1]])))
+        geo = self._ends_geometry()
         margin = self.cfg.safety_margin_m
         env = {}
         for k in self.planned:
@@ -383,15 +384,18 @@ class Problem:
             arm = np.minimum(margin, d[0] - 1e-4)
         return env, arm
 
-    def _ends(self) -> list[Array]:
-        return [np.vstack([t.q_start, X[-1]]) for t, X in zip(self.tasks, self.initial)]
+    def _ends_geometry(self) -> list[tuple[Array, Array, Array, Array]]:
+        """The arms at their starts and goals (two samples, no motion pads), computed once."""
+        if self._ends_geo is None:
+            ends = [np.vstack([t.q_start, X[-1]]) for t, X in zip(self.tasks, self.initial)]
+            self._ends_geo = self._geometry(ends, Sampling(np.array([0, 0]), np.array([0.0, 1.0]), np.array([[0, 1]])))
+        return self._ends_geo
 
     def goal_conflict(self) -> float | None:
         """The two arms' clearance [m] at their goals when it is below the margin, else None."""
         if not self.pairs_arm:
             return None
-        geo = self._geometry(self._ends(), Sampling(np.array([0, 0]), np.array([0.0, 1.0]), np.array([[0, 1]])))
-        d = float(self._arm_distances(geo)[0][1].min())
+        d = float(self._arm_distances(self._ends_geometry())[0][1].min())
         return d if d < self.cfg.safety_margin_m else None
 
     def clearance(self, X: list[Array], smp: Sampling | None = None) -> tuple[float, float, str]:
@@ -613,8 +617,7 @@ class Problem:
         out = []
         for k in self.planned:
             task = self.tasks[k]
-            Fw = task.geometry.world_frames(np.vstack([task.q_start, self.initial[k][-1]]))
-            Tg, _ = task.geometry.gripper(Fw)
+            Tg = self._ends_geometry()[k][0][:, 5]  # gripper frames at start and goal
             worst = need
             for T in Tg:
                 v = self.camera - T[:3, 3]
