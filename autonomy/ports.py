@@ -2,7 +2,8 @@
 
 Perception, estimation, planning and execution see the world only through these protocols.
 The simulated world (``autonomy.sim.world``) implements them; a real driver would too. The
-Supervisor and EventSink ports join these when execution is built.
+EventSink port lives with the events it carries (``autonomy.events``) and is re-exported here;
+the Supervisor port joins these with the execution layer.
 """
 
 from __future__ import annotations
@@ -12,8 +13,11 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from autonomy.events import EventSink
 from autonomy.geometry import Array
 from autonomy.kinematics import ArmSide
+
+__all__ = ["ArmDriver", "Clock", "EventSink", "StereoCamera", "StereoFrame"]
 
 
 @dataclass(frozen=True)

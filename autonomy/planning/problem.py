@@ -616,7 +616,6 @@ class Problem:
         need = np.cos(np.deg2rad(self.cfg.camera_cone_deg))
         out = []
         for k in self.planned:
-            task = self.tasks[k]
             Tg = self._ends_geometry()[k][0][:, 5]  # gripper frames at start and goal
             worst = need
             for T in Tg:

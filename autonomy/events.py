@@ -1,0 +1,90 @@
+"""The typed events a trial emits, and simple sinks.
+
+Every step of execution reports what happened as one of these frozen dataclasses, with the
+trial time ``t`` [s] at which it happened; the server persists them as they come, the console
+draws from them, and the trial's report is computed from them. They carry beliefs (what the
+robot saw and decided), never the sim's truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+from autonomy.kinematics import ArmSide
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something that happened at trial time t [s]."""
+
+    t: float
+
+
+@dataclass(frozen=True)
+class FragmentAllocated(Event):
+    """The allocator gave an arm a fragment to remove (by the fragment's detection index)."""
+
+    arm: ArmSide
+    fragment: int
+    x: float  # world x of the fragment when allocated [m]
+    y: float
+
+
+@dataclass(frozen=True)
+class FragmentReleased(Event):
+    """An arm gave a fragment back: ``removed`` when it went into the receptacle."""
+
+    arm: ArmSide
+    fragment: int
+    removed: bool
+
+
+@dataclass(frozen=True)
+class TokenAcquired(Event):
+    """An arm took the receptacle token, after waiting ``waited_s`` for it."""
+
+    arm: ArmSide
+    waited_s: float
+
+
+@dataclass(frozen=True)
+class TokenReleased(Event):
+    arm: ArmSide
+
+
+@dataclass(frozen=True)
+class ArmWaited(Event):
+    """An arm stood idle for ``seconds`` because of the other (token, planner barrier)."""
+
+    arm: ArmSide
+    seconds: float
+    reason: str
+
+
+@runtime_checkable
+class EventSink(Protocol):
+    """Where a trial's events go: a list in tests, the database in the server."""
+
+    def emit(self, event: Event) -> None: ...
+
+
+@dataclass
+class ListSink:
+    """Keeps every event in order (tests, offline runs)."""
+
+    events: list[Event] = field(default_factory=list)
+
+    def emit(self, event: Event) -> None:
+        self.events.append(event)
+
+    def of(self, kind: type[Event]) -> list[Event]:
+        """The events of one type, in order."""
+        return [e for e in self.events if isinstance(e, kind)]
+
+
+class NullSink:
+    """Drops every event."""
+
+    def emit(self, event: Event) -> None:
+        return None
