@@ -254,6 +254,22 @@ class CalibratedEstimator:
         """T_world_gripper estimated from the encoders."""
         return self.T_world_rcm @ fk(self._joint_estimate(np.asarray(q_encoder, dtype=float)), self.model.arm)
 
+    def joint_estimate(self, q_encoder: Array) -> Array:
+        """The true joints estimated from an encoder reading (what the planner plans from)."""
+        return self._joint_estimate(np.asarray(q_encoder, dtype=float))
+
+    def command_for(self, q_true: Array, q_seed: Array | None = None, iterations: int = 5) -> Array:
+        """Inverse control: the encoder command whose estimated true joints are q_true.
+
+        Fixed-point iteration q <- q_true - correction(q); the correction (learned error, play,
+        offset) changes slowly with q, so a few rounds converge to well under a microradian.
+        """
+        target = np.asarray(q_true, dtype=float)
+        q = target.copy() if q_seed is None else np.asarray(q_seed, dtype=float) + 0.0
+        for _ in range(iterations):
+            q = target - (self._joint_estimate(q) - q)
+        return q
+
     def sigma_m(self, q_encoder: Array, t: float) -> float:
         """Predicted 1-sigma tip position error [m] at encoder joints q and time t."""
         q = np.asarray(q_encoder, dtype=float)

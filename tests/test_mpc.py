@@ -1,0 +1,68 @@
+"""Model predictive control on the simulated arm: look, estimate, plan, step, until there."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from autonomy.config import ExecutionConfig, PerceptionConfig, SimConfig
+from autonomy.estimation import CalibratedEstimator, JointErrorModel
+from autonomy.execution.mpc import MPCMover, truncate
+from autonomy.geometry import pose_error
+from autonomy.kinematics import GRASP_OPEN, fk, reach_grasp
+from autonomy.perception.pipeline import Perception
+from autonomy.planning.collision import Box
+from autonomy.sim.world import SimWorld
+
+
+@pytest.fixture(scope="module")
+def calibrated():
+    from autonomy.rig_calibration import calibrate_error_models, calibrate_sim_rig
+
+    base = SimConfig()
+    world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=0)
+    calib = calibrate_sim_rig(world)
+    calibrate_error_models(world, calib, poses=30, frames=1)
+    return calib
+
+
+def test_truncate_cuts_at_the_travel_limit():
+    from autonomy.scene import nominal_mount
+
+    T = nominal_mount(SimConfig().rig, "left")
+    q0 = reach_grasp("left", T, -0.03, 0.0, 0.0, 0.02)[1]
+    q1 = reach_grasp("left", T, 0.03, 0.04, 0.0, 0.02, q0)[1]
+    path = q0 + np.linspace(0, 1, 11)[:, None] * (q1 - q0)
+    cut = truncate(path, "left", T, 0.025)
+    tips = np.array([(T @ fk(q, "left"))[:3, 3] for q in cut])
+    # The last piece is cut in joint space, so the tip lands within a tenth of a millimetre.
+    assert np.sum(np.linalg.norm(np.diff(tips, axis=0), axis=1)) == pytest.approx(0.025, abs=1e-4)
+    assert len(cut) < len(path)
+
+
+@pytest.mark.slow
+def test_mpc_brings_the_true_jaws_to_a_target_seen_only_through_the_cameras(calibrated):
+    base = SimConfig()
+    world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=11)
+    arm = "left"
+    est = CalibratedEstimator(JointErrorModel.from_dict(calibrated.models[arm]), calibrated.T_world_rcm[arm])
+    walls = [Box(f"wall{i}", c, np.eye(3), s / 2) for i, (c, s) in enumerate(world.scene.receptacle.walls())]
+    mover = MPCMover(
+        world.arms[arm],
+        world.camera,
+        world.clock,
+        Perception(calibrated, PerceptionConfig(), world.scene.receptacle),
+        est,
+        walls,
+        ExecutionConfig(max_step_m=0.05),
+        grasp_opening=GRASP_OPEN,
+    )
+    world.arms[arm].set_grasp(False)
+    T_target, _ = reach_grasp(arm, calibrated.T_world_rcm[arm], -0.02, 0.03, np.pi / 3, 0.012)
+    result = mover.move_to(T_target)
+    assert result.reached, result.reason
+    dp, dr = pose_error(world.truth.T_world_gripper(arm), T_target)
+    raw = pose_error(calibrated.T_world_rcm[arm] @ fk(world.arms[arm].joints(), arm), T_target)[0]
+    assert dp < 0.0015 and np.degrees(dr) < 2.0, (dp, np.degrees(dr))
+    assert raw > 3 * dp  # the encoders alone would be far off: the cameras and the model did it
+    assert 1 <= result.replans <= 10
