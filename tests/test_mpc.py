@@ -66,3 +66,26 @@ def test_mpc_brings_the_true_jaws_to_a_target_seen_only_through_the_cameras(cali
     assert dp < 0.0015 and np.degrees(dr) < 2.0, (dp, np.degrees(dr))
     assert raw > 3 * dp  # the encoders alone would be far off: the cameras and the model did it
     assert 1 <= result.replans <= 10
+
+
+@pytest.mark.slow
+def test_one_arm_removes_a_detected_fragment_into_the_receptacle(calibrated, make_world):
+    from conftest import rect
+
+    from autonomy.execution.arm_task import remove_fragment
+    from autonomy.scene import Fragment
+
+    world = make_world([Fragment(0, rect(0.010, 0.007), 0.004, -0.03, 0.03, 0.4)], seed=12)
+    arm = "left"
+    perception = Perception(calibrated, PerceptionConfig(), world.scene.receptacle)
+    from autonomy.rig_calibration import park_arms
+
+    park_arms(world)
+    (det,) = perception.detect(world.camera.capture()).fragments
+    est = CalibratedEstimator(JointErrorModel.from_dict(calibrated.models[arm]), calibrated.T_world_rcm[arm])
+    mover = MPCMover(world.arms[arm], world.camera, world.clock, perception, est, [], ExecutionConfig(max_step_m=0.05))
+    outcome = remove_fragment(mover, det, "fragment0", [], world.scene.receptacle)
+    assert outcome.removed, (outcome.stage, outcome.reason)
+    (state,) = world.truth.fragments()
+    assert state.status == "receptacle"
+    assert world.truth.contacts() == []  # no touch of the surface, the walls or the other arm

@@ -8,7 +8,7 @@ so that the arm's true pose follows the plan despite the cable errors.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -85,9 +85,19 @@ class MPCMover:
         return det.timings["total"]
 
     def move_to(
-        self, T_target: Array, tol_m: float = 0.0005, tol_rad: float = np.deg2rad(1.0), max_replans: int = 40
+        self,
+        T_target: Array,
+        tol_m: float = 0.0005,
+        tol_rad: float = np.deg2rad(1.0),
+        max_replans: int = 40,
+        ignore: frozenset[str] = frozenset(),
+        obstacles: list[Box] | None = None,
     ) -> MoveResult:
-        """Look, plan, travel at most max_step_m, repeat until the estimate is at T_target."""
+        """Look, plan, travel at most max_step_m, repeat until the estimate is at T_target.
+
+        ``ignore``: obstacle names the jaws may touch on this move (the fragment being grasped);
+        ``obstacles`` replaces the mover's own list for this move.
+        """
         import time
 
         planning_s = perception_s = 0.0
@@ -101,8 +111,12 @@ class MPCMover:
                 return MoveResult(True, "", replan, looks, planning_s, perception_s)
             q_true = self.est.joint_estimate(q)
             t0 = time.perf_counter()
+            geometry = replace(self.geometry, grasp=self.arm.grasp())
             result = plan(
-                [ArmTask(self.geometry, q_true, T_target)], self.obstacles, self.plan_cfg, self.camera_position
+                [ArmTask(geometry, q_true, T_target, ignore=ignore)],
+                self.obstacles if obstacles is None else obstacles,
+                self.plan_cfg,
+                self.camera_position,
             )
             planning_s += time.perf_counter() - t0
             if not result.ok:
