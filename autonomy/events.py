@@ -88,3 +88,23 @@ class NullSink:
 
     def emit(self, event: Event) -> None:
         return None
+
+
+@dataclass(frozen=True)
+class PlanComputed(Event):
+    """A plan for one arm's next move: how long it took to compute [s] and its clearance [m]."""
+
+    arm: ArmSide
+    status: str
+    compute_s: float
+    iterations: int
+    min_clearance_m: float
+
+
+@dataclass(frozen=True)
+class PlanReviewed(Event):
+    """The supervisor's decision on a plan ("approve" or "reject"), and who made it."""
+
+    arm: ArmSide
+    action: str
+    by: str

@@ -17,7 +17,17 @@ from autonomy.events import EventSink
 from autonomy.geometry import Array
 from autonomy.kinematics import ArmSide
 
-__all__ = ["ArmDriver", "Clock", "EventSink", "StereoCamera", "StereoFrame"]
+__all__ = [
+    "ArmDriver",
+    "AutoSupervisor",
+    "Clock",
+    "EventSink",
+    "PlanDecision",
+    "PlanReview",
+    "StereoCamera",
+    "StereoFrame",
+    "Supervisor",
+]
 
 
 @dataclass(frozen=True)
@@ -90,3 +100,42 @@ class Clock(Protocol):
     def wait_until_still(self, timeout_s: float = 60.0) -> float:
         """Let time pass until no arm moves; returns the time waited [s]."""
         ...
+
+
+@dataclass(frozen=True)
+class PlanReview:
+    """A plan waiting for approval: which arm, its joint waypoints (T, 6) in estimated true
+    joints, and the poses it starts from and goes to (T_world_gripper)."""
+
+    arm: ArmSide
+    path: Array
+    T_start: Array
+    T_target: Array
+    t: float
+
+
+@dataclass(frozen=True)
+class PlanDecision:
+    """``approve`` runs the plan; ``reject`` stops the move (the caller decides what next)."""
+
+    action: str
+    by: str = "auto"
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        if self.action not in ("approve", "reject"):
+            raise ValueError(f"a plan decision is 'approve' or 'reject', not {self.action!r}")
+
+
+@runtime_checkable
+class Supervisor(Protocol):
+    """Asked before every plan runs: a script approves everything, the console asks a surgeon."""
+
+    def review_plan(self, review: PlanReview) -> PlanDecision: ...
+
+
+class AutoSupervisor:
+    """Approves every plan (scripted trials)."""
+
+    def review_plan(self, review: PlanReview) -> PlanDecision:
+        return PlanDecision("approve", "auto")

@@ -89,3 +89,42 @@ def test_one_arm_removes_a_detected_fragment_into_the_receptacle(calibrated, mak
     (state,) = world.truth.fragments()
     assert state.status == "receptacle"
     assert world.truth.contacts() == []  # no touch of the surface, the walls or the other arm
+
+
+def test_a_rejected_plan_is_not_run_and_both_plan_and_decision_are_recorded(calibrated):
+    from autonomy.events import ListSink, PlanComputed, PlanReviewed
+    from autonomy.ports import PlanDecision
+
+    class Surgeon:
+        def __init__(self):
+            self.seen = []
+
+        def review_plan(self, review):
+            self.seen.append(review)
+            return PlanDecision("reject", "surgeon", "too close to the vessel")
+
+    base = SimConfig()
+    world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=13)
+    arm = "left"
+    est = CalibratedEstimator(JointErrorModel.from_dict(calibrated.models[arm]), calibrated.T_world_rcm[arm])
+    sink, surgeon = ListSink(), Surgeon()
+    mover = MPCMover(
+        world.arms[arm],
+        world.camera,
+        world.clock,
+        Perception(calibrated, PerceptionConfig(), world.scene.receptacle),
+        est,
+        [],
+        supervisor=surgeon,
+        sink=sink,
+    )
+    q_before = world.truth.joints(arm)
+    T_target, _ = reach_grasp(arm, calibrated.T_world_rcm[arm], -0.02, 0.03, 0.0, 0.015)
+    result = mover.move_to(T_target)
+    assert not result.reached and "rejected by surgeon: too close" in result.reason
+    np.testing.assert_allclose(world.truth.joints(arm), q_before, atol=1e-9)  # nothing moved
+    assert len(surgeon.seen) == 1 and surgeon.seen[0].path.shape[1] == 6
+    assert [type(e) for e in sink.events] == [PlanComputed, PlanReviewed]
+    assert sink.events[1].action == "reject" and sink.events[1].by == "surgeon"
+    with pytest.raises(ValueError, match="approve"):
+        PlanDecision("maybe")

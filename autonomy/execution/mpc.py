@@ -14,6 +14,7 @@ import numpy as np
 
 from autonomy.config import ExecutionConfig, PlanningConfig
 from autonomy.estimation import CalibratedEstimator
+from autonomy.events import EventSink, NullSink, PlanComputed, PlanReviewed
 from autonomy.geometry import Array, pose_error
 from autonomy.kinematics import ArmSide, fk
 from autonomy.perception.pipeline import Perception
@@ -21,7 +22,7 @@ from autonomy.planning.arm_model import ArmGeometry
 from autonomy.planning.collision import Box
 from autonomy.planning.planner import plan
 from autonomy.planning.problem import ArmTask
-from autonomy.ports import ArmDriver, Clock, StereoCamera
+from autonomy.ports import ArmDriver, AutoSupervisor, Clock, PlanReview, StereoCamera, Supervisor
 
 
 @dataclass(frozen=True)
@@ -62,8 +63,12 @@ class MPCMover:
         planning: PlanningConfig | None = None,
         camera_position: Array | None = None,
         grasp_opening: float = 0.0,
+        supervisor: Supervisor | None = None,
+        sink: EventSink | None = None,
     ) -> None:
         self.arm, self.camera, self.clock = arm, camera, clock
+        self.supervisor = supervisor or AutoSupervisor()
+        self.sink = sink or NullSink()
         self.perception, self.est = perception, estimator
         self.obstacles = obstacles
         self.exec = execution or ExecutionConfig()
@@ -119,9 +124,21 @@ class MPCMover:
                 self.camera_position,
             )
             planning_s += time.perf_counter() - t0
+            now = self.clock.now()
+            self.sink.emit(
+                PlanComputed(
+                    now, self.arm.name, result.status, result.compute_s, result.iterations, result.min_clearance_m
+                )
+            )
             if not result.ok:
                 return MoveResult(False, f"{result.status}: {result.reason}", replan, looks, planning_s, perception_s)
-            step = truncate(result.paths[self.arm.name], self.arm.name, self.est.T_world_rcm, self.exec.max_step_m)
+            path = result.paths[self.arm.name]
+            decision = self.supervisor.review_plan(PlanReview(self.arm.name, path, self.est.estimate(q), T_target, now))
+            self.sink.emit(PlanReviewed(now, self.arm.name, decision.action, decision.by))
+            if decision.action != "approve":
+                why = f"plan rejected by {decision.by}" + (f": {decision.note}" if decision.note else "")
+                return MoveResult(False, why, replan, looks, planning_s, perception_s)
+            step = truncate(path, self.arm.name, self.est.T_world_rcm, self.exec.max_step_m)
             commands = np.array([self.est.command_for(qt, q) for qt in step[1:]])
             self.arm.follow(commands)
             self.clock.wait_until_still()
