@@ -128,3 +128,31 @@ def test_a_rejected_plan_is_not_run_and_both_plan_and_decision_are_recorded(cali
     assert sink.events[1].action == "reject" and sink.events[1].by == "surgeon"
     with pytest.raises(ValueError, match="approve"):
         PlanDecision("maybe")
+
+
+@pytest.mark.slow
+def test_one_arm_clears_the_surface(calibrated, make_world):
+    from conftest import rect
+
+    from autonomy.events import FragmentAllocated, ListSink
+    from autonomy.execution.arm_task import clear_surface
+    from autonomy.execution.coordination import FragmentAllocator
+    from autonomy.scene import Fragment
+
+    frags = [
+        Fragment(0, rect(0.010, 0.007), 0.004, -0.035, 0.035, 0.4),
+        Fragment(1, rect(0.008, 0.008), 0.005, -0.01, 0.01, 1.1),
+    ]
+    world = make_world(frags, seed=14)
+    arm = "left"
+    perception = Perception(calibrated, PerceptionConfig(), world.scene.receptacle)
+    est = CalibratedEstimator(JointErrorModel.from_dict(calibrated.models[arm]), calibrated.T_world_rcm[arm])
+    mover = MPCMover(world.arms[arm], world.camera, world.clock, perception, est, [], ExecutionConfig(max_step_m=0.05))
+    sink = ListSink()
+    outcomes = clear_surface(mover, FragmentAllocator(sink), world.scene.receptacle)
+    assert [o.removed for o in outcomes] == [True, True], [(o.stage, o.reason) for o in outcomes]
+    assert all(f.status == "receptacle" for f in world.truth.fragments())
+    assert world.truth.contacts() == []
+    # Greedy for the left arm: the left-most fragment first (x = -35 mm, then -10 mm).
+    firsts = [e.x for e in sink.of(FragmentAllocated)]
+    assert firsts[0] == pytest.approx(-0.035, abs=0.002) and firsts[1] == pytest.approx(-0.01, abs=0.002)

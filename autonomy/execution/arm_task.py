@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from autonomy.execution.coordination import Candidate, FragmentAllocator
 from autonomy.execution.mpc import MoveResult, MPCMover
 from autonomy.geometry import Array
 from autonomy.kinematics import JAW_RADIUS, reach_grasp
@@ -107,3 +108,30 @@ def remove_fragment(
 
 def _outcome(removed: bool, stage: str, reason: str, totals: dict[str, float]) -> FragmentOutcome:
     return FragmentOutcome(removed, stage, reason, int(totals["replans"]), totals["planning"], totals["perception"])
+
+
+def clear_surface(
+    mover: MPCMover, allocator: FragmentAllocator, receptacle: Receptacle, max_attempts: int = 12
+) -> list[FragmentOutcome]:
+    """One arm removes fragments until the cameras see none left (or attempts run out).
+
+    Each round looks afresh, asks the allocator for this arm's fragment among the detections,
+    treats the other detections as obstacles, and gives the fragment back when done (removed,
+    or for another try). The detections' indices change from look to look; the allocator only
+    needs them within one round.
+    """
+    outcomes: list[FragmentOutcome] = []
+    side = mover.arm.name
+    for _ in range(max_attempts):
+        dets = list(mover.perception.detect(mover.camera.capture()).fragments)
+        if not dets:
+            break
+        cands = [Candidate(i, float(d.centroid[0]), float(d.centroid[1])) for i, d in enumerate(dets)]
+        pick = allocator.request(side, cands, mover.clock.now())
+        if pick is None:
+            break
+        others = [fragment_box(d, f"fragment{i}") for i, d in enumerate(dets) if i != pick.index]
+        outcome = remove_fragment(mover, dets[pick.index], f"fragment{pick.index}", others, receptacle)
+        allocator.release(side, mover.clock.now(), outcome.removed)
+        outcomes.append(outcome)
+    return outcomes
