@@ -219,8 +219,8 @@ class PlanningConfig:
     """Trajectory optimisation (trajopt-style sequential convex optimisation) for one or two arms.
 
     Joint steps per waypoint interval are capped (rotary joints [rad], insertion [m]); the
-    optimiser keeps ``buffer_m`` beyond the safety margin so that the dense check after it
-    passes; the camera-facing cone keeps the jaw marks (+z6 face) turned to the cameras.
+    optimiser aims ``buffer_m`` beyond the safety margin and may eat into that buffer, never
+    into the margin; the camera-facing cone keeps the jaw marks (+z6 face) turned to the cameras.
     """
 
     waypoints: int = 10

@@ -28,7 +28,7 @@ from autonomy.config import PlanningConfig, SimConfig
 from autonomy.geometry import Array, pose_error
 from autonomy.kinematics import ARMS, GRASP_OPEN, Capsule, JointLimits, capsules, fk, reach_grasp
 from autonomy.planning.arm_model import ArmGeometry
-from autonomy.planning.collision import Box
+from autonomy.planning.collision import Box, receptacle_walls
 from autonomy.planning.planner import plan
 from autonomy.planning.problem import ArmTask
 from autonomy.scene import Scene, generate_scene, nominal_mount
@@ -40,16 +40,16 @@ CAMERA = np.array([0.0, 0.0, 0.29])
 TARGETS = {"success_rate": 0.995, "violations": 0, "median_ms": 20.0, "p95_ms": 60.0}
 
 
-def obstacles(scene: Scene, margin: float = 0.0) -> list[Box]:
+def obstacles(scene: Scene) -> list[Box]:
     """The receptacle's walls and every fragment (its bounding box, oriented by its yaw) as boxes."""
-    out = [Box(f"wall{i}", c, np.eye(3), s / 2 + margin) for i, (c, s) in enumerate(scene.receptacle.walls())]
+    out = receptacle_walls(scene.receptacle)
     for f in scene.fragments:
         lo, hi = f.outline.min(axis=0), f.outline.max(axis=0)
         c, s = np.cos(f.yaw), np.sin(f.yaw)
         R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         mid = (lo + hi) / 2
         centre = np.array([f.x, f.y, 0.0]) + R @ np.array([mid[0], mid[1], f.height / 2])
-        out.append(Box(f"fragment{f.id}", centre, R, np.array([*(hi - lo) / 2, f.height / 2]) + margin))
+        out.append(Box(f"fragment{f.id}", centre, R, np.array([*(hi - lo) / 2, f.height / 2])))
     return out
 
 
@@ -133,10 +133,6 @@ def _caps(task: ArmTask, q: Array) -> list[Capsule]:
 
 def _fcl(c: Capsule, inflate: float) -> fcl.CollisionObject:
     return _fcl_capsule(Capsule(c.name, c.a, c.b, c.radius + inflate))
-
-
-def _transform(obj: fcl.CollisionObject) -> fcl.Transform:
-    return fcl.Transform(obj.getRotation(), obj.getTranslation())
 
 
 def independent_check(

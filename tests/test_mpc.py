@@ -11,7 +11,7 @@ from autonomy.execution.mpc import MPCMover, truncate
 from autonomy.geometry import pose_error
 from autonomy.kinematics import GRASP_OPEN, fk, reach_grasp
 from autonomy.perception.pipeline import Perception
-from autonomy.planning.collision import Box
+from autonomy.planning.collision import receptacle_walls
 from autonomy.sim.world import SimWorld
 
 
@@ -24,6 +24,13 @@ def calibrated():
     calib = calibrate_sim_rig(world)
     calibrate_error_models(world, calib, poses=30, frames=1)
     return calib
+
+
+def mover_for(world, calib, arm="left", obstacles=(), **kw):
+    """An MPC mover for one arm of a sim world, with the learned model and the real perception."""
+    est = CalibratedEstimator(JointErrorModel.from_dict(calib.models[arm]), calib.T_world_rcm[arm])
+    perception = Perception(calib, PerceptionConfig(), world.scene.receptacle)
+    return MPCMover(world.arms[arm], world.camera, world.clock, perception, est, list(obstacles), **kw)
 
 
 def test_truncate_cuts_at_the_travel_limit():
@@ -45,16 +52,12 @@ def test_mpc_brings_the_true_jaws_to_a_target_seen_only_through_the_cameras(cali
     base = SimConfig()
     world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=11)
     arm = "left"
-    est = CalibratedEstimator(JointErrorModel.from_dict(calibrated.models[arm]), calibrated.T_world_rcm[arm])
-    walls = [Box(f"wall{i}", c, np.eye(3), s / 2) for i, (c, s) in enumerate(world.scene.receptacle.walls())]
-    mover = MPCMover(
-        world.arms[arm],
-        world.camera,
-        world.clock,
-        Perception(calibrated, PerceptionConfig(), world.scene.receptacle),
-        est,
-        walls,
-        ExecutionConfig(max_step_m=0.05),
+    mover = mover_for(
+        world,
+        calibrated,
+        arm,
+        receptacle_walls(world.scene.receptacle),
+        execution=ExecutionConfig(max_step_m=0.05),
         grasp_opening=GRASP_OPEN,
     )
     world.arms[arm].set_grasp(False)
@@ -76,14 +79,11 @@ def test_one_arm_removes_a_detected_fragment_into_the_receptacle(calibrated, mak
     from autonomy.scene import Fragment
 
     world = make_world([Fragment(0, rect(0.010, 0.007), 0.004, -0.03, 0.03, 0.4)], seed=12)
-    arm = "left"
-    perception = Perception(calibrated, PerceptionConfig(), world.scene.receptacle)
     from autonomy.rig_calibration import park_arms
 
     park_arms(world)
-    (det,) = perception.detect(world.camera.capture()).fragments
-    est = CalibratedEstimator(JointErrorModel.from_dict(calibrated.models[arm]), calibrated.T_world_rcm[arm])
-    mover = MPCMover(world.arms[arm], world.camera, world.clock, perception, est, [], ExecutionConfig(max_step_m=0.05))
+    mover = mover_for(world, calibrated, execution=ExecutionConfig(max_step_m=0.05))
+    (det,) = mover.perception.detect(world.camera.capture()).fragments
     outcome = remove_fragment(mover, det, "fragment0", [], world.scene.receptacle)
     assert outcome.removed, (outcome.stage, outcome.reason)
     (state,) = world.truth.fragments()
@@ -106,18 +106,8 @@ def test_a_rejected_plan_is_not_run_and_both_plan_and_decision_are_recorded(cali
     base = SimConfig()
     world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=13)
     arm = "left"
-    est = CalibratedEstimator(JointErrorModel.from_dict(calibrated.models[arm]), calibrated.T_world_rcm[arm])
     sink, surgeon = ListSink(), Surgeon()
-    mover = MPCMover(
-        world.arms[arm],
-        world.camera,
-        world.clock,
-        Perception(calibrated, PerceptionConfig(), world.scene.receptacle),
-        est,
-        [],
-        supervisor=surgeon,
-        sink=sink,
-    )
+    mover = mover_for(world, calibrated, arm, supervisor=surgeon, sink=sink)
     q_before = world.truth.joints(arm)
     T_target, _ = reach_grasp(arm, calibrated.T_world_rcm[arm], -0.02, 0.03, 0.0, 0.015)
     result = mover.move_to(T_target)
@@ -144,10 +134,7 @@ def test_one_arm_clears_the_surface(calibrated, make_world):
         Fragment(1, rect(0.008, 0.008), 0.005, -0.01, 0.01, 1.1),
     ]
     world = make_world(frags, seed=14)
-    arm = "left"
-    perception = Perception(calibrated, PerceptionConfig(), world.scene.receptacle)
-    est = CalibratedEstimator(JointErrorModel.from_dict(calibrated.models[arm]), calibrated.T_world_rcm[arm])
-    mover = MPCMover(world.arms[arm], world.camera, world.clock, perception, est, [], ExecutionConfig(max_step_m=0.05))
+    mover = mover_for(world, calibrated, execution=ExecutionConfig(max_step_m=0.05))
     sink = ListSink()
     outcomes = clear_surface(mover, FragmentAllocator(sink), world.scene.receptacle)
     assert [o.removed for o in outcomes] == [True, True], [(o.stage, o.reason) for o in outcomes]

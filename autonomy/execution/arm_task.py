@@ -18,7 +18,7 @@ from autonomy.geometry import Array
 from autonomy.kinematics import JAW_RADIUS, reach_grasp
 from autonomy.perception.fragments import FragmentDetection
 from autonomy.perception.markers import pickup_check
-from autonomy.planning.collision import Box
+from autonomy.planning.collision import Box, receptacle_walls
 from autonomy.scene import Receptacle
 
 APPROACH_M = 0.012  # open jaws this far above the fragment's top before descending [m]
@@ -54,13 +54,12 @@ def remove_fragment(
     """Pick the detected fragment up and drop it into the receptacle, with MPC moves."""
     arm, est = mover.arm, mover.est
     side, T_rcm = arm.name, est.T_world_rcm
-    walls = [Box(f"wall{i}", c, np.eye(3), s / 2) for i, (c, s) in enumerate(receptacle.walls())]
-    world = others + walls
+    world = others + receptacle_walls(receptacle) + [fragment_box(det, name)]
     here = [name]
     totals = {"replans": 0, "planning": 0.0, "perception": 0.0}
 
     def move(T: Array, ignore: frozenset[str], stage: str) -> FragmentOutcome | None:
-        r: MoveResult = mover.move_to(T, ignore=ignore, obstacles=world + [fragment_box(det, name)])
+        r: MoveResult = mover.move_to(T, ignore=ignore, obstacles=world)
         totals["replans"] += r.replans
         totals["planning"] += r.planning_s
         totals["perception"] += r.perception_s

@@ -8,6 +8,7 @@ so that the arm's true pose follows the plan despite the cable errors.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -103,7 +104,6 @@ class MPCMover:
         ``ignore``: obstacle names the jaws may touch on this move (the fragment being grasped);
         ``obstacles`` replaces the mover's own list for this move.
         """
-        import time
 
         planning_s = perception_s = 0.0
         looks = 0

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autonomy.geometry import Array
+from autonomy.scene import Receptacle
 
 _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 
@@ -27,6 +28,11 @@ class Box:
     centre: Array
     R: Array
     half: Array
+
+
+def receptacle_walls(receptacle: Receptacle) -> list[Box]:
+    """The receptacle's four walls as box obstacles named wall0..wall3."""
+    return [Box(f"wall{i}", c, np.eye(3), s / 2) for i, (c, s) in enumerate(receptacle.walls())]
 
 
 def segment_segment(a1: Array, b1: Array, a2: Array, b2: Array) -> tuple[Array, Array, Array, Array]:

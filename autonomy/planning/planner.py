@@ -3,9 +3,9 @@
 Centralized, as in the paper: both arms' waypoints are optimised together. Decentralized: each
 arm is planned alone, treating the other's current plan as a moving obstacle (the left arm
 against the right's straight-line plan, then the right against the left's result), for the
-comparison the paper discusses. Every plan that comes back ``ok`` has been checked densely
-after optimisation: sub-samples no more than 0.3 mm of motion apart, each distance reduced by
-the motion bound to its neighbours, at least the safety margin everywhere.
+comparison the paper discusses. Every plan that comes back ``ok`` keeps the safety margin along
+its whole motion: its last evaluation sub-samples every interval and reduces each distance by
+the motion bound to the neighbouring samples (see ``problem``).
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ from autonomy.planning.sco import holds, optimise
 
 Mode = Literal["centralized", "decentralized"]
 SEED_STEP_SHARE = 0.98  # seeds keep inside the QP's step bounds (99% of the limit), so they are feasible
-VERIFY_SPACING_M = 0.0003
 
 
 @dataclass
@@ -276,14 +275,3 @@ def _best_seed(problem: Problem, seeds: Iterator[list[Array]]) -> tuple[list[Arr
         if v < best_v:
             best, best_v = (X, lin), v
     return None if best is None else (best[0], best[1], False)
-
-
-def verify(
-    tasks: list[ArmTask], X: list[Array], obstacles: list[Box], cfg: PlanningConfig, camera_position: Array
-) -> tuple[float, float, str]:
-    """Along the whole motion, sampled densely with the motion bound applied: the smallest
-    clearance [m], the smallest clearance beyond what each pair requires [m] (>= 0: safe), and
-    between what."""
-    dense = replace(cfg, sample_spacing_m=VERIFY_SPACING_M, buffer_m=0.0, waypoints=len(X[0]))
-    problem = Problem(tasks, obstacles, dense, X, camera_position, max_subsamples=2000)
-    return problem.clearance(X)

@@ -34,6 +34,7 @@ COLLISION_SCALE = 1e3  # collision and position residuals in mm inside the QP
 ROTATION_SCALE = 10.0  # rotation residuals in units of 0.1 rad
 CAMERA_SCALE = 10.0
 SURFACE = "worksurface"
+MAX_SUBSAMPLES = 24  # per waypoint interval
 
 
 @dataclass(frozen=True)
@@ -105,9 +106,8 @@ class Sampling:
 
 
 _LAYOUT_FIELDS = (
-    "n_q", "slack_tgt", "slack_coll", "slack_cam", "n", "n_env", "n_arm", "row_steps", "row_target",
-    "nnz_fixed", "row_coll", "coll_cols", "coll_width", "_row_interval", "row_cam", "m", "csc_perm",
-    "A_pattern", "entry_rows",
+    "n_q", "slack_tgt", "slack_coll", "slack_cam", "n", "n_env", "n_arm", "coll_cols", "coll_width",
+    "_row_interval", "m", "csc_perm", "A_pattern",
 )  # fmt: skip
 _LAYOUTS: dict[tuple[int, int, bool, int, int], dict[str, object]] = {}
 
@@ -122,10 +122,8 @@ class Problem:
         cfg: PlanningConfig,
         initial: list[Array],
         camera_position: Array,
-        max_subsamples: int = 24,
     ) -> None:
         self.tasks = tasks
-        self.max_subsamples = max_subsamples
         self.cfg = cfg
         self.T = cfg.waypoints
         self.obstacles = obstacles
@@ -185,7 +183,6 @@ class Problem:
             rows.append(r)
             cols.append(i)
             r += 1
-        self.row_steps = r
         # Steps: q_t - q_{t-1} within the step limit.
         for a in range(P):
             for t in range(1, T):
@@ -196,8 +193,6 @@ class Problem:
                         rows.append(r)
                         cols.append(self.q_index(a, t - 1) + d)
                     r += 1
-        self.row_target = r
-        self.nnz_fixed = len(rows)
         # Target: +-(J q_T) - s <= ..., 12 rows per planned arm.
         for a in range(P):
             for _side in range(2):
@@ -208,7 +203,6 @@ class Problem:
                     rows.append(r)
                     cols.append(self.slack_tgt + 6 * a + d)
                     r += 1
-        self.row_coll = r
         # Collision rows: fixed columns per slot.
         self.coll_cols: list[list[int]] = []
         for a in range(P):
@@ -233,7 +227,6 @@ class Problem:
             rows.append(r)
             cols.append(self.slack_coll + s)
             r += 1
-        self.row_cam = r
         for a in range(P):
             for t in range(1, T - 1):
                 for d in range(6):
@@ -247,7 +240,6 @@ class Problem:
         A = sp.csc_matrix((order + 1.0, (rows, cols)), shape=(self.m, self.n))
         self.csc_perm = A.data.astype(int) - 1  # CSC position -> entry order
         self.A_pattern = A
-        self.entry_rows = np.array(rows)
 
     def _interval_cols(self, arm_slots: list[int], i: int) -> list[int]:
         """Columns of waypoints i (when a variable) and i+1 of the given planned arms."""
@@ -320,7 +312,7 @@ class Problem:
             a, b = task.geometry.capsules(task.geometry.world_frames(Xa))
             move = np.maximum(np.linalg.norm(np.diff(a, axis=0), axis=2), np.linalg.norm(np.diff(b, axis=0), axis=2))
             worst = max(worst, float(move.max()))
-        k = int(np.clip(np.ceil(headroom * worst / self.cfg.sample_spacing_m), 2, self.max_subsamples))
+        k = int(np.clip(np.ceil(headroom * worst / self.cfg.sample_spacing_m), 2, MAX_SUBSAMPLES))
         return Sampling.uniform(self.T, k)
 
     def _geometry(self, X: list[Array], smp: Sampling, padded: bool = True) -> list[tuple[Array, Array, Array, Array]]:

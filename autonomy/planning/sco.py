@@ -29,12 +29,10 @@ MIN_MODEL_IMPROVE_FRAC = 0.02  # stop polishing smoothness when the model promis
 PENALTY_INIT, PENALTY_GROWTH = 1.0, 10.0
 INF = 1e30  # what OSQP takes for infinity
 SLACK_CURVATURE = 1e-2
-STOP_WHEN_FEASIBLE = True
 QP_POLISH = False  # polishing costs a factorisation per solve; the true evaluation after each step decides
 QP_MAX_ITER = 1000  # bounds the time of a hopeless step; SCO shrinks the trust region instead
 QP_EPS = 1e-2  # OSQP tolerance: SCO's ratio test tolerates inexact steps; limits are projected after
 BOUND_TIGHTEN = 2e-3  # rad (insertion: m) inside the joint limits
-DEBUG = False
 
 
 @dataclass
@@ -115,10 +113,6 @@ def optimise(
                 lin_new = problem.linearize(X_new)
                 eval_s += time.perf_counter() - t0
                 merit_new = lin_new.smoothness + mu * lin_new.violation()
-                if DEBUG:
-                    print(
-                        f"mu {mu:g} trust {trust:.4f} merit {merit:.4f} model {model:.4f} new {merit_new:.4f} slack {lin_new.clearance_slack * 1e3:.2f} {lin_new.worst}"
-                    )
                 if merit - merit_new > IMPROVE_RATIO * predicted:
                     x, lin, merit = x_new, lin_new, merit_new
                     trust = min(trust * TRUST_EXPAND, TRUST_MAX)
@@ -127,7 +121,7 @@ def optimise(
                 trust *= TRUST_SHRINK
             if not improved:
                 break
-            if STOP_WHEN_FEASIBLE and holds(problem, lin)[0]:
+            if holds(problem, lin)[0]:
                 break  # a plan that keeps every constraint: smoothing it further costs replanning time
         ok, why = holds(problem, lin)
         if ok:
