@@ -208,10 +208,56 @@ class PerceptionConfig:
 
 @dataclass(frozen=True)
 class ExecutionConfig:
-    """Model predictive control as in the paper: replan after at most 2.5 cm, 1 mm margin."""
+    """How the arms carry out their tasks: MPC steps, tolerances, recovery, time accounting.
+
+    Defaults are the paper's: replan after at most 2.5 cm of tip travel with the adjustment
+    estimator (the 1 mm safety margin lives in :class:`PlanningConfig`). ``step_policy``
+    ``uncertainty`` (ours) travels until the estimator's predicted tip error would exceed
+    ``step_sigma_m``, never less than ``min_step_m`` nor more than ``max_step_m``.
+    ``compute_charge`` ``fixed`` charges constant compute times instead of the measured ones,
+    so that a trial replays exactly (tests). Poses are reached when the estimate is within the
+    stage's tolerance: ``via_tol_m`` above a fragment and when lifting, ``grasp_tol_m`` at the
+    grasp, ``drop_tol_m`` over the receptacle, and ``tol_deg`` everywhere.
+    """
 
     max_step_m: float = 0.025
-    safety_margin_m: float = 0.001
+    estimator: str = "adjustment"  # "adjustment" (the paper's) or "calibrated" (ours)
+    adjustment_alpha: float = 0.5
+    step_policy: str = "fixed"  # "fixed" or "uncertainty"
+    step_sigma_m: float = 0.0005
+    min_step_m: float = 0.01
+    via_tol_m: float = 0.002
+    grasp_tol_m: float = 0.001
+    drop_tol_m: float = 0.004
+    tol_deg: float = 3.0
+    approach_m: float = 0.012  # open jaws this far above the fragment's top before descending
+    grasp_tip_z_m: float = 0.0022  # finger tips above the surface when closing
+    lift_m: float = 0.02
+    drop_above_walls_m: float = 0.015  # finger tips above the receptacle's walls when releasing
+    drop_offset_m: float = 0.025  # each arm drops this far to its own side of the receptacle's centre
+    home_tip_m: tuple[float, float, float] = (-0.045, 0.035, 0.05)  # left arm; the right is mirrored in x
+    max_plans_per_move: int = 30
+    max_rejections: int = 3  # plans a supervisor may reject in a row before the arm gives the fragment up
+    attempts_per_spot: int = 3  # failed attempts at one place before the arms leave it
+    max_fragment_z_m: float = 0.015  # detections higher than this are in the jaws, not on the surface
+    compute_charge: str = "measured"  # "measured" or "fixed"
+    fixed_perception_s: float = 0.01
+    fixed_planning_s: float = 0.02
+    time_limit_s: float = 1800.0
+
+    def __post_init__(self) -> None:
+        if self.estimator not in ("adjustment", "calibrated"):
+            raise ValueError(f"execution.estimator must be 'adjustment' or 'calibrated', not {self.estimator!r}")
+        if self.step_policy not in ("fixed", "uncertainty"):
+            raise ValueError(f"execution.step_policy must be 'fixed' or 'uncertainty', not {self.step_policy!r}")
+        if self.compute_charge not in ("measured", "fixed"):
+            raise ValueError(f"execution.compute_charge must be 'measured' or 'fixed', not {self.compute_charge!r}")
+        if not 0.0 < self.min_step_m <= self.max_step_m:
+            raise ValueError(
+                f"execution steps need 0 < min_step_m <= max_step_m, got {self.min_step_m}, {self.max_step_m}"
+            )
+        if self.time_limit_s <= 0:
+            raise ValueError(f"execution.time_limit_s must be positive, got {self.time_limit_s}")
 
 
 @dataclass(frozen=True)
@@ -267,7 +313,8 @@ def profile(name: str) -> Config:
     if name == "paper":
         return replace(base, sim=replace(base.sim, servo=replace(base.sim.servo, tip_speed_mps=0.01)))
     if name == "fast":
-        return replace(base, profile="fast")
+        fast = replace(base.execution, estimator="calibrated", step_policy="uncertainty", max_step_m=0.15)
+        return replace(base, profile="fast", execution=fast)
     raise ValueError(f"unknown profile {name!r}: choose 'paper' or 'fast'")
 
 

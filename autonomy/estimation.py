@@ -209,6 +209,7 @@ class CalibratedEstimator:
         detection_noise_rad: Array | None = None,
     ) -> None:
         self.model = model
+        self.arm = model.arm
         self.T_world_rcm = T_world_rcm
         self.offset = np.zeros(6)
         self.P = np.diag(np.maximum(model.residual_rad, 1e-4) ** 2 * 25.0)
@@ -282,3 +283,49 @@ class CalibratedEstimator:
             decor = 1.0 - np.exp(-0.5 * (d / self.model.length_scale) ** 2)
             P += np.diag(self.model.residual_rad**2) * 2.0 * decor
         return float(np.sqrt(np.trace(J @ P @ J.T)))
+
+
+class PaperEstimator:
+    """The paper's estimator behind the same interface as :class:`CalibratedEstimator`.
+
+    Poses come from the adjustment matrices (Eq. 1-4) on the calculated pose T_world_rcm fk(q);
+    joints are read back through the nearest IK solution, so the planner and the MPC executor
+    work with either estimator unchanged. It keeps no uncertainty: ``sigma_m`` is infinite,
+    so an uncertainty-driven step policy falls back to the fixed step.
+    """
+
+    def __init__(self, arm: ArmSide, T_world_rcm: Array, alpha: float = 0.5) -> None:
+        self.arm = arm
+        self.T_world_rcm = T_world_rcm
+        self.adjustment = AdjustmentEstimator(alpha)
+
+    def _calculated(self, q: Array) -> Array:
+        return self.T_world_rcm @ fk(np.asarray(q, dtype=float), self.arm)
+
+    def track(self, q_encoder: Array) -> None:
+        """Encoder readings between detections carry nothing the adjustment uses."""
+        return None
+
+    def observe(self, T_detected: Array, q_encoder: Array, t: float) -> None:
+        self.adjustment.observe(T_detected, self._calculated(q_encoder))
+
+    def estimate(self, q_encoder: Array) -> Array:
+        T = self._calculated(q_encoder)
+        return self.adjustment.estimate(T) if self.adjustment.ready else T
+
+    def joint_estimate(self, q_encoder: Array) -> Array:
+        q = np.asarray(q_encoder, dtype=float)
+        return ik_nearest(invert(self.T_world_rcm) @ self.estimate(q), self.arm, q)
+
+    def command_for(self, q_true: Array, q_seed: Array | None = None, iterations: int = 5) -> Array:
+        """The encoder joints whose estimated pose is fk(q_true) (inverse of the adjustment)."""
+        target = np.asarray(q_true, dtype=float)
+        T_want = self.T_world_rcm @ fk(target, self.arm)
+        if not self.adjustment.ready:
+            return target.copy()
+        T_cmd = self.adjustment.command_for(T_want)
+        seed = target if q_seed is None else np.asarray(q_seed, dtype=float)
+        return ik_nearest(invert(self.T_world_rcm) @ T_cmd, self.arm, seed)
+
+    def sigma_m(self, q_encoder: Array, t: float) -> float:
+        return float("inf")

@@ -108,3 +108,83 @@ class PlanReviewed(Event):
     arm: ArmSide
     action: str
     by: str
+
+
+@dataclass(frozen=True)
+class Looked(Event):
+    """One stereo frame sensed: camera time (wait for the frame and its latency) and compute [s]."""
+
+    camera_s: float
+    compute_s: float
+    fragments: int
+    grippers_seen: tuple[ArmSide, ...]
+
+
+@dataclass(frozen=True)
+class DetectionsReviewed(Event):
+    """A set of fragment detections the supervisor decided on, before an arm was given one.
+
+    ``positions``: world (x, y, z) of each detection as approved [m]; ``action``: approve,
+    reject or edit; ``by``: who decided.
+    """
+
+    arm: ArmSide
+    positions: tuple[tuple[float, float, float], ...]
+    action: str
+    by: str
+
+
+@dataclass(frozen=True)
+class StageEntered(Event):
+    """An arm's task moved to a new stage (approach, descend, close, lift, check, token, carry, release, home, idle)."""
+
+    arm: ArmSide
+    stage: str
+
+
+@dataclass(frozen=True)
+class JawsCommanded(Event):
+    arm: ArmSide
+    closed: bool
+    stage: str
+
+
+@dataclass(frozen=True)
+class PickupChecked(Event):
+    """The cameras' verdict after lifting: something between the jaws, or not."""
+
+    arm: ArmSide
+    holding: bool
+    confidence: float
+
+
+@dataclass(frozen=True)
+class StepExecuted(Event):
+    """An MPC step: planned tip travel [m] executed, and the arm's own motion time [s]."""
+
+    arm: ArmSide
+    stage: str
+    travel_m: float
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class AttemptEnded(Event):
+    """One attempt at one fragment ended: removed, or where and why it stopped."""
+
+    arm: ArmSide
+    x: float
+    y: float
+    removed: bool
+    stage: str
+    reason: str
+    replans: int
+
+
+@dataclass(frozen=True)
+class ModeChanged(Event):
+    """An arm was switched between autonomy and manual control."""
+
+    arm: ArmSide
+    mode: str
+    by: str

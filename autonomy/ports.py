@@ -19,8 +19,11 @@ from autonomy.kinematics import ArmSide
 
 __all__ = [
     "ArmDriver",
+    "ArmMode",
     "AutoSupervisor",
     "Clock",
+    "DetectionDecision",
+    "DetectionReview",
     "EventSink",
     "PlanDecision",
     "PlanReview",
@@ -127,15 +130,68 @@ class PlanDecision:
             raise ValueError(f"a plan decision is 'approve' or 'reject', not {self.action!r}")
 
 
+@dataclass(frozen=True)
+class DetectionReview:
+    """Fragment detections an arm is about to choose from: world (x, y, z) of each [m]."""
+
+    arm: ArmSide
+    positions: tuple[tuple[float, float, float], ...]
+    t: float
+
+
+@dataclass(frozen=True)
+class DetectionDecision:
+    """``approve`` the detections as they are; ``reject`` them all (look again); ``edit``:
+    ``drop`` lists detection indices that are not fragments, ``add`` world (x, y) points of
+    fragments the cameras missed [m]."""
+
+    action: str
+    by: str = "auto"
+    drop: tuple[int, ...] = ()
+    add: tuple[tuple[float, float], ...] = ()
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        if self.action not in ("approve", "reject", "edit"):
+            raise ValueError(f"a detection decision is 'approve', 'reject' or 'edit', not {self.action!r}")
+
+
+@dataclass(frozen=True)
+class ArmMode:
+    """``auto``: the arm's task runs; ``manual``: a person drives it. ``target`` (T_world_gripper)
+    is where the person wants the jaws, ``closed`` the jaws' state; the planner moves a manual
+    arm there under the same limits, and plans the other arm around it."""
+
+    mode: str = "auto"
+    target: Array | None = None
+    closed: bool | None = None
+    by: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("auto", "manual"):
+            raise ValueError(f"an arm mode is 'auto' or 'manual', not {self.mode!r}")
+
+
 @runtime_checkable
 class Supervisor(Protocol):
-    """Asked before every plan runs: a script approves everything, the console asks a surgeon."""
+    """Asked about every set of detections and every plan before it runs, and which arms a
+    person drives: a script approves everything, the console asks a surgeon."""
+
+    def review_detections(self, review: DetectionReview) -> DetectionDecision: ...
 
     def review_plan(self, review: PlanReview) -> PlanDecision: ...
 
+    def arm_mode(self, arm: ArmSide) -> ArmMode: ...
+
 
 class AutoSupervisor:
-    """Approves every plan (scripted trials)."""
+    """Approves everything and leaves both arms to autonomy (scripted trials)."""
+
+    def review_detections(self, review: DetectionReview) -> DetectionDecision:
+        return DetectionDecision("approve", "auto")
 
     def review_plan(self, review: PlanReview) -> PlanDecision:
         return PlanDecision("approve", "auto")
+
+    def arm_mode(self, arm: ArmSide) -> ArmMode:
+        return ArmMode()

@@ -7,7 +7,7 @@ def test_profiles_differ_in_speed_only_where_documented():
     paper, fast = profile("paper"), profile("fast")
     assert paper.sim.servo.tip_speed_mps == 0.01
     assert fast.sim.servo.tip_speed_mps == 0.05
-    assert paper.execution.max_step_m == 0.025 and paper.execution.safety_margin_m == 0.001
+    assert paper.execution.max_step_m == 0.025 and paper.planning.safety_margin_m == 0.001
     with pytest.raises(ValueError, match="unknown profile"):
         profile("turbo")
 

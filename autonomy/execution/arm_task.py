@@ -1,42 +1,33 @@
-"""One arm removing one fragment (paper, Section IV-A): the stages of its state machine.
+"""One arm's task as a state machine (paper, Section IV-A): fetch a fragment, over it with the
+jaws open, down around it, close, lift, check the pickup with the cameras, take the receptacle
+token, over the receptacle, open, give the token back, and again until none is left.
 
-Above the fragment with the jaws open, down around it, close, lift, check the pickup with the
-cameras, over the receptacle, open. Each motion is an MPC move; the outcome says how far it
-got and why it stopped, so that the caller can retry, reallocate or record a failure mode.
+The machine is pure logic: each cycle the executor hands it what the robot believes (the
+estimated jaw pose, the fragments seen) and asks what the arm should do next, an
+:class:`Intent`; the executor plans and moves, and reports back when a move fails or a pickup
+check has its verdict. Recovery follows the paper's failure modes: an empty pickup check
+opens the jaws and gives the fragment back (grasp failure, pickup failure, a false detection);
+a fragment dropped on the way or outside the receptacle is simply seen again on the surface
+and fetched again; a place that keeps failing is left alone after a few attempts.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from autonomy.execution.coordination import Candidate, FragmentAllocator
-from autonomy.execution.mpc import MoveResult, MPCMover
-from autonomy.geometry import Array
-from autonomy.kinematics import JAW_RADIUS, reach_grasp
+from autonomy.config import ExecutionConfig
+from autonomy.events import AttemptEnded, EventSink, NullSink, StageEntered
+from autonomy.execution.coordination import Candidate, FragmentAllocator, ReceptacleToken
+from autonomy.geometry import Array, pose_error
+from autonomy.kinematics import JAW_RADIUS, ArmSide, reach_grasp
 from autonomy.perception.fragments import FragmentDetection
-from autonomy.perception.markers import pickup_check
-from autonomy.planning.collision import Box, receptacle_walls
+from autonomy.planning.collision import Box
 from autonomy.scene import Receptacle
 
-APPROACH_M = 0.012  # open jaws this far above the fragment's top before descending [m]
-GRASP_TIP_Z_M = 0.0022  # finger tips above the surface when closing [m]
-LIFT_M = 0.02  # lift after closing [m]
-DROP_ABOVE_WALLS_M = 0.015  # finger tips above the receptacle's walls when releasing [m]
-
-
-@dataclass(frozen=True)
-class FragmentOutcome:
-    """How one attempt ended: ``stage`` is where (done, approach, descend, lift, pickup, carry)."""
-
-    removed: bool
-    stage: str
-    reason: str
-    replans: int
-    planning_s: float
-    perception_s: float
+TOKEN_CLEAR_M = 0.01  # the token goes back once the jaws are this far outside the receptacle [m]
 
 
 def fragment_box(det: FragmentDetection, name: str) -> Box:
@@ -48,89 +39,290 @@ def fragment_box(det: FragmentDetection, name: str) -> Box:
     return Box(name, np.array([cx, cy, top / 2]), R, np.array([w / 2, h / 2, top / 2]))
 
 
-def remove_fragment(
-    mover: MPCMover, det: FragmentDetection, name: str, others: list[Box], receptacle: Receptacle
-) -> FragmentOutcome:
-    """Pick the detected fragment up and drop it into the receptacle, with MPC moves."""
-    arm, est = mover.arm, mover.est
-    side, T_rcm = arm.name, est.T_world_rcm
-    world = others + receptacle_walls(receptacle) + [fragment_box(det, name)]
-    here = [name]
-    totals = {"replans": 0, "planning": 0.0, "perception": 0.0}
+@dataclass(frozen=True)
+class Beliefs:
+    """What the robot believes at one look: time [s], estimated T_world_gripper, encoder
+    joints, and the fragments on the surface (as approved by the supervisor)."""
 
-    def move(T: Array, ignore: frozenset[str], stage: str) -> FragmentOutcome | None:
-        r: MoveResult = mover.move_to(T, ignore=ignore, obstacles=world)
-        totals["replans"] += r.replans
-        totals["planning"] += r.planning_s
-        totals["perception"] += r.perception_s
-        if not r.reached:
-            return _outcome(False, stage, r.reason, totals)
+    t: float
+    T_gripper: Array
+    q: Array
+    fragments: tuple[FragmentDetection, ...]
+
+
+@dataclass(frozen=True)
+class Move:
+    """Go to ``target`` (T_world_gripper); ``fragment``: the place (x, y) of the fragment the jaws
+    may touch on this move (the one being grasped or carried), or None."""
+
+    stage: str
+    target: Array
+    tol_m: float
+    tol_rad: float
+    fragment: tuple[float, float] | None
+
+
+@dataclass(frozen=True)
+class Jaws:
+    stage: str
+    closed: bool
+
+
+@dataclass(frozen=True)
+class Check:
+    """Look between the jaws: is the fragment held?"""
+
+    stage: str
+
+
+@dataclass(frozen=True)
+class Wait:
+    """Nothing to do this cycle: ``reason`` is ``token`` (the other arm is at the receptacle)
+    or ``idle`` (no fragment for this arm)."""
+
+    stage: str
+    reason: str
+
+
+Intent = Move | Jaws | Check | Wait
+
+
+@dataclass
+class Attempt:
+    """The accounting of one attempt at one fragment (times in trial seconds)."""
+
+    arm: ArmSide
+    x: float
+    y: float
+    t_start: float
+    t_end: float | None = None
+    removed: bool = False
+    stage: str = ""
+    reason: str = ""
+    replans: int = 0
+    perception_s: float = 0.0
+    planning_s: float = 0.0
+    movement_s: float = 0.0
+    waiting_s: float = 0.0
+
+
+@dataclass
+class _Poses:
+    above: Array
+    down: Array
+    lift: Array
+    drop: Array | None = None
+
+
+@dataclass
+class ArmTaskMachine:
+    """The state machine of one arm's debridement task."""
+
+    arm: ArmSide
+    T_world_rcm: Array  # the registered base, for reachability of grasp poses
+    receptacle: Receptacle
+    allocator: FragmentAllocator
+    token: ReceptacleToken
+    cfg: ExecutionConfig = field(default_factory=ExecutionConfig)
+    sink: EventSink = field(default_factory=NullSink)
+    stage: str = "fetch"
+    attempt: Attempt | None = None
+    attempts: list[Attempt] = field(default_factory=list)
+    _poses: _Poses | None = None
+    _jaw_angle: float = 0.0
+    _plans_this_move: int = 0
+    _rejections: int = 0
+
+    # ---- what next -------------------------------------------------------------------------
+    def intent(self, b: Beliefs) -> Intent:
+        """What the arm should do now, given the beliefs of this look (advances past reached poses)."""
+        self._return_token_when_clear(b)
+        for _ in range(12):  # stages that complete at once chain within one look
+            out = self._step(b)
+            if out is not None:
+                return out
+        raise RuntimeError(f"{self.arm} arm: the task did not settle (stage {self.stage})")
+
+    def _step(self, b: Beliefs) -> Intent | None:
+        c = self.cfg
+        tol_rad = float(np.deg2rad(c.tol_deg))
+        if self.stage in ("fetch", "idle"):
+            return self._fetch(b)
+        assert self._poses is not None or self.stage == "home"
+        if self.stage == "home":
+            target = self.home_pose(b.q)
+            if target is None or self._at(b, target, c.via_tol_m, tol_rad):
+                self._enter("idle", b.t)
+                return Wait("idle", "idle")
+            return Move("home", target, c.via_tol_m, tol_rad, None)
+        assert self._poses is not None and self.attempt is not None
+        here = (self.attempt.x, self.attempt.y)
+        if self.stage == "approach":
+            if self._at(b, self._poses.above, c.via_tol_m, tol_rad):
+                self._enter("descend", b.t)
+                return None
+            return Move("approach", self._poses.above, c.via_tol_m, tol_rad, None)
+        if self.stage == "descend":
+            if self._at(b, self._poses.down, c.grasp_tol_m, tol_rad):
+                self._enter("close", b.t)
+                return None
+            return Move("descend", self._poses.down, c.grasp_tol_m, tol_rad, here)
+        if self.stage == "close":
+            self._enter("lift", b.t)
+            return Jaws("close", True)
+        if self.stage == "lift":
+            if self._at(b, self._poses.lift, c.via_tol_m, tol_rad):
+                self._enter("check", b.t)
+                return None
+            return Move("lift", self._poses.lift, c.via_tol_m, tol_rad, here)
+        if self.stage == "check":
+            return Check("check")
+        if self.stage == "put back":  # the check saw nothing: open where we are, try again
+            self._end(False, "pickup", "nothing seen between the jaws after lifting", b.t)
+            self._enter("fetch", b.t)
+            return Jaws("put back", False)
+        if self.stage == "token":
+            if not self.token.try_acquire(self.arm, b.t):
+                return Wait("token", "token")
+            self._poses.drop = self._drop_pose(b.q)
+            if self._poses.drop is None:
+                self._fail("carry", "no reachable pose over the receptacle", b.t)
+                return Jaws("put back", False)
+            self._enter("carry", b.t)
+            return None
+        if self.stage == "carry":
+            assert self._poses.drop is not None
+            if self._at(b, self._poses.drop, c.drop_tol_m, tol_rad):
+                self._enter("release", b.t)
+                return None
+            return Move("carry", self._poses.drop, c.drop_tol_m, tol_rad, here)
+        if self.stage == "release":
+            self._end(True, "done", "", b.t)
+            self._enter("fetch", b.t)
+            return Jaws("release", False)
+        raise AssertionError(self.stage)
+
+    def _fetch(self, b: Beliefs) -> Intent | None:
+        c = self.cfg
+        cands = [Candidate(i, float(d.centroid[0]), float(d.centroid[1])) for i, d in enumerate(b.fragments)]
+        pick = self.allocator.request(self.arm, cands, b.t)
+        if pick is None:
+            if self.stage == "idle":
+                return Wait("idle", "idle")
+            self._enter("home", b.t)
+            return None
+        det = b.fragments[pick.index]
+        self.attempt = Attempt(self.arm, pick.x, pick.y, b.t)
+        self._plans_this_move = self._rejections = 0
+        x, y, top = float(det.centroid[0]), float(det.centroid[1]), float(det.centroid[2])
+        above = reach_grasp(self.arm, self.T_world_rcm, x, y, det.jaw_angle, top + c.approach_m, b.q)
+        down = (
+            None
+            if above is None
+            else reach_grasp(self.arm, self.T_world_rcm, x, y, det.jaw_angle, c.grasp_tip_z_m + JAW_RADIUS, above[1])
+        )
+        if above is None or down is None:
+            self._fail("approach", "no reachable grasp at the fragment", b.t)
+            return None
+        lift = down[0].copy()
+        lift[2, 3] += c.lift_m
+        self._poses = _Poses(above[0], down[0], lift)
+        self._jaw_angle = det.jaw_angle
+        self._enter("approach", b.t)
         return None
 
-    x, y, top = float(det.centroid[0]), float(det.centroid[1]), float(det.centroid[2])
-    above = reach_grasp(side, T_rcm, x, y, det.jaw_angle, top + APPROACH_M, arm.joints())
-    if above is None:
-        return _outcome(False, "approach", "no reachable grasp over the fragment", totals)
-    down = reach_grasp(side, T_rcm, x, y, det.jaw_angle, GRASP_TIP_Z_M + JAW_RADIUS, above[1])
-    if down is None:
-        return _outcome(False, "descend", "no reachable grasp at the fragment", totals)
-    arm.set_grasp(False)
-    mover.clock.wait_until_still()
-    if (failed := move(above[0], frozenset(), "approach")) is not None:
-        return failed
-    if (failed := move(down[0], frozenset(here), "descend")) is not None:
-        return failed
-    arm.set_grasp(True)
-    mover.clock.wait_until_still()
-    lift = down[0].copy()
-    lift[2, 3] += LIFT_M
-    if (failed := move(lift, frozenset(here), "lift")) is not None:
-        return failed
-    frame = mover.camera.capture()
-    check = pickup_check(
-        frame.left, frame.right, mover.perception.calib, est.estimate(arm.joints()), arm.grasp(), mover.perception.cfg
-    )
-    if not check.holding:
-        arm.set_grasp(False)
-        mover.clock.wait_until_still()
-        return _outcome(False, "pickup", "nothing seen between the jaws after lifting", totals)
-    cx, cy = receptacle.centre
-    drop = reach_grasp(side, T_rcm, cx, cy, det.jaw_angle, receptacle.wall_height + DROP_ABOVE_WALLS_M, arm.joints())
-    if drop is None:
-        return _outcome(False, "carry", "no reachable pose over the receptacle", totals)
-    if (failed := move(drop[0], frozenset(here), "carry")) is not None:
-        return failed
-    arm.set_grasp(False)
-    mover.clock.wait_until_still()
-    return _outcome(True, "done", "", totals)
+    # ---- reports from the executor ---------------------------------------------------------
+    def planned(self) -> None:
+        """A plan for this arm's current move was made (counted towards the move's budget)."""
+        self._plans_this_move += 1
+        if self.attempt is not None:
+            self.attempt.replans += 1
 
+    def over_budget(self) -> bool:
+        return self._plans_this_move >= self.cfg.max_plans_per_move
 
-def _outcome(removed: bool, stage: str, reason: str, totals: dict[str, float]) -> FragmentOutcome:
-    return FragmentOutcome(removed, stage, reason, int(totals["replans"]), totals["planning"], totals["perception"])
+    def move_failed(self, reason: str, t: float, rejected: bool = False) -> Jaws | None:
+        """The current move cannot go on: a failed plan, a rejected plan, too many replans.
 
+        A rejected plan is planned again, up to ``max_rejections`` in a row. Otherwise the
+        attempt ends: the jaws open (returned as the intent to carry out) and the fragment
+        goes back to the allocator. Moving home is simply given up.
+        """
+        if rejected:
+            self._rejections += 1
+            if self._rejections < self.cfg.max_rejections:
+                return None
+        if self.stage == "home":
+            self._enter("idle", t)
+            return None
+        return self._fail(self.stage, reason, t)
 
-def clear_surface(
-    mover: MPCMover, allocator: FragmentAllocator, receptacle: Receptacle, max_attempts: int = 12
-) -> list[FragmentOutcome]:
-    """One arm removes fragments until the cameras see none left (or attempts run out).
+    def pickup_checked(self, holding: bool, t: float) -> None:
+        if self.stage != "check":
+            raise ValueError(f"{self.arm} arm: a pickup check arrived in stage {self.stage}")
+        self._enter("token" if holding else "put back", t)
 
-    Each round looks afresh, asks the allocator for this arm's fragment among the detections,
-    treats the other detections as obstacles, and gives the fragment back when done (removed,
-    or for another try). The detections' indices change from look to look; the allocator only
-    needs them within one round.
-    """
-    outcomes: list[FragmentOutcome] = []
-    side = mover.arm.name
-    for _ in range(max_attempts):
-        dets = list(mover.perception.detect(mover.camera.capture()).fragments)
-        if not dets:
-            break
-        cands = [Candidate(i, float(d.centroid[0]), float(d.centroid[1])) for i, d in enumerate(dets)]
-        pick = allocator.request(side, cands, mover.clock.now())
-        if pick is None:
-            break
-        others = [fragment_box(d, f"fragment{i}") for i, d in enumerate(dets) if i != pick.index]
-        outcome = remove_fragment(mover, dets[pick.index], f"fragment{pick.index}", others, receptacle)
-        allocator.release(side, mover.clock.now(), outcome.removed)
-        outcomes.append(outcome)
-    return outcomes
+    def moved(self) -> None:
+        """A step of the current move was carried out (resets the supervisor's rejection count)."""
+        self._rejections = 0
+
+    def hand_over(self, t: float) -> Jaws | None:
+        """A person takes the arm over: the attempt ends, the fragment and the token go back."""
+        out = None
+        if self.attempt is not None:
+            out = self._fail(self.stage, "the arm was taken over by hand", t)
+        self._enter("fetch", t)
+        return out
+
+    @property
+    def finished(self) -> bool:
+        return self.stage == "idle"
+
+    # ---- helpers ---------------------------------------------------------------------------
+    def home_pose(self, q: Array) -> Array | None:
+        x, y, z = self.cfg.home_tip_m
+        found = reach_grasp(self.arm, self.T_world_rcm, x if self.arm == "left" else -x, y, np.pi / 2, z, q)
+        return None if found is None else found[0]
+
+    def _drop_pose(self, q: Array) -> Array | None:
+        cx, cy = self.receptacle.centre
+        dx = -self.cfg.drop_offset_m if self.arm == "left" else self.cfg.drop_offset_m
+        z = self.receptacle.wall_height + self.cfg.drop_above_walls_m
+        found = reach_grasp(self.arm, self.T_world_rcm, cx + dx, cy, self._jaw_angle, z, q)
+        return None if found is None else found[0]
+
+    def _at(self, b: Beliefs, T: Array, tol_m: float, tol_rad: float) -> bool:
+        dp, dr = pose_error(b.T_gripper, T)
+        return dp <= tol_m and dr <= tol_rad
+
+    def _enter(self, stage: str, t: float) -> None:
+        if stage != self.stage:
+            self.stage = stage
+            self._plans_this_move = 0
+            self.sink.emit(StageEntered(t, self.arm, stage))
+
+    def _fail(self, stage: str, reason: str, t: float) -> Jaws:
+        self._end(False, stage, reason, t)
+        self._enter("fetch", t)
+        return Jaws("put back", False)
+
+    def _end(self, removed: bool, stage: str, reason: str, t: float) -> None:
+        a = self.attempt
+        if a is None:
+            return
+        a.t_end, a.removed, a.stage, a.reason = t, removed, stage, reason
+        self.attempts.append(a)
+        self.attempt = None
+        self._poses = None
+        if self.allocator.held(self.arm) is not None:
+            self.allocator.release(self.arm, t, removed)
+        self.sink.emit(AttemptEnded(t, self.arm, a.x, a.y, removed, stage, reason, a.replans))
+
+    def _return_token_when_clear(self, b: Beliefs) -> None:
+        if self.token.holder != self.arm or self.stage in ("token", "carry", "release"):
+            return
+        x, y = float(b.T_gripper[0, 3]), float(b.T_gripper[1, 3])
+        hx, hy = self.receptacle.size[0] / 2 + TOKEN_CLEAR_M, self.receptacle.size[1] / 2 + TOKEN_CLEAR_M
+        cx, cy = self.receptacle.centre
+        if abs(x - cx) > hx or abs(y - cy) > hy or self.stage == "idle":
+            self.token.release(self.arm, b.t)

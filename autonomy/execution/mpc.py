@@ -1,47 +1,92 @@
-"""Model predictive control of one arm's motion (paper, Section IV-B): look, estimate, plan,
-travel at most ``max_step_m``, and look again, until the estimated pose is at the target.
+"""Model predictive control of one or two arms (paper, Sections V-B and V-C), in lockstep cycles.
 
-Plans are made in the arm's estimated true joints (what the cameras and the learned error
-model say the joints are) and turned into encoder commands through the estimator's inverse,
-so that the arm's true pose follows the plan despite the cable errors.
+Each cycle: look (one stereo frame for both arms), update each arm's estimator, ask each arm's
+task what next, plan every arm that wants to move together (the centralized planner: an arm
+that is not moving is a fixed obstacle), have the supervisor approve each plan, travel at most
+one step along it, and wait until both arms are still. The robot stands still while it senses
+and plans, as in the paper, so the trial clock is charged the camera's time, the measured (or
+fixed) compute of perception and planning, and the motion; an arm whose step ended first waits
+at the planner barrier, and that wait is recorded.
+
+Plans are made in the arms' estimated true joints and turned into encoder commands through
+the estimator's inverse, so that the true jaws follow the plan despite the cable errors. The
+step is ``max_step_m`` of tip travel (the paper: 2.5 cm) or, with the ``uncertainty`` policy,
+as far as the estimator predicts its error stays under ``step_sigma_m``.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
 from autonomy.config import ExecutionConfig, PlanningConfig
-from autonomy.estimation import CalibratedEstimator
-from autonomy.events import EventSink, NullSink, PlanComputed, PlanReviewed
-from autonomy.geometry import Array, pose_error
-from autonomy.kinematics import ArmSide, fk
-from autonomy.perception.pipeline import Perception
+from autonomy.events import (
+    DetectionsReviewed,
+    EventSink,
+    JawsCommanded,
+    Looked,
+    ModeChanged,
+    NullSink,
+    PickupChecked,
+    PlanComputed,
+    PlanReviewed,
+    StepExecuted,
+)
+from autonomy.execution.arm_task import ArmTaskMachine, Beliefs, Check, Intent, Jaws, Move, Wait, fragment_box
+from autonomy.execution.coordination import PlannerBarrier
+from autonomy.geometry import Array
+from autonomy.kinematics import GRASP_OPEN, ArmSide, fk
+from autonomy.perception.fragments import FragmentDetection
+from autonomy.perception.markers import pickup_check
+from autonomy.perception.pipeline import Detections, Perception
 from autonomy.planning.arm_model import ArmGeometry
-from autonomy.planning.collision import Box
-from autonomy.planning.planner import plan
+from autonomy.planning.collision import Box, receptacle_walls
+from autonomy.planning.planner import Plan, plan
 from autonomy.planning.problem import ArmTask
-from autonomy.ports import ArmDriver, AutoSupervisor, Clock, PlanReview, StereoCamera, Supervisor
+from autonomy.ports import (
+    ArmDriver,
+    ArmMode,
+    AutoSupervisor,
+    Clock,
+    DetectionReview,
+    PlanReview,
+    StereoCamera,
+    Supervisor,
+)
+from autonomy.scene import Receptacle
+
+SAME_FRAGMENT_M = 0.008  # detections this close to an arm's fragment are that fragment [m]
+STILL_POLL_S = 0.01  # granularity of per-arm stop times [s]
+PLAN_FAILURES_BEFORE_GIVING_UP = 3
+STALL_CYCLES = 40
 
 
-@dataclass(frozen=True)
-class MoveResult:
-    """How a move ended: reached (estimated pose within tolerance) or not, and what it took."""
+class Estimator(Protocol):
+    """What the executor needs of a pose estimator (ours or the paper's)."""
 
-    reached: bool
-    reason: str
-    replans: int
-    looks: int
-    planning_s: float  # measured compute [s]
-    perception_s: float
+    arm: ArmSide
+    T_world_rcm: Array
+
+    def track(self, q_encoder: Array) -> None: ...
+    def observe(self, T_detected: Array, q_encoder: Array, t: float) -> None: ...
+    def estimate(self, q_encoder: Array) -> Array: ...
+    def joint_estimate(self, q_encoder: Array) -> Array: ...
+    def command_for(self, q_true: Array, q_seed: Array | None = None, iterations: int = 5) -> Array: ...
+    def sigma_m(self, q_encoder: Array, t: float) -> float: ...
+
+
+def tip_travel(path: Array, arm: ArmSide, T_world_rcm: Array) -> Array:
+    """Cumulative tip travel along a joint path (chord per waypoint) [m], starting at 0."""
+    tips = np.array([(T_world_rcm @ fk(q, arm))[:3, 3] for q in path])
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(tips, axis=0), axis=1))])
 
 
 def truncate(path: Array, arm: ArmSide, T_world_rcm: Array, max_step_m: float) -> Array:
     """The start of a joint path up to ``max_step_m`` of tip travel (chord per waypoint) [m]."""
-    tips = np.array([(T_world_rcm @ fk(q, arm))[:3, 3] for q in path])
-    travelled = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(tips, axis=0), axis=1))])
+    travelled = tip_travel(path, arm, T_world_rcm)
     if travelled[-1] <= max_step_m:
         return path
     k = int(np.searchsorted(travelled, max_step_m))
@@ -49,99 +94,402 @@ def truncate(path: Array, arm: ArmSide, T_world_rcm: Array, max_step_m: float) -
     return np.vstack([path[:k], path[k - 1] + f * (path[k] - path[k - 1])])
 
 
-class MPCMover:
-    """Moves one arm to a target pose by repeated look-plan-step cycles."""
+def step_length(path: Array, est: Estimator, commands: Array, cfg: ExecutionConfig, t: float) -> float:
+    """How far to travel along the plan before looking again [m] (see the module docstring)."""
+    if cfg.step_policy == "fixed":
+        return cfg.max_step_m
+    travelled = tip_travel(path, est.arm, est.T_world_rcm)
+    allowed = cfg.min_step_m
+    for k in range(1, len(path)):
+        if est.sigma_m(commands[k - 1], t) > cfg.step_sigma_m:
+            break
+        allowed = max(allowed, float(travelled[k]))
+    return min(allowed, cfg.max_step_m)
+
+
+@dataclass
+class ArmAccount:
+    """Where one arm's trial time went [s], as the paper's Table I splits it, and its plans."""
+
+    perception: float = 0.0
+    planning: float = 0.0
+    movement: float = 0.0
+    waiting: float = 0.0
+    plans: int = 0
+    steps: int = 0
+
+    def add(self, kind: str, seconds: float) -> None:
+        setattr(self, kind, getattr(self, kind) + seconds)
+
+
+@dataclass
+class ExecutionSummary:
+    """How execution ended, and its accounting."""
+
+    reason: str  # "clear", "time limit", "stalled"
+    cycles: int
+    accounts: dict[ArmSide, ArmAccount]
+    t_end: float
+    looks: int = 0
+    plan_compute_s: list[float] = field(default_factory=list)
+
+
+class MPCExecutor:
+    """Runs the arms' task machines to completion by look-plan-step cycles."""
 
     def __init__(
         self,
-        arm: ArmDriver,
+        drivers: dict[ArmSide, ArmDriver],
         camera: StereoCamera,
         clock: Clock,
         perception: Perception,
-        estimator: CalibratedEstimator,
-        obstacles: list[Box],
+        estimators: dict[ArmSide, Estimator],
+        machines: dict[ArmSide, ArmTaskMachine],
+        receptacle: Receptacle,
         execution: ExecutionConfig | None = None,
         planning: PlanningConfig | None = None,
-        camera_position: Array | None = None,
-        grasp_opening: float = 0.0,
         supervisor: Supervisor | None = None,
         sink: EventSink | None = None,
+        camera_position: Array | None = None,
     ) -> None:
-        self.arm, self.camera, self.clock = arm, camera, clock
+        self.drivers, self.camera, self.clock = drivers, camera, clock
+        self.perception, self.est, self.machines = perception, estimators, machines
+        self.receptacle = receptacle
+        self.walls = receptacle_walls(receptacle)
+        self.cfg = execution or ExecutionConfig()
+        self.plan_cfg = planning or PlanningConfig()
         self.supervisor = supervisor or AutoSupervisor()
         self.sink = sink or NullSink()
-        self.perception, self.est = perception, estimator
-        self.obstacles = obstacles
-        self.exec = execution or ExecutionConfig()
-        self.plan_cfg = planning or PlanningConfig()
         self.camera_position = camera_position if camera_position is not None else perception.calib.T_world_left[:3, 3]
-        self.geometry = ArmGeometry(arm.name, estimator.T_world_rcm, grasp_opening)
+        self.barrier = PlannerBarrier(self.sink)
+        self.accounts = {arm: ArmAccount() for arm in machines}
+        self.jaws_open = {arm: drivers[arm].grasp() > 0.5 * GRASP_OPEN for arm in drivers}
+        self.modes: dict[ArmSide, str] = {arm: "auto" for arm in drivers}
+        self._plan_failures = {arm: 0 for arm in drivers}
+        self.plan_compute_s: list[float] = []
+        self.looks = 0
+        self.last: Detections | None = None
 
-    def look(self) -> float:
-        """One detection fed to the estimator; returns the measured compute time [s]."""
-        frame = self.camera.capture()
-        det = self.perception.detect(frame)
-        q = self.arm.joints()
-        g = det.grippers[self.arm.name]
-        if g.seen:
-            assert g.T_world_gripper is not None
-            self.est.observe(g.T_world_gripper, q, self.clock.now())
-        else:
-            self.est.track(q)
-        return det.timings["total"]
+    # ---- one cycle -------------------------------------------------------------------------
+    def run(self, time_limit_s: float | None = None, stop: object = None) -> ExecutionSummary:
+        """Cycle until every arm's task is idle with nothing left to fetch, or the time limit.
 
-    def move_to(
-        self,
-        T_target: Array,
-        tol_m: float = 0.0005,
-        tol_rad: float = np.deg2rad(1.0),
-        max_replans: int = 40,
-        ignore: frozenset[str] = frozenset(),
-        obstacles: list[Box] | None = None,
-    ) -> MoveResult:
-        """Look, plan, travel at most max_step_m, repeat until the estimate is at T_target.
-
-        ``ignore``: obstacle names the jaws may touch on this move (the fragment being grasped);
-        ``obstacles`` replaces the mover's own list for this move.
+        ``stop``: an object with an ``is_set()`` method (a threading.Event) to end early.
         """
+        limit = self.cfg.time_limit_s if time_limit_s is None else time_limit_s
+        cycles = stalled = 0
+        reason = "time limit"
+        while self.clock.now() < limit:
+            if stop is not None and stop.is_set():  # type: ignore[attr-defined]
+                reason = "stopped"
+                break
+            cycles += 1
+            progressed, done = self.cycle()
+            if done:
+                reason = "clear"
+                break
+            stalled = 0 if progressed else stalled + 1
+            if stalled >= STALL_CYCLES and all(m == "auto" for m in self.modes.values()):
+                reason = "stalled"
+                break
+        return ExecutionSummary(reason, cycles, self.accounts, self.clock.now(), self.looks, self.plan_compute_s)
 
-        planning_s = perception_s = 0.0
-        looks = 0
-        for replan in range(max_replans):
-            perception_s += self.look()
-            looks += 1
-            q = self.arm.joints()
-            dp, dr = pose_error(self.est.estimate(q), T_target)
-            if dp <= tol_m and dr <= tol_rad:
-                return MoveResult(True, "", replan, looks, planning_s, perception_s)
-            q_true = self.est.joint_estimate(q)
-            t0 = time.perf_counter()
-            geometry = replace(self.geometry, grasp=self.arm.grasp())
-            result = plan(
-                [ArmTask(geometry, q_true, T_target, ignore=ignore)],
-                self.obstacles if obstacles is None else obstacles,
-                self.plan_cfg,
-                self.camera_position,
+    def cycle(self) -> tuple[bool, bool]:
+        """One look-plan-step cycle. Returns (something happened, every task is done)."""
+        t0 = self.clock.now()
+        frame, det = self._look()
+        t_sensed = self.clock.now()
+        fragments = self._surface_fragments(det)
+        intents: dict[ArmSide, Intent] = {}
+        manual: dict[ArmSide, ArmMode] = {}
+        for arm in self.drivers:
+            mode = self.supervisor.arm_mode(arm)
+            if mode.mode != self.modes[arm]:
+                self.modes[arm] = mode.mode
+                self.sink.emit(ModeChanged(t_sensed, arm, mode.mode, mode.by))
+                if mode.mode == "manual" and arm in self.machines:
+                    jaws = self.machines[arm].hand_over(t_sensed)
+                    if jaws is not None:
+                        self._jaws(arm, jaws)
+            if mode.mode == "manual":
+                manual[arm] = mode
+        for arm, mode in manual.items():
+            if mode.closed is not None and mode.closed == self.jaws_open[arm]:
+                self._jaws(arm, Jaws("manual", mode.closed))
+            if mode.target is not None:
+                tol = float(np.deg2rad(self.cfg.tol_deg))
+                intents[arm] = Move("manual", mode.target, self.cfg.grasp_tol_m, tol, None)
+        reviewed = False
+        for arm, machine in self.machines.items():
+            if arm in manual:
+                continue
+            if machine.stage in ("fetch", "idle") and not reviewed:
+                fragments = self._review(arm, fragments, t_sensed)
+                reviewed = True
+            intents[arm] = self._intent(arm, frame, fragments, t_sensed)
+        acted: set[ArmSide] = set()
+        for arm, it in intents.items():
+            if isinstance(it, Jaws):
+                self._jaws(arm, it)
+                acted.add(arm)
+        moves = {arm: it for arm, it in intents.items() if isinstance(it, Move)}
+        t_plan0 = self.clock.now()
+        steps = self._plan_and_step(moves, det, t_sensed) if moves else {}
+        t_planned = self.clock.now()
+        acted |= set(steps)
+        stops = self._wait_until_still(acted)
+        t_end = self.clock.now()
+        self._account(intents, acted, stops, t0, t_sensed, t_plan0, t_planned, t_end)
+        done = (
+            not manual
+            and all(m.finished for m in self.machines.values())
+            and not any(isinstance(it, Move) for it in intents.values())
+        )
+        return bool(acted), done
+
+    # ---- sensing ---------------------------------------------------------------------------
+    def _look(self) -> tuple[object, Detections]:
+        t0 = self.clock.now()
+        frame = self.camera.capture()
+        t_cam = self.clock.now() - t0
+        det = self.perception.detect(frame)
+        compute = det.timings["total"] if self.cfg.compute_charge == "measured" else self.cfg.fixed_perception_s
+        self.clock.sleep(compute)
+        self.looks += 1
+        now = self.clock.now()
+        seen = []
+        for arm, drv in self.drivers.items():
+            q = drv.joints()
+            g = det.grippers[arm]
+            if g.T_world_gripper is not None:
+                self.est[arm].observe(g.T_world_gripper, q, now)
+                seen.append(arm)
+            else:
+                self.est[arm].track(q)
+        self.sink.emit(Looked(now, t_cam, compute, len(det.fragments), tuple(seen)))
+        self.last = det
+        return frame, det
+
+    def _surface_fragments(self, det: Detections) -> tuple[FragmentDetection, ...]:
+        return tuple(d for d in det.fragments if float(d.centroid[2]) <= self.cfg.max_fragment_z_m)
+
+    def _review(
+        self, arm: ArmSide, fragments: tuple[FragmentDetection, ...], t: float
+    ) -> tuple[FragmentDetection, ...]:
+        """The supervisor's decision on the detections an arm is about to choose from."""
+        positions = tuple((float(d.centroid[0]), float(d.centroid[1]), float(d.centroid[2])) for d in fragments)
+        decision = self.supervisor.review_detections(DetectionReview(arm, positions, t))
+        out = fragments
+        if decision.action == "reject":
+            out = ()
+        elif decision.action == "edit":
+            bad = [i for i in decision.drop if not 0 <= i < len(fragments)]
+            if bad:
+                raise ValueError(f"detection edit drops unknown indices {bad} of {len(fragments)} detections")
+            kept = [d for i, d in enumerate(fragments) if i not in set(decision.drop)]
+            out = tuple(kept) + tuple(_added_fragment(x, y) for x, y in decision.add)
+        shown = tuple((float(d.centroid[0]), float(d.centroid[1]), float(d.centroid[2])) for d in out)
+        self.sink.emit(DetectionsReviewed(t, arm, shown, decision.action, decision.by))
+        return out
+
+    def _intent(self, arm: ArmSide, frame: object, fragments: tuple[FragmentDetection, ...], t: float) -> Intent:
+        machine, drv, est = self.machines[arm], self.drivers[arm], self.est[arm]
+        q = drv.joints()
+        beliefs = Beliefs(t, est.estimate(q), q, fragments)
+        it = machine.intent(beliefs)
+        if isinstance(it, Check):
+            check = pickup_check(
+                frame.left,  # type: ignore[attr-defined]
+                frame.right,  # type: ignore[attr-defined]
+                self.perception.calib,
+                beliefs.T_gripper,
+                drv.grasp(),
+                self.perception.cfg,
             )
-            planning_s += time.perf_counter() - t0
-            now = self.clock.now()
+            self.sink.emit(PickupChecked(t, arm, check.holding, check.confidence))
+            machine.pickup_checked(check.holding, t)
+            it = machine.intent(beliefs)
+        if isinstance(it, Move) and machine.over_budget():
+            jaws = machine.move_failed(f"not at the {it.stage} pose after {self.cfg.max_plans_per_move} plans", t)
+            return jaws if jaws is not None else machine.intent(beliefs)
+        return it
+
+    def _jaws(self, arm: ArmSide, it: Jaws) -> None:
+        self.sink.emit(JawsCommanded(self.clock.now(), arm, it.closed, it.stage))  # before: what the jaws held
+        self.drivers[arm].set_grasp(it.closed)
+        self.jaws_open[arm] = not it.closed
+
+    # ---- planning and stepping -------------------------------------------------------------
+    def _obstacles(self, det: Detections) -> list[Box]:
+        frags = self._surface_fragments(det)
+        return self.walls + [fragment_box(d, f"fragment{i}") for i, d in enumerate(frags)]
+
+    def _ignore(self, det: Detections, move: Move) -> frozenset[str]:
+        if move.fragment is None:
+            return frozenset()
+        x, y = move.fragment
+        frags = self._surface_fragments(det)
+        return frozenset(
+            f"fragment{i}"
+            for i, d in enumerate(frags)
+            if (float(d.centroid[0]) - x) ** 2 + (float(d.centroid[1]) - y) ** 2 <= SAME_FRAGMENT_M**2
+        )
+
+    def _geometry(self, arm: ArmSide) -> ArmGeometry:
+        opening = GRASP_OPEN if self.jaws_open[arm] else self.drivers[arm].grasp()
+        return ArmGeometry(arm, self.est[arm].T_world_rcm, opening)
+
+    def _task(self, arm: ArmSide, det: Detections, move: Move | None, q_true: Array) -> ArmTask:
+        if move is None:
+            return ArmTask(self._geometry(arm), q_true, path=np.repeat(q_true[None], self.plan_cfg.waypoints, 0))
+        return ArmTask(self._geometry(arm), q_true, move.target, ignore=self._ignore(det, move))
+
+    def _plan(self, moving: list[ArmSide], moves: dict[ArmSide, Move], det: Detections, q_true: dict) -> Plan:
+        tasks = [self._task(arm, det, moves.get(arm) if arm in moving else None, q_true[arm]) for arm in self.drivers]
+        if len(moving) == 1 and len(tasks) == 2:
+            tasks.sort(key=lambda t: t.path is not None)  # the planned arm first
+        t0 = time.perf_counter()
+        result = plan(tasks, self._obstacles(det), self.plan_cfg, self.camera_position)
+        measured = time.perf_counter() - t0
+        compute = measured if self.cfg.compute_charge == "measured" else self.cfg.fixed_planning_s
+        self.clock.sleep(compute)
+        self.plan_compute_s.append(compute)
+        for arm in moving:
             self.sink.emit(
                 PlanComputed(
-                    now, self.arm.name, result.status, result.compute_s, result.iterations, result.min_clearance_m
+                    self.clock.now(), arm, result.status, result.compute_s, result.iterations, result.min_clearance_m
                 )
             )
-            if not result.ok:
-                return MoveResult(False, f"{result.status}: {result.reason}", replan, looks, planning_s, perception_s)
-            path = result.paths[self.arm.name]
-            decision = self.supervisor.review_plan(PlanReview(self.arm.name, path, self.est.estimate(q), T_target, now))
-            self.sink.emit(PlanReviewed(now, self.arm.name, decision.action, decision.by))
+        return result
+
+    def _plan_and_step(self, moves: dict[ArmSide, Move], det: Detections, t: float) -> dict[ArmSide, float]:
+        """Plan the moving arms together (one at a time if that fails), step, return their travel [m]."""
+        q_enc = {arm: drv.joints() for arm, drv in self.drivers.items()}
+        q_true = {arm: self.est[arm].joint_estimate(q) for arm, q in q_enc.items()}
+        order = sorted(moves)
+        result = self._plan(order, moves, det, q_true)
+        planned: dict[ArmSide, Array] = {}
+        if result.ok:
+            planned = {arm: result.paths[arm] for arm in order}
+        else:
+            for arm in order:
+                self._plan_failures[arm] += 1
+            if len(order) == 2:  # each alone, the other holding still; the first that works moves
+                for arm in order:
+                    solo = self._plan([arm], moves, det, q_true)
+                    if solo.ok:
+                        planned = {arm: solo.paths[arm]}
+                        break
+            reason = f"{result.status}: {result.reason}"
+            for arm in order:
+                if arm not in planned and self._plan_failures[arm] >= PLAN_FAILURES_BEFORE_GIVING_UP:
+                    self._give_up(arm, reason, t)
+        travel: dict[ArmSide, float] = {}
+        for arm, path in planned.items():
+            self._plan_failures[arm] = 0
+            machine = self.machines.get(arm)
+            if machine is not None:
+                machine.planned()
+            if arm in self.accounts:
+                self.accounts[arm].plans += 1
+            est = self.est[arm]
+            decision = self.supervisor.review_plan(
+                PlanReview(arm, path, est.estimate(q_enc[arm]), moves[arm].target, self.clock.now())
+            )
+            self.sink.emit(PlanReviewed(self.clock.now(), arm, decision.action, decision.by))
             if decision.action != "approve":
-                why = f"plan rejected by {decision.by}" + (f": {decision.note}" if decision.note else "")
-                return MoveResult(False, why, replan, looks, planning_s, perception_s)
-            step = truncate(path, self.arm.name, self.est.T_world_rcm, self.exec.max_step_m)
-            commands = np.array([self.est.command_for(qt, q) for qt in step[1:]])
-            self.arm.follow(commands)
-            self.clock.wait_until_still()
-        return MoveResult(
-            False, f"not at the target after {max_replans} replans", max_replans, looks, planning_s, perception_s
-        )
+                if machine is not None:
+                    why = f"plan rejected by {decision.by}" + (f": {decision.note}" if decision.note else "")
+                    jaws = machine.move_failed(why, self.clock.now(), rejected=True)
+                    if jaws is not None:
+                        self._jaws(arm, jaws)
+                continue
+            commands = np.array([est.command_for(qt, q_enc[arm]) for qt in path[1:]])
+            length = step_length(path, est, commands, self.cfg, self.clock.now())
+            step = truncate(path, arm, est.T_world_rcm, length)
+            cmd = np.array([est.command_for(qt, q_enc[arm]) for qt in step[1:]])
+            try:
+                self.drivers[arm].follow(cmd)
+            except ValueError as e:  # the driver refuses commands outside the joint limits
+                self._give_up(arm, f"the arm refused the step: {e}", self.clock.now())
+                continue
+            if machine is not None:
+                machine.moved()
+            travel[arm] = float(tip_travel(step, arm, est.T_world_rcm)[-1])
+        return travel
+
+    def _give_up(self, arm: ArmSide, reason: str, t: float) -> None:
+        self._plan_failures[arm] = 0
+        machine = self.machines.get(arm)
+        if machine is None:
+            return
+        jaws = machine.move_failed(reason, t)
+        if jaws is not None:
+            self._jaws(arm, jaws)
+
+    def _wait_until_still(self, acted: set[ArmSide]) -> dict[ArmSide, float]:
+        """Let time pass until no arm moves; when each acting arm stopped [s]."""
+        stops: dict[ArmSide, float] = {}
+        t_start = self.clock.now()
+        moving = {arm for arm in self.drivers if self.drivers[arm].is_moving()}
+        for arm in acted - moving:
+            stops[arm] = t_start
+        while moving:
+            self.clock.sleep(STILL_POLL_S)
+            now = self.clock.now()
+            for arm in list(moving):
+                if not self.drivers[arm].is_moving():
+                    moving.discard(arm)
+                    stops[arm] = now
+            if now - t_start > 120.0:
+                raise RuntimeError("an arm kept moving for two minutes: the servo is stuck")
+        return stops
+
+    def _account(
+        self,
+        intents: dict[ArmSide, Intent],
+        acted: set[ArmSide],
+        stops: dict[ArmSide, float],
+        t0: float,
+        t_sensed: float,
+        t_plan0: float,
+        t_planned: float,
+        t_end: float,
+    ) -> None:
+        """Split this cycle's time per arm into perception, planning, movement and waiting."""
+        t_motion = t_planned
+        for arm in acted:
+            self.barrier.arrive(arm, stops.get(arm, t_motion))
+        waits = self.barrier.release(t_end) if acted else {}
+        for arm, acc in self.accounts.items():
+            it = intents.get(arm)
+            machine = self.machines[arm]
+            attempt = machine.attempt if machine.attempt is not None else None
+            parts: dict[str, float]
+            if arm in acted:
+                moved = stops.get(arm, t_motion) - t_motion
+                parts = {
+                    "perception": t_sensed - t0,
+                    "planning": t_planned - t_plan0,
+                    "movement": max(moved, 0.0),
+                    "waiting": waits.get(arm, 0.0) + (t_plan0 - t_sensed),
+                }
+                acc.steps += 1
+                if isinstance(it, Move):
+                    self.sink.emit(StepExecuted(t_end, arm, it.stage, 0.0, max(moved, 0.0)))
+            elif isinstance(it, Wait) or it is None:
+                parts = {"waiting": t_end - t0}
+            else:  # wanted to move but got no plan this cycle
+                parts = {"perception": t_sensed - t0, "planning": t_planned - t_plan0, "waiting": t_end - t_planned}
+            for kind, s in parts.items():
+                acc.add(kind, s)
+                if attempt is not None:
+                    setattr(attempt, f"{kind}_s", getattr(attempt, f"{kind}_s") + s)
+
+
+def _added_fragment(x: float, y: float, size: float = 0.01, height: float = 0.005) -> FragmentDetection:
+    """A fragment a person marked by position: a square of ``size`` at (x, y), jaws along x."""
+    h = size / 2
+    outline = np.array([[x - h, y - h], [x + h, y - h], [x + h, y + h], [x - h, y + h]])
+    c = np.array([x, y, height])
+    return FragmentDetection(c, np.array([x, y, height / 2]), 0.0, outline, (size, size), np.zeros(2), np.zeros(2))
