@@ -214,11 +214,15 @@ class TruthLabeller:
                     continue
                 if not any(_matches(fs, np.array(p[:2])) for p in event.positions):
                     self._missed.add(fs.fragment.id)
-                    self._add(event.t, event.arm, "fragment_false_negative", fs.fragment.id, "on the surface, not detected")
+                    self._add(
+                        event.t, event.arm, "fragment_false_negative", fs.fragment.id, "on the surface, not detected"
+                    )
         elif isinstance(event, FragmentAllocated):
             p = np.array([event.x, event.y])
             if not any(fs.status == "surface" and _matches(fs, p) for fs in truth.fragments()):
-                self._add(event.t, event.arm, "fragment_false_positive", -1, f"allocated ({event.x:.4f}, {event.y:.4f})")
+                self._add(
+                    event.t, event.arm, "fragment_false_positive", -1, f"allocated ({event.x:.4f}, {event.y:.4f})"
+                )
         elif isinstance(event, JawsCommanded):
             if event.closed:
                 self._closed_at[event.arm] = event.t
@@ -366,7 +370,9 @@ def run_trial(
     allocator = FragmentAllocator(labeller, attempts_per_spot=cfg.execution.attempts_per_spot)
     token = ReceptacleToken(labeller)
     machines = {
-        arm: ArmTaskMachine(arm, calib.T_world_rcm[arm], world.scene.receptacle, allocator, token, cfg.execution, labeller)
+        arm: ArmTaskMachine(
+            arm, calib.T_world_rcm[arm], world.scene.receptacle, allocator, token, cfg.execution, labeller
+        )
         for arm in active
     }
     bound = motion_lower_bound(world, active, cfg.execution)

@@ -22,12 +22,10 @@ from autonomy.config import ExecutionConfig
 from autonomy.events import AttemptEnded, EventSink, NullSink, StageEntered
 from autonomy.execution.coordination import Candidate, FragmentAllocator, ReceptacleToken
 from autonomy.geometry import Array, pose_error
-from autonomy.kinematics import JAW_RADIUS, ArmSide, reach_grasp
+from autonomy.kinematics import JAW_RADIUS, ArmSide, JointLimits, reach_grasp
 from autonomy.perception.fragments import FragmentDetection
 from autonomy.planning.collision import Box
 from autonomy.scene import Receptacle
-
-TOKEN_CLEAR_M = 0.01  # the token goes back once the jaws are this far outside the receptacle [m]
 
 
 def fragment_box(det: FragmentDetection, name: str) -> Box:
@@ -37,6 +35,13 @@ def fragment_box(det: FragmentDetection, name: str) -> Box:
     R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
     top = float(det.centroid[2])
     return Box(name, np.array([cx, cy, top / 2]), R, np.array([w / 2, h / 2, top / 2]))
+
+
+_BASE = JointLimits()
+_MARGIN = (0.03, 0.03, 0.005, 0.2, 0.2, 0.2)
+POSE_LIMITS = JointLimits(
+    tuple(lo + m for lo, m in zip(_BASE.lower, _MARGIN)), tuple(hi - m for hi, m in zip(_BASE.upper, _MARGIN))
+)
 
 
 @dataclass(frozen=True)
@@ -284,12 +289,22 @@ class ArmTaskMachine:
         found = reach_grasp(self.arm, self.T_world_rcm, x if self.arm == "left" else -x, y, np.pi / 2, z, q)
         return None if found is None else found[0]
 
+    def _reach(self, x: float, y: float, angle: float, tip_z: float, q: Array) -> tuple[Array, Array] | None:
+        """A grasp pose kept well inside the joint limits when possible (the estimator's correction
+        moves the commanded joints by up to a tenth of a radian or two), else at the limits."""
+        found = reach_grasp(self.arm, self.T_world_rcm, x, y, angle, tip_z, q, POSE_LIMITS)
+        return found if found is not None else reach_grasp(self.arm, self.T_world_rcm, x, y, angle, tip_z, q)
+
     def _drop_pose(self, q: Array) -> Array | None:
+        """Over this arm's side of the receptacle; the jaws' direction is free, so the one that turns the wrist least."""
         cx, cy = self.receptacle.centre
         dx = -self.cfg.drop_offset_m if self.arm == "left" else self.cfg.drop_offset_m
         z = self.receptacle.wall_height + self.cfg.drop_above_walls_m
-        found = reach_grasp(self.arm, self.T_world_rcm, cx + dx, cy, self._jaw_angle, z, q)
-        return None if found is None else found[0]
+        options = [self._reach(cx + dx, cy, self._jaw_angle + a, z, q) for a in (0.0, np.pi / 4, -np.pi / 4, np.pi / 2)]
+        found = [o for o in options if o is not None]
+        if not found:
+            return None
+        return min(found, key=lambda o: float(np.abs(o[1] - q)[3:].sum()))[0]
 
     def _at(self, b: Beliefs, T: Array, tol_m: float, tol_rad: float) -> bool:
         dp, dr = pose_error(b.T_gripper, T)
@@ -319,10 +334,7 @@ class ArmTaskMachine:
         self.sink.emit(AttemptEnded(t, self.arm, a.x, a.y, removed, stage, reason, a.replans))
 
     def _return_token_when_clear(self, b: Beliefs) -> None:
-        if self.token.holder != self.arm or self.stage in ("token", "carry", "release"):
-            return
-        x, y = float(b.T_gripper[0, 3]), float(b.T_gripper[1, 3])
-        hx, hy = self.receptacle.size[0] / 2 + TOKEN_CLEAR_M, self.receptacle.size[1] / 2 + TOKEN_CLEAR_M
-        cx, cy = self.receptacle.centre
-        if abs(x - cx) > hx or abs(y - cy) > hy or self.stage == "idle":
+        """The token goes back once the fragment is dropped: from then on the arm leaving the
+        receptacle and the arm coming to it are planned together, which keeps them apart."""
+        if self.token.holder == self.arm and self.stage not in ("token", "carry", "release"):
             self.token.release(self.arm, b.t)

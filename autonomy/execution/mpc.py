@@ -38,7 +38,7 @@ from autonomy.events import (
 from autonomy.execution.arm_task import ArmTaskMachine, Beliefs, Check, Intent, Jaws, Move, Wait, fragment_box
 from autonomy.execution.coordination import PlannerBarrier
 from autonomy.geometry import Array
-from autonomy.kinematics import GRASP_OPEN, ArmSide, fk
+from autonomy.kinematics import GRASP_OPEN, ArmSide, JointLimits, fk
 from autonomy.perception.fragments import FragmentDetection
 from autonomy.perception.markers import pickup_check
 from autonomy.perception.pipeline import Detections, Perception
@@ -62,6 +62,8 @@ SAME_FRAGMENT_M = 0.008  # detections this close to an arm's fragment are that f
 STILL_POLL_S = 0.01  # granularity of per-arm stop times [s]
 PLAN_FAILURES_BEFORE_GIVING_UP = 3
 STALL_CYCLES = 40
+RECEPTACLE_MARGIN_M = 0.004  # detections over the receptacle grown by this are already removed [m]
+LIMIT_MARGIN = 0.01  # rad (insertion: m) kept inside the joint limits for the correction's change along a plan
 
 
 class Estimator(Protocol):
@@ -94,14 +96,20 @@ def truncate(path: Array, arm: ArmSide, T_world_rcm: Array, max_step_m: float) -
     return np.vstack([path[:k], path[k - 1] + f * (path[k] - path[k - 1])])
 
 
-def step_length(path: Array, est: Estimator, commands: Array, cfg: ExecutionConfig, t: float) -> float:
-    """How far to travel along the plan before looking again [m] (see the module docstring)."""
+def step_length(path: Array, est: Estimator, commands: Array, cfg: ExecutionConfig, t: float, tol_m: float) -> float:
+    """How far to travel along the plan before looking again [m] (see the module docstring).
+
+    With the uncertainty policy the predicted error may grow to ``step_sigma_m`` or a third of
+    the move's tolerance, whichever is larger: a move to the receptacle need not be as exact
+    as a move onto a fragment.
+    """
     if cfg.step_policy == "fixed":
         return cfg.max_step_m
     travelled = tip_travel(path, est.arm, est.T_world_rcm)
     allowed = cfg.min_step_m
+    sigma_max = max(cfg.step_sigma_m, tol_m / 3.0)
     for k in range(1, len(path)):
-        if est.sigma_m(commands[k - 1], t) > cfg.step_sigma_m:
+        if est.sigma_m(commands[k - 1], t) > sigma_max:
             break
         allowed = max(allowed, float(travelled[k]))
     return min(allowed, cfg.max_step_m)
@@ -220,7 +228,9 @@ class MPCExecutor:
                 tol = float(np.deg2rad(self.cfg.tol_deg))
                 intents[arm] = Move("manual", mode.target, self.cfg.grasp_tol_m, tol, None)
         reviewed = False
-        for arm, machine in self.machines.items():
+        # The token's holder goes first, so that an arm waiting for it can take it in the same look.
+        order = sorted(self.machines.items(), key=lambda kv: kv[1].token.holder != kv[0])
+        for arm, machine in order:
             if arm in manual:
                 continue
             if machine.stage in ("fetch", "idle") and not reviewed:
@@ -271,7 +281,15 @@ class MPCExecutor:
         return frame, det
 
     def _surface_fragments(self, det: Detections) -> tuple[FragmentDetection, ...]:
-        return tuple(d for d in det.fragments if float(d.centroid[2]) <= self.cfg.max_fragment_z_m)
+        """Detections that are fragments still to remove: not in the jaws (too high), not over the
+        receptacle (a stereo mismatch among the fragments already in it can put one above its floor)."""
+        rec, m = self.receptacle, RECEPTACLE_MARGIN_M
+        hx, hy = rec.size[0] / 2 + m, rec.size[1] / 2 + m
+
+        def removed(d: FragmentDetection) -> bool:
+            return abs(float(d.centroid[0]) - rec.centre[0]) < hx and abs(float(d.centroid[1]) - rec.centre[1]) < hy
+
+        return tuple(d for d in det.fragments if float(d.centroid[2]) <= self.cfg.max_fragment_z_m and not removed(d))
 
     def _review(
         self, arm: ArmSide, fragments: tuple[FragmentDetection, ...], t: float
@@ -339,13 +357,32 @@ class MPCExecutor:
         opening = GRASP_OPEN if self.jaws_open[arm] else self.drivers[arm].grasp()
         return ArmGeometry(arm, self.est[arm].T_world_rcm, opening)
 
-    def _task(self, arm: ArmSide, det: Detections, move: Move | None, q_true: Array) -> ArmTask:
+    def _task(self, arm: ArmSide, det: Detections, move: Move | None, q_true: Array, q_enc: Array) -> ArmTask:
         if move is None:
             return ArmTask(self._geometry(arm), q_true, path=np.repeat(q_true[None], self.plan_cfg.waypoints, 0))
-        return ArmTask(self._geometry(arm), q_true, move.target, ignore=self._ignore(det, move))
+        limits = self._limits(q_true, q_enc)
+        return ArmTask(self._geometry(arm), q_true, move.target, ignore=self._ignore(det, move), limits=limits)
 
-    def _plan(self, moving: list[ArmSide], moves: dict[ArmSide, Move], det: Detections, q_true: dict) -> Plan:
-        tasks = [self._task(arm, det, moves.get(arm) if arm in moving else None, q_true[arm]) for arm in self.drivers]
+    def _limits(self, q_true: Array, q_enc: Array) -> JointLimits:
+        """One arm's joint limits in estimated true joints, so that its encoder commands keep the real ones.
+
+        Commands are q_true minus the estimator's correction, so the limits move by the
+        correction and shrink by a margin for its change along the path; they always contain
+        where the arm is now.
+        """
+        base = JointLimits()
+        corr = q_true - q_enc
+        lo = np.minimum(base.lo() + corr + LIMIT_MARGIN, q_true - 1e-6)
+        hi = np.maximum(base.hi() + corr - LIMIT_MARGIN, q_true + 1e-6)
+        return JointLimits(tuple(lo), tuple(hi))
+
+    def _plan(
+        self, moving: list[ArmSide], moves: dict[ArmSide, Move], det: Detections, q_true: dict, q_enc: dict
+    ) -> Plan:
+        tasks = [
+            self._task(arm, det, moves.get(arm) if arm in moving else None, q_true[arm], q_enc[arm])
+            for arm in self.drivers
+        ]
         if len(moving) == 1 and len(tasks) == 2:
             tasks.sort(key=lambda t: t.path is not None)  # the planned arm first
         t0 = time.perf_counter()
@@ -367,7 +404,7 @@ class MPCExecutor:
         q_enc = {arm: drv.joints() for arm, drv in self.drivers.items()}
         q_true = {arm: self.est[arm].joint_estimate(q) for arm, q in q_enc.items()}
         order = sorted(moves)
-        result = self._plan(order, moves, det, q_true)
+        result = self._plan(order, moves, det, q_true, q_enc)
         planned: dict[ArmSide, Array] = {}
         if result.ok:
             planned = {arm: result.paths[arm] for arm in order}
@@ -376,7 +413,7 @@ class MPCExecutor:
                 self._plan_failures[arm] += 1
             if len(order) == 2:  # each alone, the other holding still; the first that works moves
                 for arm in order:
-                    solo = self._plan([arm], moves, det, q_true)
+                    solo = self._plan([arm], moves, det, q_true, q_enc)
                     if solo.ok:
                         planned = {arm: solo.paths[arm]}
                         break
@@ -405,7 +442,7 @@ class MPCExecutor:
                         self._jaws(arm, jaws)
                 continue
             commands = np.array([est.command_for(qt, q_enc[arm]) for qt in path[1:]])
-            length = step_length(path, est, commands, self.cfg, self.clock.now())
+            length = step_length(path, est, commands, self.cfg, self.clock.now(), moves[arm].tol_m)
             step = truncate(path, arm, est.T_world_rcm, length)
             cmd = np.array([est.command_for(qt, q_enc[arm]) for qt in step[1:]])
             try:

@@ -83,7 +83,7 @@ def plan(
         return Plan("invalid", "each arm may appear once", mode=mode)
     goals: list[Array] = []
     for task in tasks:
-        bad = limits.violations(task.q_start, tol=1e-6)
+        bad = task.limits_or(limits).violations(task.q_start, tol=1e-6) if task.planned else []
         if bad:
             return Plan(
                 "invalid", f"{task.geometry.arm} arm starts outside its joint limits: {'; '.join(bad)}", mode=mode
@@ -92,7 +92,7 @@ def plan(
             if task.target is None:
                 goals.append(task.q_start)
                 continue
-            q, why = goal_joints(task, limits)
+            q, why = goal_joints(task, task.limits_or(limits))
             if q is None:
                 return Plan("unreachable", f"{task.geometry.arm} arm: {why}", mode=mode)
             goals.append(q)
@@ -194,7 +194,7 @@ def _via(task: ArmTask, q_goal: Array, T: int, lift: float, cfg: PlanningConfig,
     mid = Tg.copy()
     mid[:3, 3] = 0.5 * (Ts[:3, 3] + Tg[:3, 3])
     mid[2, 3] = max(Ts[2, 3], Tg[2, 3]) + lift
-    res = ik(invert(T_rcm) @ mid, arm, limits, 0.5 * (task.q_start + q_goal))
+    res = ik(invert(T_rcm) @ mid, arm, task.limits_or(limits), 0.5 * (task.q_start + q_goal))
     if not res.ok:
         return None
     assert res.q is not None

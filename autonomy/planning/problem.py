@@ -26,6 +26,7 @@ import scipy.sparse as sp
 
 from autonomy.config import PlanningConfig
 from autonomy.geometry import Array, log_so3, skew
+from autonomy.kinematics import JointLimits
 from autonomy.planning.arm_model import CAPSULE_NAMES, CAPSULE_RADII, ArmGeometry, cross
 from autonomy.planning.collision import Box, segment_box, segment_plane_z, segment_segment
 
@@ -44,7 +45,8 @@ class ArmTask:
     target: T_world_gripper to reach (orientation ignored when ``position_only``); ignore: the
     obstacle names this arm may touch (the fragment it is about to grasp, the receptacle walls
     when it reaches in). ``path`` (T, 6) instead of a target: the arm is not planned but
-    follows this path, and the planned arm must keep clear of it.
+    follows this path, and the planned arm must keep clear of it. ``limits``: this arm's joint
+    limits, when they differ from the problem's (the executor's limits in estimated joints).
     """
 
     geometry: ArmGeometry
@@ -53,6 +55,10 @@ class ArmTask:
     position_only: bool = False
     ignore: frozenset[str] = frozenset()
     path: Array | None = None
+    limits: JointLimits | None = None
+
+    def limits_or(self, default: JointLimits) -> JointLimits:
+        return self.limits if self.limits is not None else default
 
     @property
     def planned(self) -> bool:

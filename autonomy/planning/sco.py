@@ -146,8 +146,9 @@ def _project(problem: Problem, X: list[Array], limits: JointLimits) -> list[Arra
             out.append(Xa)
             continue
         Y = Xa.copy()
+        lim = task.limits_or(limits)
         for t in range(1, len(Y)):
-            Y[t] = np.clip(np.clip(Y[t], Y[t - 1] - step, Y[t - 1] + step), limits.lo(), limits.hi())
+            Y[t] = np.clip(np.clip(Y[t], Y[t - 1] - step, Y[t - 1] + step), lim.lo(), lim.hi())
         if task.target is not None and not task.position_only:
             # The last waypoint is pinned to the goal: bring the others to it, backwards.
             Y[-1] = Xa[-1]
@@ -175,8 +176,9 @@ class _QP:
         T = problem.T
         n_planned = len(problem.planned)
         # Bounds a little inside the true ones: OSQP meets constraints to its tolerance only.
-        self.lo_q = np.tile(limits.lo() + BOUND_TIGHTEN, n_planned * (T - 1))
-        self.hi_q = np.tile(limits.hi() - BOUND_TIGHTEN, n_planned * (T - 1))
+        lims = [problem.tasks[k].limits_or(limits) for k in problem.planned]
+        self.lo_q = np.concatenate([np.tile(lim.lo() + BOUND_TIGHTEN, T - 1) for lim in lims])
+        self.hi_q = np.concatenate([np.tile(lim.hi() - BOUND_TIGHTEN, T - 1) for lim in lims])
         cfg = problem.cfg
         step = np.array(cfg.step_limits()) * 0.99
         self.trust_scale = np.tile(1.0 / JOINT_WEIGHT, n_planned * (T - 1))
