@@ -292,6 +292,13 @@ class PaperEstimator:
     joints are read back through the nearest IK solution, so the planner and the MPC executor
     work with either estimator unchanged. It keeps no uncertainty: ``sigma_m`` is infinite,
     so an uncertainty-driven step policy falls back to the fixed step.
+
+    Eq. 2 models the change since the last detection, ΔT_c = T_AL ΔT_K T_AR, which must be the
+    identity when the arm has not moved; the alternating updates do not keep T_AL T_AR = I, and
+    applied as printed the estimate right after a detection is off by several millimetres
+    (`debride bench estimation`, 0 cm). So the change is measured from the pose the
+    adjustment gives at the detection: T̂ = T_c T_AL ΔT_K T_AR (T_AL T_AR)^-1, which is the
+    detection itself at zero travel and the paper's relative correction after.
     """
 
     def __init__(self, arm: ArmSide, T_world_rcm: Array, alpha: float = 0.5) -> None:
@@ -311,7 +318,10 @@ class PaperEstimator:
 
     def estimate(self, q_encoder: Array) -> Array:
         T = self._calculated(q_encoder)
-        return self.adjustment.estimate(T) if self.adjustment.ready else T
+        if not self.adjustment.ready:
+            return T
+        a = self.adjustment
+        return a.estimate(T) @ invert(a.T_AL @ a.T_AR)
 
     def joint_estimate(self, q_encoder: Array) -> Array:
         q = np.asarray(q_encoder, dtype=float)
@@ -323,7 +333,8 @@ class PaperEstimator:
         T_want = self.T_world_rcm @ fk(target, self.arm)
         if not self.adjustment.ready:
             return target.copy()
-        T_cmd = self.adjustment.command_for(T_want)
+        a = self.adjustment
+        T_cmd = a.command_for(T_want @ a.T_AL @ a.T_AR)
         seed = target if q_seed is None else np.asarray(q_seed, dtype=float)
         return ik_nearest(invert(self.T_world_rcm) @ T_cmd, self.arm, seed)
 
