@@ -34,3 +34,18 @@ def calibration():
 
     base = SimConfig()
     return calibrate_sim_rig(SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=0))
+
+
+@pytest.fixture(scope="session")
+def calibrated_rig():
+    """The default rig with a small learned error model (30 poses per arm, one frame each):
+    enough for execution tests, made once per session."""
+    from dataclasses import replace
+
+    from autonomy.rig_calibration import calibrate_error_models, calibrate_sim_rig
+
+    base = SimConfig()
+    world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=0)
+    calib = calibrate_sim_rig(world)
+    calibrate_error_models(world, calib, poses=30, frames=1)
+    return calib

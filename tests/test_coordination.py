@@ -57,3 +57,48 @@ def test_the_token_is_exclusive_and_waits_are_accounted():
     assert [(e.arm, e.waited_s) for e in acquired] == [("left", 0.0), ("right", pytest.approx(3.0))]
     with pytest.raises(ValueError, match="does not hold"):
         token.release("left", 15.0)
+
+
+def test_fragments_are_told_apart_by_place_across_looks():
+    alloc = FragmentAllocator()
+    assert alloc.request("left", [Candidate(0, -0.03, 0.02), Candidate(1, 0.03, 0.02)], 0.0).index == 0
+    # The next look numbers them differently: the right arm is not offered the left arm's fragment.
+    relook = [Candidate(0, 0.031, 0.021), Candidate(1, -0.0302, 0.0199)]
+    assert alloc.request("right", relook, 1.0).x == pytest.approx(0.031)
+    alloc.release("right", 2.0, removed=True)
+    assert alloc.request("right", [Candidate(0, -0.0301, 0.02)], 2.0) is None
+
+
+def test_a_place_is_given_up_after_repeated_failures():
+    alloc = FragmentAllocator(attempts_per_spot=2)
+    spot = [Candidate(0, 0.0, 0.03)]
+    for t in (0.0, 1.0):
+        assert alloc.request("left", spot, t) is not None
+        alloc.release("left", t + 0.5, removed=False)
+    assert alloc.given_up(spot[0]) and alloc.request("left", spot, 2.0) is None
+    assert alloc.request("left", [Candidate(0, 0.02, 0.03)], 2.0) is not None  # elsewhere is fine
+
+
+def test_the_planner_barrier_charges_the_early_arm_its_wait():
+    from autonomy.events import ArmWaited
+    from autonomy.execution.coordination import PlannerBarrier
+
+    sink = ListSink()
+    barrier = PlannerBarrier(sink)
+    barrier.arrive("left", 10.0)  # left finished its step first
+    barrier.arrive("right", 12.5)
+    assert barrier.waiting() == ["left", "right"]
+    assert barrier.release(12.5) == {"left": pytest.approx(2.5), "right": 0.0}
+    barrier.arrive("right", 20.0)
+    barrier.arrive("left", 21.0)
+    barrier.release(21.0)
+    assert barrier.waited_s == {"left": pytest.approx(2.5), "right": pytest.approx(1.0)}
+    assert [(e.arm, e.seconds) for e in sink.of(ArmWaited)] == [
+        ("left", pytest.approx(2.5)),
+        ("right", pytest.approx(1.0)),
+    ]
+    barrier.arrive("left", 30.0)
+    with pytest.raises(ValueError, match="already waits"):
+        barrier.arrive("left", 30.5)
+    with pytest.raises(ValueError, match="before an arm has asked"):
+        barrier.release(29.0)

@@ -1,36 +1,19 @@
-"""Model predictive control on the simulated arm: look, estimate, plan, step, until there."""
+"""The MPC executor on the simulated robot: look, estimate, plan, step; supervision and accounting."""
 
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from autonomy.config import ExecutionConfig, PerceptionConfig, SimConfig
-from autonomy.estimation import CalibratedEstimator, JointErrorModel
-from autonomy.execution.mpc import MPCMover, truncate
-from autonomy.geometry import pose_error
-from autonomy.kinematics import GRASP_OPEN, fk, reach_grasp
+from autonomy.config import ExecutionConfig, PlanningConfig, SimConfig, profile
+from autonomy.events import ListSink, PlanComputed, PlanReviewed
+from autonomy.execution.arm_task import ArmTaskMachine
+from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
+from autonomy.execution.mpc import MPCExecutor, step_length, tip_travel, truncate
+from autonomy.kinematics import ARMS, fk, reach_grasp
 from autonomy.perception.pipeline import Perception
-from autonomy.planning.collision import receptacle_walls
-from autonomy.sim.world import SimWorld
-
-
-@pytest.fixture(scope="module")
-def calibrated():
-    from autonomy.rig_calibration import calibrate_error_models, calibrate_sim_rig
-
-    base = SimConfig()
-    world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=0)
-    calib = calibrate_sim_rig(world)
-    calibrate_error_models(world, calib, poses=30, frames=1)
-    return calib
-
-
-def mover_for(world, calib, arm="left", obstacles=(), **kw):
-    """An MPC mover for one arm of a sim world, with the learned model and the real perception."""
-    est = CalibratedEstimator(JointErrorModel.from_dict(calib.models[arm]), calib.T_world_rcm[arm])
-    perception = Perception(calib, PerceptionConfig(), world.scene.receptacle)
-    return MPCMover(world.arms[arm], world.camera, world.clock, perception, est, list(obstacles), **kw)
+from autonomy.ports import ArmMode, AutoSupervisor, PlanDecision
+from autonomy.trial import make_estimator, park
 
 
 def test_truncate_cuts_at_the_travel_limit():
@@ -47,86 +30,68 @@ def test_truncate_cuts_at_the_travel_limit():
     assert len(cut) < len(path)
 
 
-@pytest.mark.slow
-def test_mpc_brings_the_true_jaws_to_a_target_seen_only_through_the_cameras(calibrated):
-    base = SimConfig()
-    world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=11)
+class _Sigma:
+    """A stand-in estimator whose predicted error grows by 0.2 mm per waypoint."""
+
     arm = "left"
-    mover = mover_for(
-        world,
-        calibrated,
-        arm,
-        receptacle_walls(world.scene.receptacle),
-        execution=ExecutionConfig(max_step_m=0.05),
-        grasp_opening=GRASP_OPEN,
+
+    def __init__(self, T):
+        self.T_world_rcm = T
+
+    def sigma_m(self, q, t):
+        return 0.0002 * (1 + int(round(q[0] * 1000)))
+
+
+def test_the_uncertainty_policy_stops_where_the_predicted_error_passes_its_bound():
+    from autonomy.scene import nominal_mount
+
+    T = nominal_mount(SimConfig().rig, "left")
+    q0 = reach_grasp("left", T, -0.03, 0.0, 0.0, 0.02)[1]
+    q1 = reach_grasp("left", T, 0.03, 0.04, 0.0, 0.02, q0)[1]
+    path = q0 + np.linspace(0, 1, 11)[:, None] * (q1 - q0)
+    commands = np.zeros((10, 6))
+    commands[:, 0] = np.arange(10) / 1000  # sigma 0.2, 0.4, 0.6 ... mm
+    travelled = tip_travel(path, "left", T)
+    fixed = ExecutionConfig(max_step_m=0.025)
+    assert step_length(path, _Sigma(T), commands, fixed, 0.0, 0.001) == 0.025
+    ours = ExecutionConfig(step_policy="uncertainty", max_step_m=0.5, min_step_m=0.001, step_sigma_m=0.0005)
+    # Waypoints 1 and 2 predict 0.2 and 0.4 mm: the step ends at waypoint 2.
+    assert step_length(path, _Sigma(T), commands, ours, 0.0, 0.001) == pytest.approx(travelled[2])
+    # A loose tolerance (drop over the receptacle, 4 mm) allows up to 4/3 mm: waypoint 6.
+    assert step_length(path, _Sigma(T), commands, ours, 0.0, 0.004) == pytest.approx(travelled[6])
+
+
+def executor_for(world, calib, arms=("left",), supervisor=None, sink=None, cfg=None):
+    """An executor wired to a sim world with the fast profile's estimator and the real perception."""
+    cfg = cfg or replace(profile("fast").execution, compute_charge="fixed")
+    sink = sink if sink is not None else ListSink()
+    allocator, token = FragmentAllocator(sink), ReceptacleToken(sink)
+    machines = {
+        a: ArmTaskMachine(a, calib.T_world_rcm[a], world.scene.receptacle, allocator, token, cfg, sink) for a in arms
+    }
+    for a in ARMS:
+        if a not in arms:
+            park(world, a)
+    return MPCExecutor(
+        dict(world.arms),
+        world.camera,
+        world.clock,
+        Perception(calib, None, world.scene.receptacle),
+        {a: make_estimator(a, calib, cfg) for a in ARMS},
+        machines,
+        world.scene.receptacle,
+        cfg,
+        PlanningConfig(),
+        supervisor or AutoSupervisor(),
+        sink,
     )
-    world.arms[arm].set_grasp(False)
-    T_target, _ = reach_grasp(arm, calibrated.T_world_rcm[arm], -0.02, 0.03, np.pi / 3, 0.012)
-    result = mover.move_to(T_target)
-    assert result.reached, result.reason
-    dp, dr = pose_error(world.truth.T_world_gripper(arm), T_target)
-    raw = pose_error(calibrated.T_world_rcm[arm] @ fk(world.arms[arm].joints(), arm), T_target)[0]
-    assert dp < 0.0015 and np.degrees(dr) < 2.0, (dp, np.degrees(dr))
-    assert raw > 3 * dp  # the encoders alone would be far off: the cameras and the model did it
-    assert 1 <= result.replans <= 10
 
 
 @pytest.mark.slow
-def test_one_arm_removes_a_detected_fragment_into_the_receptacle(calibrated, make_world):
+def test_one_arm_clears_two_fragments_left_most_first_with_no_contact(calibrated_rig, make_world):
     from conftest import rect
 
-    from autonomy.execution.arm_task import remove_fragment
-    from autonomy.scene import Fragment
-
-    world = make_world([Fragment(0, rect(0.010, 0.007), 0.004, -0.03, 0.03, 0.4)], seed=12)
-    from autonomy.rig_calibration import park_arms
-
-    park_arms(world)
-    mover = mover_for(world, calibrated, execution=ExecutionConfig(max_step_m=0.05))
-    (det,) = mover.perception.detect(world.camera.capture()).fragments
-    outcome = remove_fragment(mover, det, "fragment0", [], world.scene.receptacle)
-    assert outcome.removed, (outcome.stage, outcome.reason)
-    (state,) = world.truth.fragments()
-    assert state.status == "receptacle"
-    assert world.truth.contacts() == []  # no touch of the surface, the walls or the other arm
-
-
-def test_a_rejected_plan_is_not_run_and_both_plan_and_decision_are_recorded(calibrated):
-    from autonomy.events import ListSink, PlanComputed, PlanReviewed
-    from autonomy.ports import PlanDecision
-
-    class Surgeon:
-        def __init__(self):
-            self.seen = []
-
-        def review_plan(self, review):
-            self.seen.append(review)
-            return PlanDecision("reject", "surgeon", "too close to the vessel")
-
-    base = SimConfig()
-    world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=13)
-    arm = "left"
-    sink, surgeon = ListSink(), Surgeon()
-    mover = mover_for(world, calibrated, arm, supervisor=surgeon, sink=sink)
-    q_before = world.truth.joints(arm)
-    T_target, _ = reach_grasp(arm, calibrated.T_world_rcm[arm], -0.02, 0.03, 0.0, 0.015)
-    result = mover.move_to(T_target)
-    assert not result.reached and "rejected by surgeon: too close" in result.reason
-    np.testing.assert_allclose(world.truth.joints(arm), q_before, atol=1e-9)  # nothing moved
-    assert len(surgeon.seen) == 1 and surgeon.seen[0].path.shape[1] == 6
-    assert [type(e) for e in sink.events] == [PlanComputed, PlanReviewed]
-    assert sink.events[1].action == "reject" and sink.events[1].by == "surgeon"
-    with pytest.raises(ValueError, match="approve"):
-        PlanDecision("maybe")
-
-
-@pytest.mark.slow
-def test_one_arm_clears_the_surface(calibrated, make_world):
-    from conftest import rect
-
-    from autonomy.events import FragmentAllocated, ListSink
-    from autonomy.execution.arm_task import clear_surface
-    from autonomy.execution.coordination import FragmentAllocator
+    from autonomy.events import FragmentAllocated
     from autonomy.scene import Fragment
 
     frags = [
@@ -134,12 +99,81 @@ def test_one_arm_clears_the_surface(calibrated, make_world):
         Fragment(1, rect(0.008, 0.008), 0.005, -0.01, 0.01, 1.1),
     ]
     world = make_world(frags, seed=14)
-    mover = mover_for(world, calibrated, execution=ExecutionConfig(max_step_m=0.05))
     sink = ListSink()
-    outcomes = clear_surface(mover, FragmentAllocator(sink), world.scene.receptacle)
-    assert [o.removed for o in outcomes] == [True, True], [(o.stage, o.reason) for o in outcomes]
+    ex = executor_for(world, calibrated_rig, sink=sink)
+    summary = ex.run(300.0)
+    assert summary.reason == "clear"
     assert all(f.status == "receptacle" for f in world.truth.fragments())
     assert world.truth.contacts() == []
-    # Greedy for the left arm: the left-most fragment first (x = -35 mm, then -10 mm).
     firsts = [e.x for e in sink.of(FragmentAllocated)]
-    assert firsts[0] == pytest.approx(-0.035, abs=0.002) and firsts[1] == pytest.approx(-0.01, abs=0.002)
+    assert firsts[:2] == [pytest.approx(-0.035, abs=0.002), pytest.approx(-0.01, abs=0.002)]
+    # Every second of the trial is accounted to exactly one of the four kinds.
+    acc = summary.accounts["left"]
+    assert acc.perception + acc.planning + acc.movement + acc.waiting == pytest.approx(
+        world.t - ex_start(sink), abs=1e-6
+    )
+
+
+def ex_start(sink):
+    """Trial time at the first event of the run (the first look)."""
+    from autonomy.events import Looked
+
+    first = sink.of(Looked)[0]
+    return first.t - first.camera_s - first.compute_s
+
+
+@pytest.mark.slow
+def test_a_rejected_plan_is_not_run_and_the_arm_gives_the_fragment_up(calibrated_rig, make_world):
+    from conftest import rect
+
+    from autonomy.events import AttemptEnded
+    from autonomy.scene import Fragment
+
+    class Surgeon(AutoSupervisor):
+        def __init__(self):
+            self.seen = []
+
+        def review_plan(self, review):
+            self.seen.append(review)
+            return PlanDecision("reject", "surgeon", "too close to the vessel")
+
+    world = make_world([Fragment(0, rect(0.010, 0.007), 0.004, -0.03, 0.03, 0.4)], seed=13)
+    sink, surgeon = ListSink(), Surgeon()
+    ex = executor_for(world, calibrated_rig, supervisor=surgeon, sink=sink)
+    q_before = world.truth.motor_joints("left")
+    for _ in range(3):
+        ex.cycle()
+    np.testing.assert_allclose(world.truth.motor_joints("left"), q_before, atol=1e-12)  # no motor moved
+    assert len(surgeon.seen) == 3 and surgeon.seen[0].path.shape[1] == 6
+    assert [e.action for e in sink.of(PlanReviewed)] == ["reject"] * 3
+    assert len(sink.of(PlanComputed)) == 3
+    (ended,) = sink.of(AttemptEnded)  # the third rejection in a row ends the attempt
+    assert not ended.removed and "rejected by surgeon: too close" in ended.reason
+    with pytest.raises(ValueError, match="approve"):
+        PlanDecision("maybe")
+
+
+@pytest.mark.slow
+def test_a_manual_arm_goes_where_the_person_points_while_the_other_works(calibrated_rig, make_world):
+    from conftest import rect
+
+    from autonomy.events import ModeChanged
+    from autonomy.geometry import pose_error
+    from autonomy.scene import Fragment
+
+    target = reach_grasp("right", calibrated_rig.T_world_rcm["right"], 0.05, 0.045, np.pi / 2, 0.03)[0]
+
+    class Teleop(AutoSupervisor):
+        def arm_mode(self, arm):
+            return ArmMode("manual", target, None, "surgeon") if arm == "right" else ArmMode()
+
+    world = make_world([Fragment(0, rect(0.010, 0.007), 0.004, -0.035, 0.03, 0.4)], seed=15)
+    sink = ListSink()
+    ex = executor_for(world, calibrated_rig, arms=ARMS, supervisor=Teleop(), sink=sink)
+    for _ in range(8):
+        ex.cycle()
+    dp, _ = pose_error(world.truth.T_world_gripper("right"), target)
+    assert dp < 0.003  # the manual arm reached the person's target through the cameras
+    assert [(e.arm, e.mode) for e in sink.of(ModeChanged)] == [("right", "manual")]
+    assert ex.machines["left"].stage not in ("fetch",)  # the left arm kept working meanwhile
+    assert world.truth.contacts() == []

@@ -1,0 +1,105 @@
+"""Trials end to end, failure labelling against the sim's truth, the motion bound, Table I."""
+
+import json
+from dataclasses import replace
+
+import pytest
+
+from autonomy.events import DetectionsReviewed, FragmentAllocated, JawsCommanded, PickupChecked
+from autonomy.report import aggregate, format_table1, table1
+from autonomy.trial import FAILURE_MODES, TrialSpec, TruthLabeller, motion_lower_bound, run_trial
+
+METRIC_KEYS = {
+    "seed", "profile", "arms", "fragments_total", "fragments_removed", "sim_seconds", "per_fragment_s",
+    "breakdown", "replans_per_fragment", "failures", "collisions", "min_clearance_m", "motion_lower_bound_s",
+}  # fmt: skip
+
+
+def fixed(spec: TrialSpec):
+    """The spec's config with constant compute charges, for exact replay."""
+    cfg = spec.config()
+    return replace(cfg, execution=replace(cfg.execution, compute_charge="fixed"))
+
+
+@pytest.mark.slow
+def test_a_two_arm_trial_clears_the_surface_with_no_collision(calibrated_rig):
+    spec = TrialSpec(arms=2, fragments=4, seed=3, profile="fast")
+    r = run_trial(spec, calibrated_rig, config=fixed(spec))
+    m = r.metrics()
+    assert METRIC_KEYS <= set(m) and set(m["failures"]) == set(FAILURE_MODES)
+    assert m["fragments_removed"] == 4 and m["stop_reason"] == "clear"
+    assert m["collisions"] == 0 and m["min_clearance_m"] > 0
+    assert sum(m["breakdown"].values()) == pytest.approx(1.0, abs=1e-4)
+    # Each arm's time is split without gaps or overlaps into the four kinds.
+    for acc in r.summary.accounts.values():
+        assert acc.perception + acc.planning + acc.movement + acc.waiting == pytest.approx(r.sim_seconds, abs=1e-6)
+    # Both arms worked, each its own side first (greedy allocation).
+    firsts = {}
+    for e in r.events:
+        if isinstance(e, FragmentAllocated):
+            firsts.setdefault(e.arm, e.x)
+    assert firsts["left"] < firsts["right"]
+    assert 0 < m["motion_lower_bound_s"] < m["sim_seconds"]
+    json.dumps(m)  # plain JSON
+
+
+@pytest.mark.slow
+def test_same_seed_and_fixed_compute_charges_give_the_same_trial(calibrated_rig):
+    spec = TrialSpec(arms=1, fragments=2, seed=5, profile="fast")
+    a = run_trial(spec, calibrated_rig, config=fixed(spec)).metrics()
+    b = run_trial(spec, calibrated_rig, config=fixed(spec)).metrics()
+    a.pop("wall_seconds"), b.pop("wall_seconds")
+    assert a == b
+
+
+def test_the_motion_bound_shares_fragments_and_two_arms_need_less(make_world):
+    from conftest import rect
+
+    from autonomy.config import ExecutionConfig
+    from autonomy.scene import Fragment
+
+    frags = [Fragment(i, rect(0.01, 0.008), 0.004, x, 0.03, 0.3) for i, x in enumerate((-0.04, -0.02, 0.02, 0.04))]
+    world = make_world(frags)
+    one = motion_lower_bound(world, ("left",), ExecutionConfig())
+    two = motion_lower_bound(world, ("left", "right"), ExecutionConfig())
+    assert 0 < two < one
+    # Two symmetric halves: each arm does two fragments, so about half the one-arm time.
+    assert two == pytest.approx(one / 2, rel=0.35)
+
+
+def test_the_labeller_reads_the_truth_for_false_detections_misses_and_empty_grasps(make_world):
+    from conftest import rect
+
+    from autonomy.scene import Fragment
+
+    world = make_world([Fragment(0, rect(0.01, 0.008), 0.004, 0.0, 0.03, 0.3)])
+    lab = TruthLabeller(world)
+    lab.emit(DetectionsReviewed(1.0, "left", (), "approve", "auto"))  # the fragment, in plain view, missed
+    lab.emit(DetectionsReviewed(2.0, "left", (), "approve", "auto"))  # counted once per fragment
+    lab.emit(FragmentAllocated(3.0, "left", 0, 0.0005, 0.0305))  # the real one
+    lab.emit(FragmentAllocated(4.0, "left", 1, -0.05, 0.05))  # nothing there
+    lab.emit(JawsCommanded(5.0, "left", True, "close"))
+    lab.emit(PickupChecked(6.0, "left", True, 0.9))  # closed on nothing, but the check says held
+    modes = [f.mode for f in lab.finish()]
+    assert modes == ["fragment_false_negative", "fragment_false_positive", "grasp_failure", "pickup_false_positive"]
+
+
+def test_table1_averages_as_the_paper_does():
+    def trial(arms, seconds, removed, plans, share_wait, grasp_failures):
+        return {
+            "seed": 0, "profile": "paper", "arms": arms, "overrides": [], "fragments_total": 6,
+            "fragments_removed": removed, "sim_seconds": seconds, "per_fragment_s": seconds / removed,
+            "breakdown": {"perception": 0.1, "planning": 0.1, "movement": 0.8 - share_wait, "waiting": share_wait},
+            "compute_share": 0.01, "replans_per_fragment": plans,
+            "failures": {k: (grasp_failures if k == "grasp_failure" else 0) for k in FAILURE_MODES},
+            "collisions": 0, "min_clearance_m": 0.001, "motion_lower_bound_s": seconds / 2,
+        }  # fmt: skip
+
+    g = aggregate([trial(2, 100.0, 5, 10.0, 0.1, 1), trial(2, 300.0, 6, 12.0, 0.3, 0)])
+    assert g["per_fragment_s"] == pytest.approx(400.0 / 11)  # total time over fragments removed
+    assert g["waiting"] == pytest.approx(100 * (0.1 * 100 + 0.3 * 300) / 400)  # weighted by time
+    assert g["replans_per_fragment"] == pytest.approx((10 * 5 + 12 * 6) / 11)
+    assert g["failures"]["grasp_failure"] == pytest.approx(100 / 12)
+    groups = table1([trial(1, 600.0, 6, 11.0, 0.0, 0), trial(2, 400.0, 6, 10.0, 0.1, 0)])
+    text = format_table1(groups)
+    assert "two arms over one arm, paper: 1.50x" in text and "91.8" in text and "60.3" in text
