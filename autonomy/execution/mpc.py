@@ -54,6 +54,7 @@ from autonomy.ports import (
     DetectionReview,
     PlanReview,
     StereoCamera,
+    StereoFrame,
     Supervisor,
 )
 from autonomy.scene import Receptacle
@@ -258,7 +259,7 @@ class MPCExecutor:
         return bool(acted), done
 
     # ---- sensing ---------------------------------------------------------------------------
-    def _look(self) -> tuple[object, Detections]:
+    def _look(self) -> tuple[StereoFrame, Detections]:
         t0 = self.clock.now()
         frame = self.camera.capture()
         t_cam = self.clock.now() - t0
@@ -310,15 +311,15 @@ class MPCExecutor:
         self.sink.emit(DetectionsReviewed(t, arm, shown, decision.action, decision.by))
         return out
 
-    def _intent(self, arm: ArmSide, frame: object, fragments: tuple[FragmentDetection, ...], t: float) -> Intent:
+    def _intent(self, arm: ArmSide, frame: StereoFrame, fragments: tuple[FragmentDetection, ...], t: float) -> Intent:
         machine, drv, est = self.machines[arm], self.drivers[arm], self.est[arm]
         q = drv.joints()
         beliefs = Beliefs(t, est.estimate(q), q, fragments)
         it = machine.intent(beliefs)
         if isinstance(it, Check):
             check = pickup_check(
-                frame.left,  # type: ignore[attr-defined]
-                frame.right,  # type: ignore[attr-defined]
+                frame.left,
+                frame.right,
                 self.perception.calib,
                 beliefs.T_gripper,
                 drv.grasp(),
