@@ -27,17 +27,18 @@ from autonomy.events import (
     FragmentAllocated,
     JawsCommanded,
     ListSink,
+    Looked,
     NullSink,
     PickupChecked,
 )
 from autonomy.execution.arm_task import ArmTaskMachine, Attempt
 from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
 from autonomy.execution.mpc import Estimator, ExecutionSummary, MPCExecutor
-from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, jacobian, reach_grasp
+from autonomy.kinematics import ARMS, GRASP_OPEN, JAW_RADIUS, ArmSide, jacobian, reach_grasp
 from autonomy.perception.calibration import CalibrationError, StereoCalibration
+from autonomy.perception.fragments import narrow_axis
 from autonomy.perception.pipeline import Perception
 from autonomy.ports import Supervisor
-from autonomy.scene import Fragment
 from autonomy.sim.world import SimWorld
 from autonomy.trajectory import time_parameterize
 
@@ -122,8 +123,8 @@ class TrialResult:
 
     def compute_share(self) -> float:
         """Measured perception and planning compute as a share of trial time (camera time excluded)."""
-        looks = [e for e in self.events if type(e).__name__ == "Looked"]
-        compute = sum(e.compute_s for e in looks) + sum(self.summary.plan_compute_s)  # type: ignore[attr-defined]
+        looks = [e for e in self.events if isinstance(e, Looked)]
+        compute = sum(e.compute_s for e in looks) + sum(self.summary.plan_compute_s)
         return compute / self.sim_seconds if self.sim_seconds > 0 else 0.0
 
     def metrics(self) -> dict[str, Any]:
@@ -273,13 +274,6 @@ def _matches(fs: Any, p: np.ndarray) -> bool:
 
 
 # ---- the motion lower bound ---------------------------------------------------------------------
-def jaw_angle_of(f: Fragment) -> float:
-    """The closing direction across a fragment's narrow axis (world yaw, in [0, pi))."""
-    (_, _), (w, h), deg = cv2.minAreaRect(f.outline.astype(np.float32))
-    a = np.deg2rad(deg) + (0.0 if w < h else np.pi / 2) + f.yaw
-    return float(a % np.pi)
-
-
 def motion_lower_bound(world: SimWorld, arms: tuple[ArmSide, ...], cfg: ExecutionConfig) -> float:
     """Seconds the arms would need with perfect knowledge and no stops but at the jaws [s].
 
@@ -309,16 +303,15 @@ def motion_lower_bound(world: SimWorld, arms: tuple[ArmSide, ...], cfg: Executio
         f = min(left, key=lambda f: f.x) if arm == "left" else max(left, key=lambda f: f.x)
         left.remove(f)
         T_rcm = world.truth.T_world_rcm(arm)
-        a = jaw_angle_of(f)
+        a, _ = narrow_axis(f.outline_world())  # the jaw angle perception would give, from the true outline
+        grasp_z = cfg.grasp_tip_z_m + JAW_RADIUS
         above = reach_grasp(arm, T_rcm, f.x, f.y, a, f.height + cfg.approach_m, q_now[arm])
-        down = reach_grasp(arm, T_rcm, f.x, f.y, a, cfg.grasp_tip_z_m + 0.0013, q_now[arm])
+        down = reach_grasp(arm, T_rcm, f.x, f.y, a, grasp_z, q_now[arm])
         dx = -cfg.drop_offset_m if arm == "left" else cfg.drop_offset_m
         drop = reach_grasp(arm, T_rcm, rec.centre[0] + dx, rec.centre[1], a, rec.wall_height + cfg.drop_above_walls_m)
         if above is None or down is None or drop is None:
             continue
-        T_lift = down[0].copy()
-        T_lift[2, 3] += cfg.lift_m
-        lift = reach_grasp(arm, T_rcm, f.x, f.y, a, cfg.grasp_tip_z_m + 0.0013 + cfg.lift_m, down[1])
+        lift = reach_grasp(arm, T_rcm, f.x, f.y, a, grasp_z + cfg.lift_m, down[1])
         q_lift = down[1] if lift is None else lift[1]
         clocks[arm] += duration(arm, np.array([q_now[arm], above[1], down[1]])) + jaw_s
         clocks[arm] += duration(arm, np.array([down[1], q_lift, drop[1]])) + jaw_s

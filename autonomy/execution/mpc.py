@@ -208,7 +208,7 @@ class MPCExecutor:
         t0 = self.clock.now()
         frame, det = self._look()
         t_sensed = self.clock.now()
-        fragments = self._surface_fragments(det)
+        surface = fragments = self._surface_fragments(det)
         intents: dict[ArmSide, Intent] = {}
         manual: dict[ArmSide, ArmMode] = {}
         for arm in self.drivers:
@@ -245,12 +245,12 @@ class MPCExecutor:
                 acted.add(arm)
         moves = {arm: it for arm, it in intents.items() if isinstance(it, Move)}
         t_plan0 = self.clock.now()
-        steps = self._plan_and_step(moves, det, t_sensed) if moves else {}
+        steps = self._plan_and_step(moves, surface, t_sensed) if moves else {}
         t_planned = self.clock.now()
         acted |= set(steps)
         stops = self._wait_until_still(acted)
         t_end = self.clock.now()
-        self._account(intents, acted, stops, t0, t_sensed, t_plan0, t_planned, t_end)
+        self._account(intents, acted, stops, steps, t0, t_sensed, t_plan0, t_planned, t_end)
         done = (
             not manual
             and all(m.finished for m in self.machines.values())
@@ -339,18 +339,16 @@ class MPCExecutor:
         self.jaws_open[arm] = not it.closed
 
     # ---- planning and stepping -------------------------------------------------------------
-    def _obstacles(self, det: Detections) -> list[Box]:
-        frags = self._surface_fragments(det)
-        return self.walls + [fragment_box(d, f"fragment{i}") for i, d in enumerate(frags)]
+    def _obstacles(self, surface: tuple[FragmentDetection, ...]) -> list[Box]:
+        return self.walls + [fragment_box(d, f"fragment{i}") for i, d in enumerate(surface)]
 
-    def _ignore(self, det: Detections, move: Move) -> frozenset[str]:
+    def _ignore(self, surface: tuple[FragmentDetection, ...], move: Move) -> frozenset[str]:
         if move.fragment is None:
             return frozenset()
         x, y = move.fragment
-        frags = self._surface_fragments(det)
         return frozenset(
             f"fragment{i}"
-            for i, d in enumerate(frags)
+            for i, d in enumerate(surface)
             if (float(d.centroid[0]) - x) ** 2 + (float(d.centroid[1]) - y) ** 2 <= SAME_FRAGMENT_M**2
         )
 
@@ -358,11 +356,13 @@ class MPCExecutor:
         opening = GRASP_OPEN if self.jaws_open[arm] else self.drivers[arm].grasp()
         return ArmGeometry(arm, self.est[arm].T_world_rcm, opening)
 
-    def _task(self, arm: ArmSide, det: Detections, move: Move | None, q_true: Array, q_enc: Array) -> ArmTask:
+    def _task(
+        self, arm: ArmSide, surface: tuple[FragmentDetection, ...], move: Move | None, q_true: Array, q_enc: Array
+    ) -> ArmTask:
         if move is None:
             return ArmTask(self._geometry(arm), q_true, path=np.repeat(q_true[None], self.plan_cfg.waypoints, 0))
         limits = self._limits(q_true, q_enc)
-        return ArmTask(self._geometry(arm), q_true, move.target, ignore=self._ignore(det, move), limits=limits)
+        return ArmTask(self._geometry(arm), q_true, move.target, ignore=self._ignore(surface, move), limits=limits)
 
     def _limits(self, q_true: Array, q_enc: Array) -> JointLimits:
         """One arm's joint limits in estimated true joints, so that its encoder commands keep the real ones.
@@ -378,16 +378,22 @@ class MPCExecutor:
         return JointLimits(tuple(lo), tuple(hi))
 
     def _plan(
-        self, moving: list[ArmSide], moves: dict[ArmSide, Move], det: Detections, q_true: dict, q_enc: dict
+        self,
+        moving: list[ArmSide],
+        moves: dict[ArmSide, Move],
+        surface: tuple[FragmentDetection, ...],
+        obstacles: list[Box],
+        q_true: dict,
+        q_enc: dict,
     ) -> Plan:
         tasks = [
-            self._task(arm, det, moves.get(arm) if arm in moving else None, q_true[arm], q_enc[arm])
+            self._task(arm, surface, moves.get(arm) if arm in moving else None, q_true[arm], q_enc[arm])
             for arm in self.drivers
         ]
         if len(moving) == 1 and len(tasks) == 2:
             tasks.sort(key=lambda t: t.path is not None)  # the planned arm first
         t0 = time.perf_counter()
-        result = plan(tasks, self._obstacles(det), self.plan_cfg, self.camera_position)
+        result = plan(tasks, obstacles, self.plan_cfg, self.camera_position)
         measured = time.perf_counter() - t0
         compute = measured if self.cfg.compute_charge == "measured" else self.cfg.fixed_planning_s
         self.clock.sleep(compute)
@@ -400,12 +406,15 @@ class MPCExecutor:
             )
         return result
 
-    def _plan_and_step(self, moves: dict[ArmSide, Move], det: Detections, t: float) -> dict[ArmSide, float]:
+    def _plan_and_step(
+        self, moves: dict[ArmSide, Move], surface: tuple[FragmentDetection, ...], t: float
+    ) -> dict[ArmSide, float]:
         """Plan the moving arms together (one at a time if that fails), step, return their travel [m]."""
         q_enc = {arm: drv.joints() for arm, drv in self.drivers.items()}
         q_true = {arm: self.est[arm].joint_estimate(q) for arm, q in q_enc.items()}
         order = sorted(moves)
-        result = self._plan(order, moves, det, q_true, q_enc)
+        obstacles = self._obstacles(surface)
+        result = self._plan(order, moves, surface, obstacles, q_true, q_enc)
         planned: dict[ArmSide, Array] = {}
         if result.ok:
             planned = {arm: result.paths[arm] for arm in order}
@@ -414,7 +423,7 @@ class MPCExecutor:
                 self._plan_failures[arm] += 1
             if len(order) == 2:  # each alone, the other holding still; the first that works moves
                 for arm in order:
-                    solo = self._plan([arm], moves, det, q_true, q_enc)
+                    solo = self._plan([arm], moves, surface, obstacles, q_true, q_enc)
                     if solo.ok:
                         planned = {arm: solo.paths[arm]}
                         break
@@ -445,7 +454,9 @@ class MPCExecutor:
             commands = np.array([est.command_for(qt, q_enc[arm]) for qt in path[1:]])
             length = step_length(path, est, commands, self.cfg, self.clock.now(), moves[arm].tol_m)
             step = truncate(path, arm, est.T_world_rcm, length)
-            cmd = np.array([est.command_for(qt, q_enc[arm]) for qt in step[1:]])
+            # A cut step is the path's first waypoints plus one interpolated point: only that one is new.
+            cut = len(step) < len(path) or not np.array_equal(step[-1], path[-1])
+            cmd = np.vstack([commands[: len(step) - 2], est.command_for(step[-1], q_enc[arm])]) if cut else commands
             try:
                 self.drivers[arm].follow(cmd)
             except ValueError as e:  # the driver refuses commands outside the joint limits
@@ -488,6 +499,7 @@ class MPCExecutor:
         intents: dict[ArmSide, Intent],
         acted: set[ArmSide],
         stops: dict[ArmSide, float],
+        travel: dict[ArmSide, float],
         t0: float,
         t_sensed: float,
         t_plan0: float,
@@ -495,17 +507,16 @@ class MPCExecutor:
         t_end: float,
     ) -> None:
         """Split this cycle's time per arm into perception, planning, movement and waiting."""
-        t_motion = t_planned
         for arm in acted:
-            self.barrier.arrive(arm, stops.get(arm, t_motion))
+            self.barrier.arrive(arm, stops.get(arm, t_planned))
         waits = self.barrier.release(t_end) if acted else {}
         for arm, acc in self.accounts.items():
             it = intents.get(arm)
             machine = self.machines[arm]
-            attempt = machine.attempt if machine.attempt is not None else None
+            attempt = machine.attempt
             parts: dict[str, float]
             if arm in acted:
-                moved = stops.get(arm, t_motion) - t_motion
+                moved = stops.get(arm, t_planned) - t_planned
                 parts = {
                     "perception": t_sensed - t0,
                     "planning": t_planned - t_plan0,
@@ -513,8 +524,8 @@ class MPCExecutor:
                     "waiting": waits.get(arm, 0.0) + (t_plan0 - t_sensed),
                 }
                 acc.steps += 1
-                if isinstance(it, Move):
-                    self.sink.emit(StepExecuted(t_end, arm, it.stage, 0.0, max(moved, 0.0)))
+                if isinstance(it, Move) and arm in travel:
+                    self.sink.emit(StepExecuted(t_end, arm, it.stage, travel[arm], max(moved, 0.0)))
             elif isinstance(it, Wait) or it is None:
                 parts = {"waiting": t_end - t0}
             else:  # wanted to move but got no plan this cycle

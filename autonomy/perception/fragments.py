@@ -178,7 +178,7 @@ def _match(
     return [(int(i), int(j)) for i, j in zip(rows, cols) if cost[i, j] < 1e5]
 
 
-def _narrow_axis(outline: Array) -> tuple[float, tuple[float, float]]:
+def narrow_axis(outline: Array) -> tuple[float, tuple[float, float]]:
     """Jaw angle across the narrow axis [rad, in [0, pi)], and (long, short) widths [m].
 
     From the second moments of the outline points: the long axis is at
@@ -223,7 +223,7 @@ def detect_fragments(
         if receptacle is not None and _in_receptacle(p, receptacle, cfg):
             continue
         outline = calib.rays_to_plane(rl[i].contour, float(p[2]))[:, :2]
-        angle, size = _narrow_axis(outline) if len(outline) >= 3 else (0.0, (0.0, 0.0))
+        angle, size = narrow_axis(outline) if len(outline) >= 3 else (0.0, (0.0, 0.0))
         grasp = np.array([p[0], p[1], p[2] / 2])
         out.append(FragmentDetection(p, grasp, angle, outline, size, a, b, occ, rl[i].split or rr[j].split))
     return _merge_cut_pieces(out)
@@ -252,7 +252,7 @@ def _merge_cut_pieces(
                 hull = cv2.convexHull(outline.astype(np.float32)).reshape(-1, 2).astype(np.float64)
                 wa, wb = polygon_area(da.outline), polygon_area(db.outline)
                 c = (wa * da.centroid + wb * db.centroid) / max(wa + wb, 1e-12)
-                angle, size = _narrow_axis(hull)
+                angle, size = narrow_axis(hull)
                 out[a] = FragmentDetection(
                     c, np.array([c[0], c[1], c[2] / 2]), angle, hull, size, da.pixel_left, da.pixel_right, True, True
                 )
