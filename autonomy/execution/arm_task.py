@@ -220,12 +220,8 @@ class ArmTaskMachine:
         self.attempt = Attempt(self.arm, pick.x, pick.y, b.t)
         self._plans_this_move = self._rejections = 0
         x, y, top = float(det.centroid[0]), float(det.centroid[1]), float(det.centroid[2])
-        above = reach_grasp(self.arm, self.T_world_rcm, x, y, det.jaw_angle, top + c.approach_m, b.q)
-        down = (
-            None
-            if above is None
-            else reach_grasp(self.arm, self.T_world_rcm, x, y, det.jaw_angle, c.grasp_tip_z_m + JAW_RADIUS, above[1])
-        )
+        above = self._reach(x, y, det.jaw_angle, top + c.approach_m, b.q)
+        down = None if above is None else self._reach(x, y, det.jaw_angle, c.grasp_tip_z_m + JAW_RADIUS, above[1])
         if above is None or down is None:
             self._fail("approach", "no reachable grasp at the fragment", b.t)
             return None
