@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -77,8 +77,6 @@ class TrialSpec:
             raise ValueError(f"fragments must be between 0 and 12, got {self.fragments}")
 
     def config(self) -> Config:
-        from dataclasses import replace
-
         base = with_overrides(profile(self.profile), list(self.overrides))
         return replace(base, sim=replace(base.sim, scene=replace(base.sim.scene, fragments=self.fragments)))
 
@@ -165,8 +163,6 @@ def load_or_calibrate(
     path: Path | str | None, config: Config, progress: Progress | None = None, poses: int | None = None
 ) -> StereoCalibration:
     """The rig's calibration from ``path``, or made now on an empty copy of the rig and saved there."""
-    from dataclasses import replace
-
     from autonomy.rig_calibration import ERROR_POSES, calibrate_error_models, calibrate_sim_rig
 
     say = progress or (lambda _m: None)
