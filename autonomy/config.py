@@ -236,6 +236,8 @@ class ExecutionConfig:
     drop_above_walls_m: float = 0.015  # finger tips above the receptacle's walls when releasing
     drop_offset_m: float = 0.025  # each arm drops this far to its own side of the receptacle's centre
     home_tip_m: tuple[float, float, float] = (-0.045, 0.035, 0.05)  # left arm; the right is mirrored in x
+    margin_sigmas: float = 0.0  # keep the arms apart by this many more combined predicted tip errors (the paper: none)
+    max_margin_growth_m: float = 0.003
     max_plans_per_move: int = 30
     max_rejections: int = 3  # plans a supervisor may reject in a row before the arm gives the fragment up
     attempts_per_spot: int = 3  # failed attempts at one place before the arms leave it
@@ -283,6 +285,12 @@ class PlanningConfig:
     arm_slots: int = 4  # worst arm-arm entries per interval
     max_iterations: int = 15
     max_penalty_rounds: int = 4
+    arm_extra_m: float = 0.0  # the two arms keep this much more than the margin from each other
+
+    @property
+    def arm_margin_m(self) -> float:
+        """The clearance the two arms keep from each other [m]."""
+        return self.safety_margin_m + self.arm_extra_m
 
     def step_limits(self, share: float = 1.0) -> tuple[float, ...]:
         """Per-joint step limit per waypoint interval (rotary [rad], insertion [m]), times ``share``."""
@@ -313,7 +321,9 @@ def profile(name: str) -> Config:
     if name == "paper":
         return replace(base, sim=replace(base.sim, servo=replace(base.sim.servo, tip_speed_mps=0.01)))
     if name == "fast":
-        fast = replace(base.execution, estimator="calibrated", step_policy="uncertainty", max_step_m=0.15)
+        fast = replace(
+            base.execution, estimator="calibrated", step_policy="uncertainty", max_step_m=0.15, margin_sigmas=2.0
+        )
         return replace(base, profile="fast", execution=fast)
     raise ValueError(f"unknown profile {name!r}: choose 'paper' or 'fast'")
 

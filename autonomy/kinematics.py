@@ -16,7 +16,7 @@ jaw rotation axis (the marks on the fingers face +z).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -94,6 +94,11 @@ class JointLimits:
 
     def hi(self) -> Array:
         return np.asarray(self.upper, dtype=float)
+
+    def shrunk(self, margin: Array | tuple[float, ...]) -> JointLimits:
+        """These limits moved inwards by ``margin`` per joint (rad; insertion m)."""
+        m = np.asarray(margin, dtype=float)
+        return replace(self, lower=tuple(self.lo() + m), upper=tuple(self.hi() - m))
 
     def violations(self, q: Array, tol: float = 1e-9) -> list[str]:
         """Human-readable list of the joints of q outside the limits (empty when within)."""

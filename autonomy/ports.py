@@ -19,6 +19,7 @@ from autonomy.kinematics import ArmSide
 
 __all__ = [
     "ArmDriver",
+    "ArmGroup",
     "ArmMode",
     "AutoSupervisor",
     "Clock",
@@ -76,6 +77,14 @@ class ArmDriver(Protocol):
     def is_moving(self) -> bool:
         """True while a motion or a jaw action is under way."""
         ...
+
+
+@runtime_checkable
+class ArmGroup(Protocol):
+    """The arms driven together: each follows its joint path (all with the same number of
+    waypoints), every arm reaching each waypoint at the same instant, from rest."""
+
+    def follow_together(self, paths: dict[ArmSide, Array]) -> None: ...
 
 
 @runtime_checkable

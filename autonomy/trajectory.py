@@ -20,6 +20,14 @@ from autonomy.geometry import Array
 
 METRIC = np.array([1.0, 1.0, 5.0, 1.0, 1.0, 1.0])
 
+
+def _metric(n: int) -> Array:
+    """The joint metric for a vector of n joints: one arm's (6), or several arms' stacked."""
+    if n % 6:
+        raise ValueError(f"a joint vector has 6 entries per arm, got {n}")
+    return np.tile(METRIC, n // 6)
+
+
 TipGain = Callable[[Array, Array], float]
 """tip_gain(q, d): tip speed [m/s] per unit sigma_dot when moving along direction d at q."""
 
@@ -105,7 +113,7 @@ def corner_speed(d_prev: Array, d_next: Array, accel_max: Array, corner_blend_s:
 
 def unit_direction(dq: Array) -> Array:
     """dq scaled to unit length in METRIC (zero stays zero)."""
-    n = float(np.linalg.norm(np.asarray(dq) * METRIC))
+    n = float(np.linalg.norm(np.asarray(dq) * _metric(len(dq))))
     return np.zeros_like(dq) if n < 1e-15 else np.asarray(dq) / n
 
 
@@ -118,13 +126,19 @@ def time_parameterize(
     corner_blend_s: float,
     v_start: float = 0.0,
 ) -> JointTrajectory:
-    """Fastest timing of the path through ``waypoints`` (N, 6), starting at speed v_start, ending at rest."""
+    """Fastest timing of the path through ``waypoints`` (N, 6), starting at speed v_start, ending at rest.
+
+    Several arms stacked ((N, 12) waypoints with limits tiled) are timed as one path: every arm
+    reaches each waypoint at the same instant and moves linearly between them in step with the
+    others, which is what a centralized plan assumes.
+    """
     P = np.atleast_2d(np.asarray(waypoints, dtype=float))
+    metric = _metric(P.shape[1])
     vmax = np.asarray(velocity_max, dtype=float)
     amax = np.asarray(accel_max, dtype=float)
     keep = [P[0]]
     for q in P[1:]:
-        if np.linalg.norm((q - keep[-1]) * METRIC) > 1e-12:
+        if np.linalg.norm((q - keep[-1]) * metric) > 1e-12:
             keep.append(q)
     P = np.array(keep)
     if len(P) < 2:
@@ -132,7 +146,7 @@ def time_parameterize(
     dirs, lengths, seg_v, seg_a = [], [], [], []
     for q0, q1 in zip(P[:-1], P[1:]):
         dq = q1 - q0
-        L = float(np.linalg.norm(dq * METRIC))
+        L = float(np.linalg.norm(dq * metric))
         d = dq / L
         ad = np.abs(d)
         nz = ad > 1e-15

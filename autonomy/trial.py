@@ -31,10 +31,11 @@ from autonomy.events import (
     NullSink,
     PickupChecked,
 )
-from autonomy.execution.arm_task import ArmTaskMachine, Attempt
+from autonomy.execution.arm_task import ArmTaskMachine, Attempt, drop_pose, grasp_poses
 from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
 from autonomy.execution.mpc import Estimator, ExecutionSummary, MPCExecutor
-from autonomy.kinematics import ARMS, GRASP_OPEN, JAW_RADIUS, ArmSide, jacobian, reach_grasp
+from autonomy.geometry import invert
+from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, ik_nearest, jacobian, reach_grasp
 from autonomy.perception.calibration import CalibrationError, StereoCalibration
 from autonomy.perception.fragments import narrow_axis
 from autonomy.perception.pipeline import Perception
@@ -300,15 +301,12 @@ def motion_lower_bound(world: SimWorld, arms: tuple[ArmSide, ...], cfg: Executio
         left.remove(f)
         T_rcm = world.truth.T_world_rcm(arm)
         a, _ = narrow_axis(f.outline_world())  # the jaw angle perception would give, from the true outline
-        grasp_z = cfg.grasp_tip_z_m + JAW_RADIUS
-        above = reach_grasp(arm, T_rcm, f.x, f.y, a, f.height + cfg.approach_m, q_now[arm])
-        down = reach_grasp(arm, T_rcm, f.x, f.y, a, grasp_z, q_now[arm])
-        dx = -cfg.drop_offset_m if arm == "left" else cfg.drop_offset_m
-        drop = reach_grasp(arm, T_rcm, rec.centre[0] + dx, rec.centre[1], a, rec.wall_height + cfg.drop_above_walls_m)
-        if above is None or down is None or drop is None:
+        poses = grasp_poses(arm, T_rcm, f.x, f.y, a, f.height, cfg, q_now[arm])
+        drop = None if poses is None else drop_pose(arm, T_rcm, rec, a, cfg, poses[1][1])
+        if poses is None or drop is None:
             continue
-        lift = reach_grasp(arm, T_rcm, f.x, f.y, a, grasp_z + cfg.lift_m, down[1])
-        q_lift = down[1] if lift is None else lift[1]
+        above, down, T_lift = poses
+        q_lift = ik_nearest(invert(T_rcm) @ T_lift, arm, down[1])
         clocks[arm] += duration(arm, np.array([q_now[arm], above[1], down[1]])) + jaw_s
         clocks[arm] += duration(arm, np.array([down[1], q_lift, drop[1]])) + jaw_s
         q_now[arm] = drop[1]
@@ -377,6 +375,7 @@ def run_trial(
         cfg.planning,
         supervisor,
         labeller,
+        group=world,
     )
     t_start = world.t
     summary = executor.run(t_start + cfg.execution.time_limit_s, stop)

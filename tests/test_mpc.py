@@ -84,6 +84,7 @@ def executor_for(world, calib, arms=("left",), supervisor=None, sink=None, cfg=N
         PlanningConfig(),
         supervisor or AutoSupervisor(),
         sink,
+        group=world,
     )
 
 

@@ -223,3 +223,44 @@ def test_same_seed_same_world_history():
     a, b, c = run(3), run(3), run(4)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and a[2] == b[2]
     assert not np.array_equal(a[0], c[0])
+
+
+def test_arms_following_together_reach_each_waypoint_at_the_same_instant():
+    from autonomy.config import SimConfig
+    from autonomy.sim.world import SimWorld
+
+    world = SimWorld(SimConfig(), seed=3)
+    q0 = {a: world.truth.motor_joints(a) for a in ("left", "right")}
+    # The right arm's move is ten times shorter: alone it would finish long before the left.
+    ends = {
+        "left": q0["left"] + np.array([0.2, -0.15, 0.01, 0.3, 0.1, 0.0]),
+        "right": q0["right"] + np.array([0.02, 0.0, 0.001, 0.0, 0.01, 0.0]),
+    }
+    world.follow_together({a: ends[a][None] for a in ends})
+    fractions = []
+    for _ in range(6):
+        world.advance(0.15)
+        f = [(world.truth.motor_joints(a) - q0[a])[0] / (ends[a] - q0[a])[0] for a in ("left", "right")]
+        fractions.append(f)
+    fractions = np.array(fractions)
+    assert np.all(fractions[:, 0] > 0) and fractions[-1, 0] < 1.0 + 1e-9
+    np.testing.assert_allclose(fractions[:, 0], fractions[:, 1], atol=1e-9)  # in step all the way
+    world.clock.wait_until_still()
+    for a in ends:
+        np.testing.assert_allclose(world.truth.motor_joints(a), ends[a], atol=1e-9)
+
+
+def test_following_together_needs_matching_paths_from_rest():
+    import pytest
+
+    from autonomy.config import SimConfig
+    from autonomy.sim.world import SimWorld
+
+    world = SimWorld(SimConfig(), seed=3)
+    q = {a: world.truth.motor_joints(a) for a in ("left", "right")}
+    with pytest.raises(ValueError, match="same number of waypoints"):
+        world.follow_together({"left": np.vstack([q["left"], q["left"]]), "right": q["right"][None]})
+    world.arms["left"].follow((q["left"] + 0.1)[None])
+    world.advance(0.05)
+    with pytest.raises(ValueError, match="still moving"):
+        world.follow_together({"left": q["left"][None], "right": q["right"][None]})

@@ -37,22 +37,74 @@ def fragment_box(det: FragmentDetection, name: str) -> Box:
     return Box(name, np.array([cx, cy, top / 2]), R, np.array([w / 2, h / 2, top / 2]))
 
 
-_BASE = JointLimits()
-_MARGIN = (0.03, 0.03, 0.005, 0.2, 0.2, 0.2)
-POSE_LIMITS = JointLimits(
-    tuple(lo + m for lo, m in zip(_BASE.lower, _MARGIN)), tuple(hi - m for hi, m in zip(_BASE.upper, _MARGIN))
-)
+POSE_MARGIN = (0.03, 0.03, 0.005, 0.2, 0.2, 0.2)  # target poses keep this inside the limits when they can
+
+
+def reach(
+    arm: ArmSide, T_world_rcm: Array, x: float, y: float, angle: float, tip_z: float, seed: Array, limits: JointLimits
+) -> tuple[Array, Array] | None:
+    """A grasp-like pose (T_world_gripper, q) within ``limits``, well inside them when possible."""
+    found = reach_grasp(arm, T_world_rcm, x, y, angle, tip_z, seed, limits.shrunk(POSE_MARGIN))
+    return found if found is not None else reach_grasp(arm, T_world_rcm, x, y, angle, tip_z, seed, limits)
+
+
+def grasp_poses(
+    arm: ArmSide,
+    T_world_rcm: Array,
+    x: float,
+    y: float,
+    jaw_angle: float,
+    top: float,
+    cfg: ExecutionConfig,
+    seed: Array,
+    limits: JointLimits | None = None,
+) -> tuple[tuple[Array, Array], tuple[Array, Array], Array] | None:
+    """The task's poses at a fragment centred on (x, y) with its top at ``top`` [m]: over it
+    (T, q), down around it (T, q), and lifted (T), or None when out of reach."""
+    lim = limits if limits is not None else JointLimits()
+    above = reach(arm, T_world_rcm, x, y, jaw_angle, top + cfg.approach_m, seed, lim)
+    if above is None:
+        return None
+    down = reach(arm, T_world_rcm, x, y, jaw_angle, cfg.grasp_tip_z_m + JAW_RADIUS, above[1], lim)
+    if down is None:
+        return None
+    lift = down[0].copy()
+    lift[2, 3] += cfg.lift_m
+    return above, down, lift
+
+
+def drop_pose(
+    arm: ArmSide,
+    T_world_rcm: Array,
+    receptacle: Receptacle,
+    jaw_angle: float,
+    cfg: ExecutionConfig,
+    seed: Array,
+    limits: JointLimits | None = None,
+) -> tuple[Array, Array] | None:
+    """Over this arm's side of the receptacle (T, q); the jaws' direction is free, so the one
+    that turns the wrist least from ``seed``."""
+    lim = limits if limits is not None else JointLimits()
+    cx, cy = receptacle.centre
+    dx = -cfg.drop_offset_m if arm == "left" else cfg.drop_offset_m
+    z = receptacle.wall_height + cfg.drop_above_walls_m
+    turns = (0.0, np.pi / 4, -np.pi / 4, np.pi / 2)
+    found = [o for a in turns if (o := reach(arm, T_world_rcm, cx + dx, cy, jaw_angle + a, z, seed, lim)) is not None]
+    return min(found, key=lambda o: float(np.abs(o[1] - seed)[3:].sum())) if found else None
 
 
 @dataclass(frozen=True)
 class Beliefs:
     """What the robot believes at one look: time [s], estimated T_world_gripper, encoder
-    joints, and the fragments on the surface (as approved by the supervisor)."""
+    joints, the fragments on the surface (as approved by the supervisor), and the joint limits
+    in estimated joints that the planner will impose (the encoders' limits moved by the
+    estimator's correction; the nominal limits when None)."""
 
     t: float
     T_gripper: Array
     q: Array
     fragments: tuple[FragmentDetection, ...]
+    limits: JointLimits | None = None
 
 
 @dataclass(frozen=True)
@@ -155,7 +207,7 @@ class ArmTaskMachine:
             return self._fetch(b)
         assert self._poses is not None or self.stage == "home"
         if self.stage == "home":
-            target = self.home_pose(b.q)
+            target = self.home_pose(b)
             if target is None or self._at(b, target, c.via_tol_m, tol_rad):
                 self._enter("idle", b.t)
                 return Wait("idle", "idle")
@@ -189,7 +241,8 @@ class ArmTaskMachine:
         if self.stage == "token":
             if not self.token.try_acquire(self.arm, b.t):
                 return Wait("token", "token")
-            self._poses.drop = self._drop_pose(b.q)
+            drop = drop_pose(self.arm, self.T_world_rcm, self.receptacle, self._jaw_angle, self.cfg, b.q, b.limits)
+            self._poses.drop = None if drop is None else drop[0]
             if self._poses.drop is None:
                 self._fail("carry", "no reachable pose over the receptacle", b.t)
                 return Jaws("put back", False)
@@ -208,7 +261,6 @@ class ArmTaskMachine:
         raise AssertionError(self.stage)
 
     def _fetch(self, b: Beliefs) -> Intent | None:
-        c = self.cfg
         cands = [Candidate(i, float(d.centroid[0]), float(d.centroid[1])) for i, d in enumerate(b.fragments)]
         pick = self.allocator.request(self.arm, cands, b.t)
         if pick is None:
@@ -220,13 +272,11 @@ class ArmTaskMachine:
         self.attempt = Attempt(self.arm, pick.x, pick.y, b.t)
         self._plans_this_move = self._rejections = 0
         x, y, top = float(det.centroid[0]), float(det.centroid[1]), float(det.centroid[2])
-        above = self._reach(x, y, det.jaw_angle, top + c.approach_m, b.q)
-        down = None if above is None else self._reach(x, y, det.jaw_angle, c.grasp_tip_z_m + JAW_RADIUS, above[1])
-        if above is None or down is None:
+        poses = grasp_poses(self.arm, self.T_world_rcm, x, y, det.jaw_angle, top, self.cfg, b.q, b.limits)
+        if poses is None:
             self._fail("approach", "no reachable grasp at the fragment", b.t)
             return None
-        lift = down[0].copy()
-        lift[2, 3] += c.lift_m
+        above, down, lift = poses
         self._poses = _Poses(above[0], down[0], lift)
         self._jaw_angle = det.jaw_angle
         self._enter("approach", b.t)
@@ -280,27 +330,11 @@ class ArmTaskMachine:
         return self.stage == "idle"
 
     # ---- helpers ---------------------------------------------------------------------------
-    def home_pose(self, q: Array) -> Array | None:
+    def home_pose(self, b: Beliefs) -> Array | None:
         x, y, z = self.cfg.home_tip_m
-        found = reach_grasp(self.arm, self.T_world_rcm, x if self.arm == "left" else -x, y, np.pi / 2, z, q)
+        lim = b.limits if b.limits is not None else JointLimits()
+        found = reach(self.arm, self.T_world_rcm, x if self.arm == "left" else -x, y, np.pi / 2, z, b.q, lim)
         return None if found is None else found[0]
-
-    def _reach(self, x: float, y: float, angle: float, tip_z: float, q: Array) -> tuple[Array, Array] | None:
-        """A grasp pose kept well inside the joint limits when possible (the estimator's correction
-        moves the commanded joints by up to a tenth of a radian or two), else at the limits."""
-        found = reach_grasp(self.arm, self.T_world_rcm, x, y, angle, tip_z, q, POSE_LIMITS)
-        return found if found is not None else reach_grasp(self.arm, self.T_world_rcm, x, y, angle, tip_z, q)
-
-    def _drop_pose(self, q: Array) -> Array | None:
-        """Over this arm's side of the receptacle; the jaws' direction is free, so the one that turns the wrist least."""
-        cx, cy = self.receptacle.centre
-        dx = -self.cfg.drop_offset_m if self.arm == "left" else self.cfg.drop_offset_m
-        z = self.receptacle.wall_height + self.cfg.drop_above_walls_m
-        options = [self._reach(cx + dx, cy, self._jaw_angle + a, z, q) for a in (0.0, np.pi / 4, -np.pi / 4, np.pi / 2)]
-        found = [o for o in options if o is not None]
-        if not found:
-            return None
-        return min(found, key=lambda o: float(np.abs(o[1] - q)[3:].sum()))[0]
 
     def _at(self, b: Beliefs, T: Array, tol_m: float, tol_rad: float) -> bool:
         dp, dr = pose_error(b.T_gripper, T)

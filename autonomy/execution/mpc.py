@@ -17,7 +17,7 @@ as far as the estimator predicts its error stays under ``step_sigma_m``.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -48,6 +48,7 @@ from autonomy.planning.planner import Plan, plan
 from autonomy.planning.problem import ArmTask
 from autonomy.ports import (
     ArmDriver,
+    ArmGroup,
     ArmMode,
     AutoSupervisor,
     Clock,
@@ -64,7 +65,14 @@ STILL_POLL_S = 0.01  # granularity of per-arm stop times [s]
 PLAN_FAILURES_BEFORE_GIVING_UP = 3
 STALL_CYCLES = 40
 RECEPTACLE_MARGIN_M = 0.004  # detections over the receptacle grown by this are already removed [m]
-LIMIT_MARGIN = 0.01  # rad (insertion: m) kept inside the joint limits for the correction's change along a plan
+LIMIT_MARGIN = (
+    0.02,
+    0.02,
+    0.002,
+    0.05,
+    0.05,
+    0.05,
+)  # kept inside the limits for the correction's change along a plan (rad; insertion m)
 
 
 class Estimator(Protocol):
@@ -87,14 +95,27 @@ def tip_travel(path: Array, arm: ArmSide, T_world_rcm: Array) -> Array:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(tips, axis=0), axis=1))])
 
 
+def index_at_travel(path: Array, arm: ArmSide, T_world_rcm: Array, length_m: float) -> float:
+    """Where along a joint path (fractional waypoint index) the tip has travelled ``length_m`` [m]."""
+    travelled = tip_travel(path, arm, T_world_rcm)
+    if travelled[-1] <= length_m:
+        return float(len(path) - 1)
+    k = int(np.searchsorted(travelled, length_m))
+    return k - 1 + (length_m - travelled[k - 1]) / max(travelled[k] - travelled[k - 1], 1e-12)
+
+
+def cut_at(path: Array, s: float) -> Array:
+    """The path up to fractional waypoint index s (linear in joint space between waypoints)."""
+    k = int(np.floor(s))
+    if k >= len(path) - 1:
+        return path
+    f = s - k
+    return path[: k + 1] if f <= 1e-12 else np.vstack([path[: k + 1], path[k] + f * (path[k + 1] - path[k])])
+
+
 def truncate(path: Array, arm: ArmSide, T_world_rcm: Array, max_step_m: float) -> Array:
     """The start of a joint path up to ``max_step_m`` of tip travel (chord per waypoint) [m]."""
-    travelled = tip_travel(path, arm, T_world_rcm)
-    if travelled[-1] <= max_step_m:
-        return path
-    k = int(np.searchsorted(travelled, max_step_m))
-    f = (max_step_m - travelled[k - 1]) / max(travelled[k] - travelled[k - 1], 1e-12)
-    return np.vstack([path[:k], path[k - 1] + f * (path[k] - path[k - 1])])
+    return cut_at(path, index_at_travel(path, arm, T_world_rcm, max_step_m))
 
 
 def step_length(path: Array, est: Estimator, commands: Array, cfg: ExecutionConfig, t: float, tol_m: float) -> float:
@@ -160,8 +181,12 @@ class MPCExecutor:
         supervisor: Supervisor | None = None,
         sink: EventSink | None = None,
         camera_position: Array | None = None,
+        group: ArmGroup | None = None,
     ) -> None:
+        if len(drivers) > 1 and group is None:
+            raise ValueError("two arms need an ArmGroup, to follow the plans made for both in step")
         self.drivers, self.camera, self.clock = drivers, camera, clock
+        self.group = group
         self.perception, self.est, self.machines = perception, estimators, machines
         self.receptacle = receptacle
         self.walls = receptacle_walls(receptacle)
@@ -175,6 +200,8 @@ class MPCExecutor:
         self.jaws_open = {arm: drivers[arm].grasp() > 0.5 * GRASP_OPEN for arm in drivers}
         self.modes: dict[ArmSide, str] = {arm: "auto" for arm in drivers}
         self._plan_failures = {arm: 0 for arm in drivers}
+        # Per arm: (stage, extra margin) learned when a plan's commands left the real limits.
+        self._extra_margin: dict[ArmSide, tuple[str, Array]] = {}
         self.plan_compute_s: list[float] = []
         self.looks = 0
         self.last: Detections | None = None
@@ -314,7 +341,7 @@ class MPCExecutor:
     def _intent(self, arm: ArmSide, frame: StereoFrame, fragments: tuple[FragmentDetection, ...], t: float) -> Intent:
         machine, drv, est = self.machines[arm], self.drivers[arm], self.est[arm]
         q = drv.joints()
-        beliefs = Beliefs(t, est.estimate(q), q, fragments)
+        beliefs = Beliefs(t, est.estimate(q), q, fragments, self._limits(est.joint_estimate(q), q, arm))
         it = machine.intent(beliefs)
         if isinstance(it, Check):
             check = pickup_check(
@@ -361,10 +388,10 @@ class MPCExecutor:
     ) -> ArmTask:
         if move is None:
             return ArmTask(self._geometry(arm), q_true, path=np.repeat(q_true[None], self.plan_cfg.waypoints, 0))
-        limits = self._limits(q_true, q_enc)
+        limits = self._limits(q_true, q_enc, arm)
         return ArmTask(self._geometry(arm), q_true, move.target, ignore=self._ignore(surface, move), limits=limits)
 
-    def _limits(self, q_true: Array, q_enc: Array) -> JointLimits:
+    def _limits(self, q_true: Array, q_enc: Array, arm: ArmSide | None = None) -> JointLimits:
         """One arm's joint limits in estimated true joints, so that its encoder commands keep the real ones.
 
         Commands are q_true minus the estimator's correction, so the limits move by the
@@ -373,9 +400,24 @@ class MPCExecutor:
         """
         base = JointLimits()
         corr = q_true - q_enc
-        lo = np.minimum(base.lo() + corr + LIMIT_MARGIN, q_true - 1e-6)
-        hi = np.maximum(base.hi() + corr - LIMIT_MARGIN, q_true + 1e-6)
+        margin = np.asarray(LIMIT_MARGIN) + (self._extra_margin.get(arm, (None, 0.0))[1] if arm else 0.0)
+        lo = np.minimum(base.lo() + corr + margin, q_true - 1e-6)
+        hi = np.maximum(base.hi() + corr - margin, q_true + 1e-6)
         return JointLimits(tuple(lo), tuple(hi))
+
+    def _planning_config(self, q_enc: dict) -> PlanningConfig:
+        """The planner's settings for this cycle: the arms kept apart by ``margin_sigmas`` times
+        their combined predicted tip error more than the margin (an estimator without one adds
+        nothing), at most ``max_margin_growth_m``. Near the surface and the fragments the
+        margin stays: the jaws must reach them, and the last look before a grasp is close by."""
+        k = self.cfg.margin_sigmas
+        if k <= 0:
+            return self.plan_cfg
+        now = self.clock.now()
+        sigmas = [self.est[arm].sigma_m(q, now) for arm, q in q_enc.items()]
+        growth = k * float(np.sqrt(sum(s * s for s in sigmas if np.isfinite(s))))
+        growth = min(growth, self.cfg.max_margin_growth_m)
+        return replace(self.plan_cfg, arm_extra_m=self.plan_cfg.arm_extra_m + growth)
 
     def _plan(
         self,
@@ -393,7 +435,7 @@ class MPCExecutor:
         if len(moving) == 1 and len(tasks) == 2:
             tasks.sort(key=lambda t: t.path is not None)  # the planned arm first
         t0 = time.perf_counter()
-        result = plan(tasks, obstacles, self.plan_cfg, self.camera_position)
+        result = plan(tasks, obstacles, self._planning_config(q_enc), self.camera_position)
         measured = time.perf_counter() - t0
         compute = measured if self.cfg.compute_charge == "measured" else self.cfg.fixed_planning_s
         self.clock.sleep(compute)
@@ -431,9 +473,21 @@ class MPCExecutor:
             for arm in order:
                 if arm not in planned and self._plan_failures[arm] >= PLAN_FAILURES_BEFORE_GIVING_UP:
                     self._give_up(arm, reason, t)
-        travel: dict[ArmSide, float] = {}
+        return self._step(planned, moves, q_enc) if planned else {}
+
+    def _step(self, planned: dict[ArmSide, Array], moves: dict[ArmSide, Move], q_enc: dict) -> dict[ArmSide, float]:
+        """Have the plans reviewed, cut them at one common waypoint fraction and run them.
+
+        A plan made for two arms is safe only as a whole: both arms are cut at the same point
+        along it and follow it in step (``ArmGroup``); if either arm's part is rejected or
+        cannot be commanded, neither moves this cycle. Returns each arm's planned tip travel [m].
+        """
+        now = self.clock.now()
+        commands: dict[ArmSide, Array] = {}
+        ok = True
         for arm, path in planned.items():
-            self._plan_failures[arm] = 0
+            if arm in self._extra_margin and self._extra_margin[arm][0] != moves[arm].stage:
+                del self._extra_margin[arm]  # a new move starts from the usual margin
             machine = self.machines.get(arm)
             if machine is not None:
                 machine.planned()
@@ -441,30 +495,64 @@ class MPCExecutor:
                 self.accounts[arm].plans += 1
             est = self.est[arm]
             decision = self.supervisor.review_plan(
-                PlanReview(arm, path, est.estimate(q_enc[arm]), moves[arm].target, self.clock.now())
+                PlanReview(arm, path, est.estimate(q_enc[arm]), moves[arm].target, now)
             )
-            self.sink.emit(PlanReviewed(self.clock.now(), arm, decision.action, decision.by))
+            self.sink.emit(PlanReviewed(now, arm, decision.action, decision.by))
             if decision.action != "approve":
+                ok = False
                 if machine is not None:
                     why = f"plan rejected by {decision.by}" + (f": {decision.note}" if decision.note else "")
-                    jaws = machine.move_failed(why, self.clock.now(), rejected=True)
+                    jaws = machine.move_failed(why, now, rejected=True)
                     if jaws is not None:
                         self._jaws(arm, jaws)
                 continue
-            commands = np.array([est.command_for(qt, q_enc[arm]) for qt in path[1:]])
-            length = step_length(path, est, commands, self.cfg, self.clock.now(), moves[arm].tol_m)
-            step = truncate(path, arm, est.T_world_rcm, length)
-            # A cut step is the path's first waypoints plus one interpolated point: only that one is new.
-            cut = len(step) < len(path) or not np.array_equal(step[-1], path[-1])
-            cmd = np.vstack([commands[: len(step) - 2], est.command_for(step[-1], q_enc[arm])]) if cut else commands
-            try:
+            commands[arm] = np.array([est.command_for(qt, q_enc[arm]) for qt in path[1:]])
+            excess = _beyond_limits(commands[arm])
+            if excess.max() > 0:
+                # The correction changed along the plan more than the margin allowed for: plan
+                # again with limits pulled in by what the commands overshot.
+                ok = False
+                _, extra = self._extra_margin.get(arm, (moves[arm].stage, np.zeros(6)))
+                self._extra_margin[arm] = (moves[arm].stage, extra + excess + 0.01 * (excess > 0))
+                self._plan_failures[arm] += 1
+                if self._plan_failures[arm] >= PLAN_FAILURES_BEFORE_GIVING_UP:
+                    self._give_up(arm, "the plan's commands leave the joint limits", now)
+        if not ok:
+            return {}
+        # One cut for all: the shortest step any arm may take, as a fraction along the plan.
+        s = min(
+            index_at_travel(
+                path,
+                arm,
+                self.est[arm].T_world_rcm,
+                step_length(path, self.est[arm], commands[arm], self.cfg, now, moves[arm].tol_m),
+            )
+            for arm, path in planned.items()
+        )
+        steps = {arm: cut_at(path, s) for arm, path in planned.items()}
+        if s <= 0.0:
+            return {}
+        cmds = {
+            arm: _step_commands(planned[arm], steps[arm], commands[arm], self.est[arm], q_enc[arm]) for arm in planned
+        }
+        try:
+            if len(cmds) > 1:
+                assert self.group is not None
+                self.group.follow_together(cmds)
+            else:
+                ((arm, cmd),) = cmds.items()
                 self.drivers[arm].follow(cmd)
-            except ValueError as e:  # the driver refuses commands outside the joint limits
-                self._give_up(arm, f"the arm refused the step: {e}", self.clock.now())
-                continue
+        except ValueError as e:  # the driver refuses commands outside the joint limits
+            for arm in cmds:
+                self._give_up(arm, f"the arm refused the step: {e}", now)
+            return {}
+        travel: dict[ArmSide, float] = {}
+        for arm, step in steps.items():
+            self._plan_failures[arm] = 0
+            machine = self.machines.get(arm)
             if machine is not None:
                 machine.moved()
-            travel[arm] = float(tip_travel(step, arm, est.T_world_rcm)[-1])
+            travel[arm] = float(tip_travel(step, arm, self.est[arm].T_world_rcm)[-1])
         return travel
 
     def _give_up(self, arm: ArmSide, reason: str, t: float) -> None:
@@ -534,6 +622,21 @@ class MPCExecutor:
                 acc.add(kind, s)
                 if attempt is not None:
                     setattr(attempt, f"{kind}_s", getattr(attempt, f"{kind}_s") + s)
+
+
+def _step_commands(path: Array, step: Array, commands: Array, est: Estimator, q_enc: Array) -> Array:
+    """Encoder commands for a step cut from ``path``: the plan's own (``commands``, one per
+    waypoint after the start) for its whole waypoints, a new one only for a cut end."""
+    n = len(step) - 1  # waypoints after the start
+    if np.array_equal(step[-1], path[n]):
+        return commands[:n]
+    return np.vstack([commands[: n - 1], est.command_for(step[-1], q_enc)])
+
+
+def _beyond_limits(commands: Array) -> Array:
+    """How far encoder commands (N, 6) go beyond the joint limits, per joint (0 where within)."""
+    lim = JointLimits()
+    return np.maximum(np.maximum(lim.lo() - commands, commands - lim.hi()).max(axis=0), 0.0)
 
 
 def _added_fragment(x: float, y: float, size: float = 0.01, height: float = 0.005) -> FragmentDetection:

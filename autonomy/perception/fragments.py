@@ -222,6 +222,8 @@ def detect_fragments(
     for (i, j), p, occ, a, b in zip(pairs, P, occluded, uv_l, uv_r):
         if receptacle is not None and _in_receptacle(p, receptacle, cfg):
             continue
+        if not cfg.height_range_m[0] <= p[2] <= cfg.height_range_m[1]:
+            continue  # an occluded region's reference point can triangulate where no fragment can be
         outline = calib.rays_to_plane(rl[i].contour, float(p[2]))[:, :2]
         angle, size = narrow_axis(outline) if len(outline) >= 3 else (0.0, (0.0, 0.0))
         grasp = np.array([p[0], p[1], p[2] / 2])

@@ -103,6 +103,10 @@ def plan(
     step = np.array(cfg.step_limits(SEED_STEP_SHARE))
     need = max(int(np.ceil(np.max(np.abs(g - t.q_start) / step))) + 1 for g, t in zip(goals, tasks))
     fixed = [t.path for t in tasks if not t.planned]
+    if fixed and need > len(fixed[0]) and np.ptp(fixed[0], axis=0).max() == 0.0:  # type: ignore[arg-type]
+        # An arm that stands still is the same obstacle at any number of waypoints.
+        tasks = [t if t.planned else replace(t, path=np.repeat(t.path[:1], need, 0)) for t in tasks]  # type: ignore[index]
+        fixed = [t.path for t in tasks if not t.planned]
     T = max(cfg.waypoints, need) if not fixed else len(fixed[0])  # type: ignore[arg-type]
     if fixed and need > T:
         return Plan("invalid", f"the move needs {need} waypoints but the fixed path has {T}", mode=mode)
@@ -154,8 +158,12 @@ def _optimise(
     if conflict is not None:
         return Plan(
             "unreachable",
-            f"the targets put the arms {conflict * 1e3:.2f} mm apart, inside the {cfg.safety_margin_m * 1e3:.1f} mm margin",
+            f"the targets put the arms {conflict * 1e3:.2f} mm apart, inside the {cfg.arm_margin_m * 1e3:.1f} mm margin",
         )
+    inside = problem.goal_penetration()
+    if inside is not None:
+        k, depth, what = inside
+        return Plan("unreachable", f"{tasks[k].geometry.arm} arm: the target is {depth * 1e3:.1f} mm inside the {what}")
     # The straight lines; if they fail, a short optimisation from them (most problems end here);
     # only then the other seeds, and a full optimisation from the best of them.
     seeds = _seeds(tasks, initial, cfg, limits)

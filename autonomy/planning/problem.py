@@ -379,7 +379,7 @@ class Problem:
         arm = None
         if self.pairs_arm:
             d, _, _, _ = self._arm_distances(geo)
-            arm = np.minimum(margin, d[0] - 1e-4)
+            arm = np.minimum(self.cfg.arm_margin_m, d[0] - 1e-4)
         return env, arm
 
     def _ends_geometry(self) -> list[tuple[Array, Array, Array, Array]]:
@@ -394,7 +394,20 @@ class Problem:
         if not self.pairs_arm:
             return None
         d = float(self._arm_distances(self._ends_geometry())[0][1].min())
-        return d if d < self.cfg.safety_margin_m else None
+        return d if d < self.cfg.arm_margin_m else None
+
+    def goal_penetration(self) -> tuple[int, float, str] | None:
+        """A planned arm whose goal puts it inside the surface or an obstacle it may not touch:
+        (task index, depth [m], what it hits); None when every goal is free. Closer than the
+        margin is allowed (the jaws at a grasp); inside is not: no plan can end there."""
+        geo = self._ends_geometry()
+        for k in self.planned:
+            d, _, _, names = self._env(k, geo[k][1], geo[k][2], geo[k][3])
+            goal = d[-1]  # (C, O) at the goal
+            if goal.min() < 0:
+                o = int(np.unravel_index(np.argmin(goal), goal.shape)[1])
+                return k, float(-goal.min()), names[o]
+        return None
 
     def clearance(self, X: list[Array], smp: Sampling | None = None) -> tuple[float, float, str]:
         """(smallest clearance [m], smallest clearance beyond what each pair requires [m], between what).
@@ -473,7 +486,7 @@ class Problem:
             (F0, a0, b0, _), (F1, a1, b1, _) = geo
             C = a0.shape[1]
             d, s0, s1, n = self._arm_distances(geo)
-            e = d - self._allow_arm[None] - buffer * (self._allow_arm >= cfg.safety_margin_m)[None]
+            e = d - self._allow_arm[None] - buffer * (self._allow_arm >= cfg.arm_margin_m)[None]
             best = min(best, float(d.min()))
             if float(e.min()) < slack:
                 _, q = np.unravel_index(int(np.argmin(e)), e.shape)

@@ -72,11 +72,27 @@ class FragmentState:
     history: list[tuple[float, str]] = field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class _Share:
+    """One arm's part of a trajectory timed for several arms together (its six columns)."""
+
+    traj: JointTrajectory
+    cols: slice
+
+    @property
+    def duration(self) -> float:
+        return self.traj.duration
+
+    def sample(self, t: float) -> tuple[Array, Array]:
+        q, qd = self.traj.sample(t)
+        return q[self.cols], qd[self.cols]
+
+
 @dataclass
 class _ArmState:
     q_motor: Array
     cable: CableErrorModel
-    traj: JointTrajectory | None = None
+    traj: JointTrajectory | _Share | None = None
     traj_t0: float = 0.0
     grasp: float = GRASP_OPEN
     grasp_target: float = GRASP_OPEN
@@ -108,6 +124,10 @@ class SimArm:
         self.follow(np.atleast_2d(q))
 
     def follow(self, path: Array) -> None:
+        self._world._start_path(self.name, self.checked(path))
+
+    def checked(self, path: Array) -> Array:
+        """The path as an (N, 6) array, refused when not finite or outside the joint limits."""
         P = np.atleast_2d(np.asarray(path, dtype=float))
         if P.ndim != 2 or P.shape[1] != 6 or not np.isfinite(P).all():
             raise ValueError(f"{self.name}: a joint path must be a finite (N, 6) array, got shape {P.shape}")
@@ -115,7 +135,7 @@ class SimArm:
             bad = self.limits.violations(q)
             if bad:
                 raise ValueError(f"{self.name}: waypoint {k} outside joint limits: " + "; ".join(bad))
-        self._world._start_path(self.name, P)
+        return P
 
     def set_grasp(self, closed: bool) -> None:
         self._world._set_grasp(self.name, closed)
@@ -294,6 +314,36 @@ class SimWorld:
             v0,
         )
         st.traj_t0 = self.t
+
+    def follow_together(self, paths: dict[ArmSide, Array]) -> None:
+        """ArmGroup: the arms follow their paths (same number of waypoints) in step, reaching
+        each waypoint at the same instant, as a centralized plan assumes. The arms must be still."""
+        arms = list(paths)
+        P = {a: self.arms[a].checked(paths[a]) for a in arms}
+        if len({len(p) for p in P.values()}) != 1:
+            raise ValueError("paths followed together need the same number of waypoints")
+        moving = [a for a in arms if self._remaining(a) > 1e-12 and self._arms[a].traj is not None]
+        if moving:
+            raise ValueError(f"the {', '.join(moving)} arm is still moving: a joint motion starts from rest")
+        sv = self.config.servo
+        stacked = np.hstack([np.vstack([self._arms[a].q_motor[None, :], P[a]]) for a in arms])
+        gains = [self._tip_gain(a) for a in arms]
+
+        def gain(q: Array, d: Array) -> float:
+            return max(g(q[6 * i : 6 * i + 6], d[6 * i : 6 * i + 6]) for i, g in enumerate(gains))
+
+        n = len(arms)
+        traj = time_parameterize(
+            stacked,
+            np.tile(sv.velocity_max, n),
+            np.tile(sv.accel_max, n),
+            sv.tip_speed_mps,
+            gain,
+            sv.corner_blend_s,
+        )
+        for i, a in enumerate(arms):
+            self._arms[a].traj = _Share(traj, slice(6 * i, 6 * i + 6))
+            self._arms[a].traj_t0 = self.t
 
     def _set_grasp(self, arm: ArmSide, closed: bool) -> None:
         st = self._arms[arm]
