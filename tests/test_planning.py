@@ -277,6 +277,29 @@ def test_targets_inside_the_margin_of_each_other_conflict():
     assert result.status == "unreachable" and "apart" in result.reason
 
 
+def test_a_target_inside_the_surface_is_unreachable():
+    arm = "left"
+    T = nominal_mount(CFG.rig, arm)
+    q0 = home_joints(arm, CFG)
+    found = reach_grasp(arm, T, -0.03, 0.03, np.pi / 2, -0.004)  # finger tips 4 mm below the surface
+    result = plan([ArmTask(geometry(arm), q0, found[0])], [], PlanningConfig(), CAMERA)
+    assert result.status == "unreachable" and "inside the worksurface" in result.reason, result.reason
+
+
+def test_an_arm_standing_still_is_an_obstacle_for_a_move_of_any_length():
+    q = {arm: home_joints(arm, CFG) for arm in ("left", "right")}
+    T = nominal_mount(CFG.rig, "left")
+    target, q_goal = reach_grasp("left", T, 0.04, -0.05, 0.0, 0.03, q["left"])
+    cfg = PlanningConfig(max_step_rad=0.05, max_step_insertion_m=0.004)  # small steps: many waypoints
+    need = int(np.ceil(np.max(np.abs(q_goal - q["left"]) / np.array(cfg.step_limits(0.98))))) + 1
+    assert need > cfg.waypoints  # longer than the standing arm's path
+    still = ArmTask(geometry("right"), q["right"], path=np.repeat(q["right"][None], cfg.waypoints, 0))
+    result = plan([ArmTask(geometry("left"), q["left"], target), still], [], cfg, CAMERA)
+    assert result.ok, result.reason
+    np.testing.assert_allclose(result.paths["right"], q["right"][None].repeat(len(result.paths["left"]), 0))
+    assert independent_check([ArmTask(geometry("left"), q["left"], target), still], result.paths, [], cfg) == []
+
+
 def test_bad_input_is_refused_with_a_reason():
     q = home_joints("left", CFG)
     bad = q.copy()
