@@ -212,6 +212,9 @@ def _progress(done: int, total: int, label: str) -> None:
 
 
 def _run_one(job: tuple) -> object:  # type: ignore[type-arg]
+    """One trial of an experiment; a trial that crashes comes back as (spec, error) so that the others are kept."""
+    import traceback
+
     from autonomy.perception.calibration import StereoCalibration
     from autonomy.trial import TrialSpec, run_trial
 
@@ -219,7 +222,10 @@ def _run_one(job: tuple) -> object:  # type: ignore[type-arg]
     spec = TrialSpec(*spec_args)
     config = spec.config()
     serial = f"sim-stereo-{config.sim.rig.seed}"
-    return run_trial(spec, StereoCalibration.load(calib_path, serial), config=config)
+    try:
+        return run_trial(spec, StereoCalibration.load(calib_path, serial), config=config)
+    except Exception as e:  # noqa: BLE001 - reported with its traceback, the experiment goes on
+        return (spec, f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -264,6 +270,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             r = _run_one(job)
             results.append(r)
             _progress(k + 1, len(jobs), _label(r))
+    crashed = [r for r in results if isinstance(r, tuple)]
+    results = [r for r in results if not isinstance(r, tuple)]
     metrics = [r.metrics() for r in results]  # type: ignore[attr-defined]
     groups = table1(metrics)
     print(format_table1(groups))
@@ -272,12 +280,24 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     chart = out / "breakdown.png"
     breakdown_chart(groups, chart)
     (out / "table1.json").write_text(json.dumps(groups, indent=1, default=float))
-    for p in [*paths, chart, out / "table1.json"]:
+    written = [*paths, chart, out / "table1.json"]
+    if crashed:
+        errors = out / "errors.txt"
+        errors.write_text("\n\n".join(f"{s.arms} arm(s), seed {s.seed}, {s.profile}: {msg}" for s, msg in crashed))
+        written.append(errors)
+        for s, msg in crashed:
+            print(
+                f"error: trial {s.profile} {s.arms} arm seed {s.seed} crashed: {msg.splitlines()[0]}", file=sys.stderr
+            )
+    for p in written:
         print(f"wrote {p}")
-    return 0
+    return 1 if crashed else 0
 
 
 def _label(r: object) -> str:
+    if isinstance(r, tuple):
+        spec, msg = r
+        return f"{spec.profile} {spec.arms} arm seed {spec.seed}: CRASHED ({msg.splitlines()[0][:40]})"
     m = r.metrics()  # type: ignore[attr-defined]
     return (
         f"{m['profile']} {m['arms']} arm seed {m['seed']}: {m['fragments_removed']}/{m['fragments_total']}"

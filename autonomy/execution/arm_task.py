@@ -134,8 +134,8 @@ class Check:
 
 @dataclass(frozen=True)
 class Wait:
-    """Nothing to do this cycle: ``reason`` is ``token`` (the other arm is at the receptacle)
-    or ``idle`` (no fragment for this arm)."""
+    """Nothing to do this cycle: ``reason`` is ``token`` (the other arm is at the receptacle),
+    ``idle`` (no fragment for this arm) or ``unreachable`` (its fragment was out of reach)."""
 
     stage: str
     reason: str
@@ -274,8 +274,9 @@ class ArmTaskMachine:
         x, y, top = float(det.centroid[0]), float(det.centroid[1]), float(det.centroid[2])
         poses = grasp_poses(self.arm, self.T_world_rcm, x, y, det.jaw_angle, top, self.cfg, b.q, b.limits)
         if poses is None:
+            # Given back (the place counts a failure); the next look offers the next fragment.
             self._fail("approach", "no reachable grasp at the fragment", b.t)
-            return None
+            return Wait("fetch", "unreachable")
         above, down, lift = poses
         self._poses = _Poses(above[0], down[0], lift)
         self._jaw_angle = det.jaw_angle

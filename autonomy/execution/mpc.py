@@ -64,6 +64,7 @@ SAME_FRAGMENT_M = 0.008  # detections this close to an arm's fragment are that f
 STILL_POLL_S = 0.01  # granularity of per-arm stop times [s]
 PLAN_FAILURES_BEFORE_GIVING_UP = 3
 STALL_CYCLES = 40
+EXTRA_MARGIN_MAX = np.array([0.1, 0.1, 0.01, 0.3, 0.3, 0.3])  # at most this much more (rad; insertion m)
 RECEPTACLE_MARGIN_M = 0.004  # detections over the receptacle grown by this are already removed [m]
 LIMIT_MARGIN = (
     0.02,
@@ -506,14 +507,15 @@ class MPCExecutor:
                     if jaws is not None:
                         self._jaws(arm, jaws)
                 continue
-            commands[arm] = np.array([est.command_for(qt, q_enc[arm]) for qt in path[1:]])
+            commands[arm] = _commands(est, path[1:], q_enc[arm])
             excess = _beyond_limits(commands[arm])
             if excess.max() > 0:
                 # The correction changed along the plan more than the margin allowed for: plan
                 # again with limits pulled in by what the commands overshot.
                 ok = False
                 _, extra = self._extra_margin.get(arm, (moves[arm].stage, np.zeros(6)))
-                self._extra_margin[arm] = (moves[arm].stage, extra + excess + 0.01 * (excess > 0))
+                grown = np.minimum(extra + excess + 0.01 * (excess > 0), EXTRA_MARGIN_MAX)
+                self._extra_margin[arm] = (moves[arm].stage, grown)
                 self._plan_failures[arm] += 1
                 if self._plan_failures[arm] >= PLAN_FAILURES_BEFORE_GIVING_UP:
                     self._give_up(arm, "the plan's commands leave the joint limits", now)
@@ -557,6 +559,7 @@ class MPCExecutor:
 
     def _give_up(self, arm: ArmSide, reason: str, t: float) -> None:
         self._plan_failures[arm] = 0
+        self._extra_margin.pop(arm, None)
         machine = self.machines.get(arm)
         if machine is None:
             return
@@ -624,13 +627,24 @@ class MPCExecutor:
                     setattr(attempt, f"{kind}_s", getattr(attempt, f"{kind}_s") + s)
 
 
+def _commands(est: Estimator, waypoints: Array, q_enc: Array) -> Array:
+    """Encoder commands for joint waypoints in estimated joints, each seeded by the one before,
+    so that an inverse through IK stays on the branch the arm is on."""
+    out, seed = [], q_enc
+    for qt in waypoints:
+        seed = est.command_for(qt, seed)
+        out.append(seed)
+    return np.array(out)
+
+
 def _step_commands(path: Array, step: Array, commands: Array, est: Estimator, q_enc: Array) -> Array:
     """Encoder commands for a step cut from ``path``: the plan's own (``commands``, one per
     waypoint after the start) for its whole waypoints, a new one only for a cut end."""
     n = len(step) - 1  # waypoints after the start
     if np.array_equal(step[-1], path[n]):
         return commands[:n]
-    return np.vstack([commands[: n - 1], est.command_for(step[-1], q_enc)])
+    seed = commands[n - 2] if n >= 2 else q_enc
+    return np.vstack([commands[: n - 1], est.command_for(step[-1], seed)])
 
 
 def _beyond_limits(commands: Array) -> Array:
