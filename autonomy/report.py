@@ -123,7 +123,7 @@ def _f(v: Any, fmt: str = "{:.1f}") -> str:
 def format_table1(groups: dict[str, dict[str, Any]]) -> str:
     """Table I as text: our groups side by side with the paper's columns."""
     cols = list(groups)
-    paper_cols = ["paper: human", "paper: one arm", "paper: two arms"]
+    paper_cols = ["Kehoe 2014: human", "Kehoe 2014: one arm", "Kehoe 2014: two arms"]
     paper = [PAPER_TABLE1["human"], PAPER_TABLE1["one arm"], PAPER_TABLE1["two arms"]]
     rows: list[tuple[str, list[str]]] = []
 
@@ -179,7 +179,7 @@ def format_table1(groups: dict[str, dict[str, Any]]) -> str:
         lines.append(label.ljust(width0) + "".join(v.rjust(w) for v, w in zip(vals, widths)))
     sp = speedups(groups)
     for k, v in sp.items():
-        lines.append(f"two arms over one arm, {k}: {v:.2f}x (the paper: 1.52x)")
+        lines.append(f"two arms over one arm, {k}: {v:.2f}x (Kehoe 2014: 1.52x)")
     return "\n".join(lines)
 
 
@@ -278,7 +278,7 @@ def breakdown_chart(groups: dict[str, dict[str, Any]], path: Path | str, include
     if include_paper:
         for k in ("one arm", "two arms"):
             p = PAPER_TABLE1[k]
-            bars.append((f"paper, {k}", p["per_fragment_s"], {s: p[s] or 0.0 for s in SHARES}))
+            bars.append((f"Kehoe 2014, {k}", p["per_fragment_s"], {s: p[s] or 0.0 for s in SHARES}))
     W, row_h, left, top = 980, 34, 300, 60
     H = top + row_h * len(bars) + 70
     img = np.full((H, W, 3), 255, np.uint8)
