@@ -217,7 +217,10 @@ class ExecutionConfig:
     ``compute_charge`` ``fixed`` charges constant compute times instead of the measured ones,
     so that a trial replays exactly (tests). Poses are reached when the estimate is within the
     stage's tolerance: ``via_tol_m`` above a fragment and when lifting, ``grasp_tol_m`` at the
-    grasp, ``drop_tol_m`` over the receptacle, and ``tol_deg`` everywhere.
+    grasp, ``drop_tol_m`` over the receptacle, and ``tol_deg`` everywhere. With ``overlap``
+    (ours) an arm whose step ended looks, plans and moves again while the other arm still
+    moves, whenever their paths' swept volumes keep the arms' margin whatever the timing;
+    without it (the paper) every cycle waits until both arms are still.
     """
 
     max_step_m: float = 0.025
@@ -236,6 +239,7 @@ class ExecutionConfig:
     drop_above_walls_m: float = 0.015  # finger tips above the receptacle's walls when releasing
     drop_offset_m: float = 0.025  # each arm drops this far to its own side of the receptacle's centre
     home_tip_m: tuple[float, float, float] = (-0.045, 0.035, 0.05)  # left arm; the right is mirrored in x
+    overlap: bool = False
     margin_sigmas: float = 0.0  # keep the arms apart by this many more combined predicted tip errors (the paper: none)
     max_margin_growth_m: float = 0.003
     max_plans_per_move: int = 30
@@ -322,7 +326,12 @@ def profile(name: str) -> Config:
         return replace(base, sim=replace(base.sim, servo=replace(base.sim.servo, tip_speed_mps=0.01)))
     if name == "fast":
         fast = replace(
-            base.execution, estimator="calibrated", step_policy="uncertainty", max_step_m=0.15, margin_sigmas=2.0
+            base.execution,
+            estimator="calibrated",
+            step_policy="uncertainty",
+            max_step_m=0.15,
+            margin_sigmas=2.0,
+            overlap=True,
         )
         return replace(base, profile="fast", execution=fast)
     raise ValueError(f"unknown profile {name!r}: choose 'paper' or 'fast'")

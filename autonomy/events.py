@@ -160,12 +160,14 @@ class PickupChecked(Event):
 
 @dataclass(frozen=True)
 class StepExecuted(Event):
-    """An MPC step: planned tip travel [m] executed, and the arm's own motion time [s]."""
+    """An MPC step: planned tip travel [m], the arm's own motion time [s] and when it began
+    (with overlap an arm's step may begin while the other arm's is under way)."""
 
     arm: ArmSide
     stage: str
     travel_m: float
     duration_s: float
+    t_start: float
 
 
 @dataclass(frozen=True)

@@ -78,6 +78,10 @@ class ArmDriver(Protocol):
         """True while a motion or a jaw action is under way."""
         ...
 
+    def remaining_s(self) -> float:
+        """Seconds until the motion or jaw action under way ends, by its timing (0 when still)."""
+        ...
+
 
 @runtime_checkable
 class ArmGroup(Protocol):

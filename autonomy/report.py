@@ -225,10 +225,11 @@ def trial_row(m: dict[str, Any]) -> dict[str, Any]:
 
 
 def write_csvs(results: Sequence[TrialResult], out: Path | str) -> list[Path]:
-    """trials.csv (one row per trial), fragments.csv (per attempt at a fragment), failures.csv."""
+    """trials.csv (one row per trial), fragments.csv (per attempt at a fragment), failures.csv,
+    collisions.csv (per contact episode: the bodies, its kind, when, and its deepest [m])."""
     d = Path(out)
     d.mkdir(parents=True, exist_ok=True)
-    paths = [d / "trials.csv", d / "fragments.csv", d / "failures.csv"]
+    paths = [d / "trials.csv", d / "fragments.csv", d / "failures.csv", d / "collisions.csv"]
     with paths[0].open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(TRIAL_COLUMNS))
         w.writeheader()
@@ -252,6 +253,15 @@ def write_csvs(results: Sequence[TrialResult], out: Path | str) -> list[Path]:
             tid = trial_id(r.metrics())
             for fl in r.failures:
                 w.writerow({"trial": tid, **{k: _plain(v) for k, v in asdict(fl).items()}})
+    with paths[3].open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["trial", "t_start", "t_end", "a", "b", "kind", "depth_m"])
+        w.writeheader()
+        for r in results:
+            tid = trial_id(r.metrics())
+            for c in r.contacts:
+                w.writerow(
+                    {"trial": tid, **{k: _plain(c[k]) for k in ("t_start", "t_end", "a", "b", "kind", "depth_m")}}
+                )
     return paths
 
 

@@ -31,7 +31,7 @@ from autonomy.events import (
     NullSink,
     PickupChecked,
 )
-from autonomy.execution.arm_task import ArmTaskMachine, Attempt, drop_pose, grasp_poses
+from autonomy.execution.arm_task import ArmTaskMachine, Attempt, drop_pose, grasp_poses, home_pose
 from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
 from autonomy.execution.mpc import Estimator, ExecutionSummary, MPCExecutor
 from autonomy.geometry import invert
@@ -275,8 +275,8 @@ def motion_lower_bound(world: SimWorld, arms: tuple[ArmSide, ...], cfg: Executio
     """Seconds the arms would need with perfect knowledge and no stops but at the jaws [s].
 
     Each arm moves straight in joint space through the same poses the task uses (over the
-    fragment, down, lift, over the receptacle) at the servo's limits, stopping only to close
-    and open the jaws; fragments are shared out greedily as the allocator would (the arm that
+    fragment, down, lift, over the receptacle, and at the end home, where a trial ends) at the
+    servo's limits, stopping only to close and open the jaws; fragments are shared out greedily as the allocator would (the arm that
     is free first takes its left-most or right-most), and the receptacle token is ignored.
     """
     sv = world.config.servo
@@ -310,6 +310,10 @@ def motion_lower_bound(world: SimWorld, arms: tuple[ArmSide, ...], cfg: Executio
         clocks[arm] += duration(arm, np.array([q_now[arm], above[1], down[1]])) + jaw_s
         clocks[arm] += duration(arm, np.array([down[1], q_lift, drop[1]])) + jaw_s
         q_now[arm] = drop[1]
+    for arm in arms:  # and back home, where the task ends
+        home = home_pose(arm, world.truth.T_world_rcm(arm), cfg, q_now[arm])
+        if home is not None and not np.allclose(home[1], q_now[arm]):
+            clocks[arm] += duration(arm, np.array([q_now[arm], home[1]]))
     return max(clocks.values()) if clocks else 0.0
 
 

@@ -178,3 +178,43 @@ def test_a_manual_arm_goes_where_the_person_points_while_the_other_works(calibra
     assert [(e.arm, e.mode) for e in sink.of(ModeChanged)] == [("right", "manual")]
     assert ex.machines["left"].stage not in ("fetch",)  # the left arm kept working meanwhile
     assert world.truth.contacts() == []
+
+
+@pytest.mark.slow
+def test_with_overlap_an_arm_steps_while_the_other_moves_and_every_second_is_accounted(calibrated_rig, make_world):
+    from conftest import rect
+
+    from autonomy.events import StepExecuted
+    from autonomy.scene import Fragment
+
+    frags = [
+        Fragment(0, rect(0.010, 0.007), 0.004, -0.045, 0.035, 0.4),
+        Fragment(1, rect(0.008, 0.008), 0.005, 0.045, 0.02, 1.1),
+    ]
+    world = make_world(frags, seed=16)
+    sink = ListSink()
+    ex = executor_for(world, calibrated_rig, arms=ARMS, sink=sink)
+    assert ex.cfg.overlap
+    summary = ex.run(300.0)
+    assert summary.reason == "clear"
+    assert all(f.status == "receptacle" for f in world.truth.fragments())
+    assert world.truth.contacts() == []
+    steps = sink.of(StepExecuted)
+    spans = {arm: [(e.t_start, e.t_start + e.duration_s) for e in steps if e.arm == arm] for arm in ARMS}
+    # Some step of one arm began strictly inside a step of the other: they did not move in lockstep.
+    overlapped = [
+        (a, s)
+        for a in ARMS
+        for s, _ in spans[a]
+        for b in ARMS
+        if b != a
+        for s2, e2 in spans[b]
+        if s2 + 1e-6 < s < e2 - 1e-6
+    ]
+    assert overlapped
+    t0 = ex_start(sink)
+    for arm in ARMS:
+        acc = summary.accounts[arm]
+        assert acc.perception + acc.planning + acc.movement + acc.waiting == pytest.approx(world.t - t0, abs=1e-6)
+        # Movement is the arm's own motion: the sum of its steps' and jaw actions' times, no more.
+        assert acc.movement >= sum(e - s for s, e in spans[arm]) - 1e-6

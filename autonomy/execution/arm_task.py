@@ -73,6 +73,15 @@ def grasp_poses(
     return above, down, lift
 
 
+def home_pose(
+    arm: ArmSide, T_world_rcm: Array, cfg: ExecutionConfig, seed: Array, limits: JointLimits | None = None
+) -> tuple[Array, Array] | None:
+    """Where an arm waits when it has nothing to do (T, q): jaws down at ``home_tip_m``, mirrored for the right arm."""
+    x, y, z = cfg.home_tip_m
+    lim = limits if limits is not None else JointLimits()
+    return reach(arm, T_world_rcm, x if arm == "left" else -x, y, np.pi / 2, z, seed, lim)
+
+
 def drop_pose(
     arm: ArmSide,
     T_world_rcm: Array,
@@ -332,9 +341,7 @@ class ArmTaskMachine:
 
     # ---- helpers ---------------------------------------------------------------------------
     def home_pose(self, b: Beliefs) -> Array | None:
-        x, y, z = self.cfg.home_tip_m
-        lim = b.limits if b.limits is not None else JointLimits()
-        found = reach(self.arm, self.T_world_rcm, x if self.arm == "left" else -x, y, np.pi / 2, z, b.q, lim)
+        found = home_pose(self.arm, self.T_world_rcm, self.cfg, b.q, b.limits)
         return None if found is None else found[0]
 
     def _at(self, b: Beliefs, T: Array, tol_m: float, tol_rad: float) -> bool:

@@ -1,12 +1,15 @@
-"""Model predictive control of one or two arms (paper, Sections V-B and V-C), in lockstep cycles.
+"""Model predictive control of one or two arms (paper, Sections V-B and V-C).
 
-Each cycle: look (one stereo frame for both arms), update each arm's estimator, ask each arm's
-task what next, plan every arm that wants to move together (the centralized planner: an arm
-that is not moving is a fixed obstacle), have the supervisor approve each plan, travel at most
-one step along it, and wait until both arms are still. The robot stands still while it senses
-and plans, as in the paper, so the trial clock is charged the camera's time, the measured (or
-fixed) compute of perception and planning, and the motion; an arm whose step ended first waits
-at the planner barrier, and that wait is recorded.
+Each cycle: look (one stereo frame), update the estimators of the arms that are still, ask
+their tasks what next, plan every arm that wants to move together (the centralized planner: an
+arm that is not moving, or is moving, is an obstacle where it stands), have the supervisor
+approve each plan, travel at most one step along it, and let time pass. The paper's lockstep
+(``overlap`` off) waits until both arms are still, so the trial clock is charged the camera's
+time, the measured (or fixed) compute of perception and planning, and the motion; an arm whose
+step ended first waits at the planner barrier, and that wait is recorded. With ``overlap``
+(ours) a cycle ends as soon as one arm is still: it looks, plans and steps while the other arm
+moves on, provided the swept volumes of its step and of the other arm's step keep the arms'
+margin whatever their timing (``autonomy.planning.separation``); otherwise it waits for it.
 
 Plans are made in the arms' estimated true joints and turned into encoder commands through
 the estimator's inverse, so that the true jaws follow the plan despite the cable errors. The
@@ -24,6 +27,7 @@ import numpy as np
 
 from autonomy.config import ExecutionConfig, PlanningConfig
 from autonomy.events import (
+    ArmWaited,
     DetectionsReviewed,
     EventSink,
     JawsCommanded,
@@ -46,6 +50,7 @@ from autonomy.planning.arm_model import ArmGeometry
 from autonomy.planning.collision import Box, receptacle_walls
 from autonomy.planning.planner import Plan, plan
 from autonomy.planning.problem import ArmTask
+from autonomy.planning.separation import swept_clearance
 from autonomy.ports import (
     ArmDriver,
     ArmGroup,
@@ -203,6 +208,9 @@ class MPCExecutor:
         self._plan_failures = {arm: 0 for arm in drivers}
         # Per arm: (stage, extra margin) learned when a plan's commands left the real limits.
         self._extra_margin: dict[ArmSide, tuple[str, Array]] = {}
+        self._busy_until: dict[ArmSide, float] = {}
+        self._sweeping: dict[ArmSide, Array] = {}  # each arm's path under way (estimated true joints)
+        self._blocked: set[ArmSide] = set()  # arms whose step this cycle would have come near a moving arm
         self.plan_compute_s: list[float] = []
         self.looks = 0
         self.last: Detections | None = None
@@ -232,9 +240,11 @@ class MPCExecutor:
         return ExecutionSummary(reason, cycles, self.accounts, self.clock.now(), self.looks, self.plan_compute_s)
 
     def cycle(self) -> tuple[bool, bool]:
-        """One look-plan-step cycle. Returns (something happened, every task is done)."""
+        """One look-plan-step cycle of the arms that are still. Returns (something happened or
+        is under way, every task is done)."""
         t0 = self.clock.now()
-        frame, det = self._look()
+        ready = {arm for arm, drv in self.drivers.items() if not drv.is_moving()}
+        frame, det = self._look(ready)
         t_sensed = self.clock.now()
         surface = fragments = self._surface_fragments(det)
         intents: dict[ArmSide, Intent] = {}
@@ -251,6 +261,8 @@ class MPCExecutor:
             if mode.mode == "manual":
                 manual[arm] = mode
         for arm, mode in manual.items():
+            if arm not in ready:
+                continue
             if mode.closed is not None and mode.closed == self.jaws_open[arm]:
                 self._jaws(arm, Jaws("manual", mode.closed))
             if mode.target is not None:
@@ -260,7 +272,7 @@ class MPCExecutor:
         # The token's holder goes first, so that an arm waiting for it can take it in the same look.
         order = sorted(self.machines.items(), key=lambda kv: kv[1].token.holder != kv[0])
         for arm, machine in order:
-            if arm in manual:
+            if arm in manual or arm not in ready:
                 continue
             if machine.stage in ("fetch", "idle") and not reviewed:
                 fragments = self._review(arm, fragments, t_sensed)
@@ -273,21 +285,25 @@ class MPCExecutor:
                 acted.add(arm)
         moves = {arm: it for arm, it in intents.items() if isinstance(it, Move)}
         t_plan0 = self.clock.now()
-        steps = self._plan_and_step(moves, surface, t_sensed) if moves else {}
+        steps = self._plan_and_step(moves, surface, t_sensed, ready) if moves else {}
         t_planned = self.clock.now()
         acted |= set(steps)
-        stops = self._wait_until_still(acted)
+        self._wait()
         t_end = self.clock.now()
-        self._account(intents, acted, stops, steps, t0, t_sensed, t_plan0, t_planned, t_end)
+        self._account(ready, intents, acted, steps, t0, t_sensed, t_plan0, t_planned, t_end)
+        busy = any(drv.is_moving() for drv in self.drivers.values())
         done = (
             not manual
+            and not busy
             and all(m.finished for m in self.machines.values())
             and not any(isinstance(it, Move) for it in intents.values())
         )
-        return bool(acted), done
+        return bool(acted) or busy, done
 
     # ---- sensing ---------------------------------------------------------------------------
-    def _look(self) -> tuple[StereoFrame, Detections]:
+    def _look(self, ready: set[ArmSide]) -> tuple[StereoFrame, Detections]:
+        """One stereo frame; the estimators of the arms that are still take its gripper poses
+        (a moving arm's joints, read after the latency, no longer match its pose in the frame)."""
         t0 = self.clock.now()
         frame = self.camera.capture()
         t_cam = self.clock.now() - t0
@@ -300,7 +316,7 @@ class MPCExecutor:
         for arm, drv in self.drivers.items():
             q = drv.joints()
             g = det.grippers[arm]
-            if g.T_world_gripper is not None:
+            if g.T_world_gripper is not None and arm in ready:
                 self.est[arm].observe(g.T_world_gripper, q, now)
                 seen.append(arm)
             else:
@@ -362,9 +378,21 @@ class MPCExecutor:
         return it
 
     def _jaws(self, arm: ArmSide, it: Jaws) -> None:
-        self.sink.emit(JawsCommanded(self.clock.now(), arm, it.closed, it.stage))  # before: what the jaws held
-        self.drivers[arm].set_grasp(it.closed)
+        now = self.clock.now()
+        self.sink.emit(JawsCommanded(now, arm, it.closed, it.stage))  # before: what the jaws held
+        drv = self.drivers[arm]
+        drv.set_grasp(it.closed)
         self.jaws_open[arm] = not it.closed
+        self._started(arm, now, None)
+
+    def _started(self, arm: ArmSide, now: float, path: Array | None) -> None:
+        """An arm began an action at ``now``: when it will be still, and the path (estimated true
+        joints) it sweeps meanwhile (its current configuration for a jaw action)."""
+        drv = self.drivers[arm]
+        self._busy_until[arm] = max(self._busy_until.get(arm, now), now + drv.remaining_s())
+        if path is None:
+            path = self.est[arm].joint_estimate(drv.joints())[None]
+        self._sweeping[arm] = path
 
     # ---- planning and stepping -------------------------------------------------------------
     def _obstacles(self, surface: tuple[FragmentDetection, ...]) -> list[Box]:
@@ -450,9 +478,10 @@ class MPCExecutor:
         return result
 
     def _plan_and_step(
-        self, moves: dict[ArmSide, Move], surface: tuple[FragmentDetection, ...], t: float
+        self, moves: dict[ArmSide, Move], surface: tuple[FragmentDetection, ...], t: float, ready: set[ArmSide]
     ) -> dict[ArmSide, float]:
-        """Plan the moving arms together (one at a time if that fails), step, return their travel [m]."""
+        """Plan the arms that ask together (one at a time if that fails; an arm still moving is
+        an obstacle where it stands now), step, return their travel [m]."""
         q_enc = {arm: drv.joints() for arm, drv in self.drivers.items()}
         q_true = {arm: self.est[arm].joint_estimate(q) for arm, q in q_enc.items()}
         order = sorted(moves)
@@ -474,14 +503,20 @@ class MPCExecutor:
             for arm in order:
                 if arm not in planned and self._plan_failures[arm] >= PLAN_FAILURES_BEFORE_GIVING_UP:
                     self._give_up(arm, reason, t)
-        return self._step(planned, moves, q_enc) if planned else {}
+        busy = [arm for arm in self.drivers if arm not in ready]
+        return self._step(planned, moves, q_enc, busy) if planned else {}
 
-    def _step(self, planned: dict[ArmSide, Array], moves: dict[ArmSide, Move], q_enc: dict) -> dict[ArmSide, float]:
-        """Have the plans reviewed, cut them at one common waypoint fraction and run them.
+    def _step(
+        self, planned: dict[ArmSide, Array], moves: dict[ArmSide, Move], q_enc: dict, busy: list[ArmSide]
+    ) -> dict[ArmSide, float]:
+        """Have the plans reviewed, cut them and run them.
 
         A plan made for two arms is safe only as a whole: both arms are cut at the same point
         along it and follow it in step (``ArmGroup``); if either arm's part is rejected or
-        cannot be commanded, neither moves this cycle. Returns each arm's planned tip travel [m].
+        cannot be commanded, neither moves this cycle. With ``overlap``, steps whose swept
+        volumes keep the arms' margin from each other (and from a moving arm's path) run each
+        at its own pace and length; a step that would come nearer a moving arm waits for it.
+        Returns each arm's planned tip travel [m].
         """
         now = self.clock.now()
         commands: dict[ArmSide, Array] = {}
@@ -521,33 +556,53 @@ class MPCExecutor:
                     self._give_up(arm, "the plan's commands leave the joint limits", now)
         if not ok:
             return {}
-        # One cut for all: the shortest step any arm may take, as a fraction along the plan.
-        s = min(
-            index_at_travel(
+        cuts = {
+            arm: index_at_travel(
                 path,
                 arm,
                 self.est[arm].T_world_rcm,
                 step_length(path, self.est[arm], commands[arm], self.cfg, now, moves[arm].tol_m),
             )
             for arm, path in planned.items()
-        )
-        steps = {arm: cut_at(path, s) for arm, path in planned.items()}
-        if s <= 0.0:
+        }
+        together = len(planned) > 1
+        if self.cfg.overlap:
+            own = {arm: cut_at(path, cuts[arm]) for arm, path in planned.items()}
+            margin = self._planning_config(q_enc).arm_margin_m
+            near = [
+                arm
+                for arm in planned
+                for other in busy
+                if swept_clearance(self._geometry(arm), own[arm], self._geometry(other), self._sweeping[other]) < margin
+            ]
+            if near:
+                self._blocked |= set(near)
+                return {}
+            if together:
+                (a, pa), (b, pb) = own.items()
+                together = swept_clearance(self._geometry(a), pa, self._geometry(b), pb) < margin
+        if together:  # one cut for all: the shortest step any arm may take, as a fraction along the plan
+            s = min(cuts.values())
+            cuts = {arm: s for arm in planned}
+        if min(cuts.values()) <= 0.0:
             return {}
+        steps = {arm: cut_at(path, cuts[arm]) for arm, path in planned.items()}
         cmds = {
             arm: _step_commands(planned[arm], steps[arm], commands[arm], self.est[arm], q_enc[arm]) for arm in planned
         }
         try:
-            if len(cmds) > 1:
+            if together:
                 assert self.group is not None
                 self.group.follow_together(cmds)
             else:
-                ((arm, cmd),) = cmds.items()
-                self.drivers[arm].follow(cmd)
+                for arm, cmd in cmds.items():
+                    self.drivers[arm].follow(cmd)
         except ValueError as e:  # the driver refuses commands outside the joint limits
             for arm in cmds:
                 self._give_up(arm, f"the arm refused the step: {e}", now)
             return {}
+        for arm, step in steps.items():
+            self._started(arm, now, step)
         travel: dict[ArmSide, float] = {}
         for arm, step in steps.items():
             self._plan_failures[arm] = 0
@@ -567,29 +622,33 @@ class MPCExecutor:
         if jaws is not None:
             self._jaws(arm, jaws)
 
-    def _wait_until_still(self, acted: set[ArmSide]) -> dict[ArmSide, float]:
-        """Let time pass until no arm moves; when each acting arm stopped [s]."""
-        stops: dict[ArmSide, float] = {}
+    def _wait(self) -> None:
+        """Let time pass until every arm is still (the paper) or, with ``overlap``, until the
+        first moving arm is still. Each action's timing says when; the drivers confirm it."""
         t_start = self.clock.now()
-        moving = {arm for arm in self.drivers if self.drivers[arm].is_moving()}
-        for arm in acted - moving:
-            stops[arm] = t_start
-        while moving:
+        moving = {arm for arm, drv in self.drivers.items() if drv.is_moving()}
+        if not moving:
+            return
+        ends = [self._busy_until.get(arm, t_start) for arm in moving]
+        target = min(ends) if self.cfg.overlap else max(ends)
+        if target > t_start:
+            self.clock.sleep(target - t_start)
+        still = [not self.drivers[arm].is_moving() for arm in moving]
+        while not (any(still) if self.cfg.overlap else all(still)):
             self.clock.sleep(STILL_POLL_S)
             now = self.clock.now()
-            for arm in list(moving):
-                if not self.drivers[arm].is_moving():
-                    moving.discard(arm)
-                    stops[arm] = now
+            for arm in moving:  # ran longer than its timing said: it ends no earlier than now
+                if self.drivers[arm].is_moving():
+                    self._busy_until[arm] = max(self._busy_until.get(arm, now), now + self.drivers[arm].remaining_s())
+            still = [not self.drivers[arm].is_moving() for arm in moving]
             if now - t_start > 120.0:
                 raise RuntimeError("an arm kept moving for two minutes: the servo is stuck")
-        return stops
 
     def _account(
         self,
+        ready: set[ArmSide],
         intents: dict[ArmSide, Intent],
         acted: set[ArmSide],
-        stops: dict[ArmSide, float],
         travel: dict[ArmSide, float],
         t0: float,
         t_sensed: float,
@@ -597,34 +656,46 @@ class MPCExecutor:
         t_planned: float,
         t_end: float,
     ) -> None:
-        """Split this cycle's time per arm into perception, planning, movement and waiting."""
-        for arm in acted:
-            self.barrier.arrive(arm, stops.get(arm, t_planned))
-        waits = self.barrier.release(t_end) if acted else {}
+        """Split this cycle's time per arm into perception, planning, movement and waiting.
+
+        An arm that was still at the cycle's start is charged the look and the planning, then
+        its motion until it is still and the wait after it (at the barrier, in the paper's
+        lockstep); an arm that was moving throughout is charged movement until it is still."""
+        if not self.cfg.overlap:
+            for arm in acted:
+                self.barrier.arrive(arm, min(self._busy_until.get(arm, t_planned), t_end))
+            if acted:
+                self.barrier.release(t_end)
         for arm, acc in self.accounts.items():
             it = intents.get(arm)
             machine = self.machines[arm]
             attempt = machine.attempt
+            until = min(self._busy_until.get(arm, t0), t_end)
             parts: dict[str, float]
-            if arm in acted:
-                moved = stops.get(arm, t_planned) - t_planned
+            if arm not in ready:
+                parts = {"movement": max(until - t0, 0.0), "waiting": t_end - max(until, t0)}
+            elif arm in acted:
                 parts = {
                     "perception": t_sensed - t0,
                     "planning": t_planned - t_plan0,
-                    "movement": max(moved, 0.0),
-                    "waiting": waits.get(arm, 0.0) + (t_plan0 - t_sensed),
+                    "movement": max(until - t_planned, 0.0),
+                    "waiting": (t_plan0 - t_sensed) + (t_end - max(until, t_planned)),
                 }
                 acc.steps += 1
                 if isinstance(it, Move) and arm in travel:
-                    self.sink.emit(StepExecuted(t_end, arm, it.stage, travel[arm], max(moved, 0.0)))
+                    duration = max(self._busy_until.get(arm, t_planned) - t_planned, 0.0)
+                    self.sink.emit(StepExecuted(t_end, arm, it.stage, travel[arm], duration, t_planned))
             elif isinstance(it, Wait) or it is None:
                 parts = {"waiting": t_end - t0}
-            else:  # wanted to move but got no plan this cycle
+            else:  # wanted to move but got no plan this cycle, or its step would have come near the moving arm
                 parts = {"perception": t_sensed - t0, "planning": t_planned - t_plan0, "waiting": t_end - t_planned}
-            for kind, s in parts.items():
-                acc.add(kind, s)
+                if arm in self._blocked and t_end > t_planned:
+                    self.sink.emit(ArmWaited(t_end, arm, t_end - t_planned, "other arm in the way"))
+            for kind, sec in parts.items():
+                acc.add(kind, sec)
                 if attempt is not None:
-                    setattr(attempt, f"{kind}_s", getattr(attempt, f"{kind}_s") + s)
+                    setattr(attempt, f"{kind}_s", getattr(attempt, f"{kind}_s") + sec)
+        self._blocked.clear()
 
 
 def _commands(est: Estimator, waypoints: Array, q_enc: Array) -> Array:

@@ -143,6 +143,9 @@ class SimArm:
     def is_moving(self) -> bool:
         return self._world._arm_busy(self.name)
 
+    def remaining_s(self) -> float:
+        return self._world._remaining(self.name)
+
 
 class SimCamera:
     """StereoCamera: renders the true scene at the next frame time, then waits the latency."""
