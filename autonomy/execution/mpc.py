@@ -69,8 +69,13 @@ SAME_FRAGMENT_M = 0.008  # detections this close to an arm's fragment are that f
 STILL_POLL_S = 0.01  # granularity of per-arm stop times [s]
 PLAN_FAILURES_BEFORE_GIVING_UP = 3
 STALL_CYCLES = 40
+NEAR_SURFACE_STAGES = ("descend", "lift")
+DETOUR_FACTOR = 2.0  # a plan whose tip travels more than this times the straight distance wanders
+DETOUR_SLACK_M = 0.005  # ... and this much more [m]
 EXTRA_MARGIN_MAX = np.array([0.1, 0.1, 0.01, 0.3, 0.3, 0.3])  # at most this much more (rad; insertion m)
 RECEPTACLE_MARGIN_M = 0.004  # detections over the receptacle grown by this are already removed [m]
+UNDER_JAWS_M = 0.012  # detections this close (horizontally) to a low arm's jaws are not trusted [m]
+UNDER_JAWS_Z_M = 0.03  # jaws lower than this hide what lies under them from one camera [m]
 LIMIT_MARGIN = (
     0.02,
     0.02,
@@ -246,7 +251,8 @@ class MPCExecutor:
         ready = {arm for arm, drv in self.drivers.items() if not drv.is_moving()}
         frame, det = self._look(ready)
         t_sensed = self.clock.now()
-        surface = fragments = self._surface_fragments(det)
+        surface = self._surface_fragments(det)
+        fragments = tuple(d for d in surface if not self._under_jaws(d))  # the ones to choose from
         intents: dict[ArmSide, Intent] = {}
         manual: dict[ArmSide, ArmMode] = {}
         for arm in self.drivers:
@@ -326,8 +332,9 @@ class MPCExecutor:
         return frame, det
 
     def _surface_fragments(self, det: Detections) -> tuple[FragmentDetection, ...]:
-        """Detections that are fragments still to remove: not in the jaws (too high), not over the
-        receptacle (a stereo mismatch among the fragments already in it can put one above its floor)."""
+        """Detections that are fragments still to remove: not in the jaws (too high), and not over
+        the receptacle (a stereo mismatch among the fragments already in it can put one above
+        its floor)."""
         rec, m = self.receptacle, RECEPTACLE_MARGIN_M
         hx, hy = rec.size[0] / 2 + m, rec.size[1] / 2 + m
 
@@ -335,6 +342,15 @@ class MPCExecutor:
             return abs(float(d.centroid[0]) - rec.centre[0]) < hx and abs(float(d.centroid[1]) - rec.centre[1]) < hy
 
         return tuple(d for d in det.fragments if float(d.centroid[2]) <= self.cfg.max_fragment_z_m and not removed(d))
+
+    def _under_jaws(self, d: FragmentDetection, arms: list[ArmSide] | None = None) -> bool:
+        """Whether a detection lies under an arm's low jaws, which hide part of it from one
+        camera, so that its stereo match, and so its place, are not to be trusted."""
+        for arm in arms if arms is not None else list(self.drivers):
+            p = self.est[arm].estimate(self.drivers[arm].joints())[:3, 3]
+            if p[2] < UNDER_JAWS_Z_M and float(np.hypot(*(d.centroid[:2] - p[:2]))) < UNDER_JAWS_M:
+                return True
+        return False
 
     def _review(
         self, arm: ArmSide, fragments: tuple[FragmentDetection, ...], t: float
@@ -398,7 +414,9 @@ class MPCExecutor:
     def _obstacles(self, surface: tuple[FragmentDetection, ...]) -> list[Box]:
         return self.walls + [fragment_box(d, f"fragment{i}") for i, d in enumerate(surface)]
 
-    def _ignore(self, surface: tuple[FragmentDetection, ...], move: Move) -> frozenset[str]:
+    def _ignore(self, surface: tuple[FragmentDetection, ...], move: Move, arm: ArmSide) -> frozenset[str]:
+        """The obstacles an arm's move may touch: its own fragment, seen where it was chosen or
+        (part hidden, so misplaced) under the arm's own jaws."""
         if move.fragment is None:
             return frozenset()
         x, y = move.fragment
@@ -406,6 +424,7 @@ class MPCExecutor:
             f"fragment{i}"
             for i, d in enumerate(surface)
             if (float(d.centroid[0]) - x) ** 2 + (float(d.centroid[1]) - y) ** 2 <= SAME_FRAGMENT_M**2
+            or self._under_jaws(d, [arm])
         )
 
     def _geometry(self, arm: ArmSide) -> ArmGeometry:
@@ -418,7 +437,7 @@ class MPCExecutor:
         if move is None:
             return ArmTask(self._geometry(arm), q_true, path=np.repeat(q_true[None], self.plan_cfg.waypoints, 0))
         limits = self._limits(q_true, q_enc, arm)
-        return ArmTask(self._geometry(arm), q_true, move.target, ignore=self._ignore(surface, move), limits=limits)
+        return ArmTask(self._geometry(arm), q_true, move.target, ignore=self._ignore(surface, move, arm), limits=limits)
 
     def _limits(self, q_true: Array, q_enc: Array, arm: ArmSide | None = None) -> JointLimits:
         """One arm's joint limits in estimated true joints, so that its encoder commands keep the real ones.
@@ -503,8 +522,22 @@ class MPCExecutor:
             for arm in order:
                 if arm not in planned and self._plan_failures[arm] >= PLAN_FAILURES_BEFORE_GIVING_UP:
                     self._give_up(arm, reason, t)
+        for arm in [a for a in planned if moves[a].stage in NEAR_SURFACE_STAGES and self._winds(a, planned[a])]:
+            # A short move by the surface that wanders off is a poor local optimum, where the
+            # error model is least sure and the jaws are nearest the surface: do not run it.
+            del planned[arm]
+            self._plan_failures[arm] += 1
+            if self._plan_failures[arm] >= PLAN_FAILURES_BEFORE_GIVING_UP:
+                self._give_up(arm, f"the {moves[arm].stage} plan wanders by the surface", t)
         busy = [arm for arm in self.drivers if arm not in ready]
         return self._step(planned, moves, q_enc, busy) if planned else {}
+
+    def _winds(self, arm: ArmSide, path: Array) -> bool:
+        """Whether a plan's tip travels more than ``DETOUR_FACTOR`` times the straight distance."""
+        est = self.est[arm]
+        travel = tip_travel(path, arm, est.T_world_rcm)[-1]
+        a, b = ((est.T_world_rcm @ fk(q, arm))[:3, 3] for q in (path[0], path[-1]))
+        return bool(travel > DETOUR_FACTOR * float(np.linalg.norm(b - a)) + DETOUR_SLACK_M)
 
     def _step(
         self, planned: dict[ArmSide, Array], moves: dict[ArmSide, Move], q_enc: dict, busy: list[ArmSide]
