@@ -218,3 +218,68 @@ def test_with_overlap_an_arm_steps_while_the_other_moves_and_every_second_is_acc
         assert acc.perception + acc.planning + acc.movement + acc.waiting == pytest.approx(world.t - t0, abs=1e-6)
         # Movement is the arm's own motion: the sum of its steps' and jaw actions' times, no more.
         assert acc.movement >= sum(e - s for s, e in spans[arm]) - 1e-6
+
+
+@pytest.mark.slow
+def test_a_path_planned_ahead_runs_only_from_where_it_begins(calibrated_rig, make_world):
+    from conftest import rect
+
+    from autonomy.execution.arm_task import Move
+    from autonomy.scene import Fragment
+
+    world = make_world([Fragment(0, rect(0.010, 0.007), 0.004, -0.035, 0.03, 0.4)], seed=17)
+    ex = executor_for(world, calibrated_rig)
+    ex.cycle()  # look, so that the estimator is up to date
+    q_enc = {a: d.joints() for a, d in ex.drivers.items()}
+    q_true = {a: ex.est[a].joint_estimate(q) for a, q in q_enc.items()}
+    q0 = q_true["left"]
+    T_goal = ex.est["left"].T_world_rcm @ fk(q0 + np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0]), "left")
+    move = Move("home", T_goal, 0.002, 0.05, None)
+    path = np.linspace(q0, q0 + np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0]), 5)
+    surface = ex._surface_fragments(ex.last)
+    obstacles = ex._obstacles(surface)
+
+    ex._next["left"] = {"home": (T_goal, path)}
+    got = ex._reusable("left", move, q_true, q_enc, surface, obstacles)
+    assert got is not None and np.allclose(got[1:], path[1:])
+    # A path that begins a millimetre from where the arm is, is dropped: the arm plans again.
+    shifted = path + np.array([0.0, 0.0, 0.001, 0.0, 0.0, 0.0])
+    ex._next["left"] = {"home": (T_goal, shifted)}
+    assert ex._reusable("left", move, q_true, q_enc, surface, obstacles) is None
+    assert "home" not in ex._next["left"]
+    # So is one planned for another target.
+    ex._next["left"] = {"home": (T_goal + _shift(0.01), path)}
+    assert ex._reusable("left", move, q_true, q_enc, surface, obstacles) is None
+
+
+def _shift(dz):
+    out = np.zeros((4, 4))
+    out[2, 3] = dz
+    return out
+
+
+@pytest.mark.slow
+def test_every_path_that_runs_is_reviewed_and_a_reused_one_is_not_counted_as_a_plan(calibrated_rig, make_world):
+    from conftest import rect
+
+    from autonomy.events import StepExecuted
+    from autonomy.scene import Fragment
+
+    class Counting(AutoSupervisor):
+        def __init__(self):
+            self.reviews = 0
+
+        def review_plan(self, review):
+            self.reviews += 1
+            return super().review_plan(review)
+
+    world = make_world([Fragment(0, rect(0.010, 0.007), 0.004, -0.035, 0.03, 0.4)], seed=18)
+    sink, sup = ListSink(), Counting()
+    ex = executor_for(world, calibrated_rig, supervisor=sup, sink=sink)
+    summary = ex.run(300.0)
+    assert summary.reason == "clear"
+    steps = len(sink.of(StepExecuted))
+    assert sup.reviews >= steps  # nothing ran unreviewed
+    # Approach and descent, lift and carry (and home after it) were each planned once.
+    assert summary.accounts["left"].plans < steps
+    assert summary.accounts["left"].plans == 2

@@ -119,13 +119,17 @@ class Beliefs:
 @dataclass(frozen=True)
 class Move:
     """Go to ``target`` (T_world_gripper); ``fragment``: the place (x, y) of the fragment the jaws
-    may touch on this move (the one being grasped or carried), or None."""
+    may touch on this move (the one being grasped or carried), or None. ``then``: the move that
+    follows once this one has arrived (over the fragment, the descent; lifted, the carry), so
+    that the executor may plan both at once and, if the arm arrives where the plan said, run
+    the second without planning again."""
 
     stage: str
     target: Array
     tol_m: float
     tol_rad: float
     fragment: tuple[float, float] | None
+    then: Move | None = None
 
 
 @dataclass(frozen=True)
@@ -227,7 +231,8 @@ class ArmTaskMachine:
             if self._at(b, self._poses.above, c.via_tol_m, tol_rad):
                 self._enter("descend", b.t)
                 return None
-            return Move("approach", self._poses.above, c.via_tol_m, tol_rad, None)
+            descend = Move("descend", self._poses.down, c.grasp_tol_m, tol_rad, here)
+            return Move("approach", self._poses.above, c.via_tol_m, tol_rad, None, descend)
         if self.stage == "descend":
             if self._at(b, self._poses.down, c.grasp_tol_m, tol_rad):
                 self._enter("close", b.t)
@@ -240,7 +245,11 @@ class ArmTaskMachine:
             if self._at(b, self._poses.lift, c.via_tol_m, tol_rad):
                 self._enter("check", b.t)
                 return None
-            return Move("lift", self._poses.lift, c.via_tol_m, tol_rad, here)
+            if self._poses.drop is None:
+                drop = drop_pose(self.arm, self.T_world_rcm, self.receptacle, self._jaw_angle, c, b.q, b.limits)
+                self._poses.drop = None if drop is None else drop[0]
+            carry = None if self._poses.drop is None else self._carry(b, here)
+            return Move("lift", self._poses.lift, c.via_tol_m, tol_rad, here, carry)
         if self.stage == "check":
             return Check("check")
         if self.stage == "put back":  # the check saw nothing: open where we are, try again
@@ -250,8 +259,9 @@ class ArmTaskMachine:
         if self.stage == "token":
             if not self.token.try_acquire(self.arm, b.t):
                 return Wait("token", "token")
-            drop = drop_pose(self.arm, self.T_world_rcm, self.receptacle, self._jaw_angle, self.cfg, b.q, b.limits)
-            self._poses.drop = None if drop is None else drop[0]
+            if self._poses.drop is None:
+                drop = drop_pose(self.arm, self.T_world_rcm, self.receptacle, self._jaw_angle, c, b.q, b.limits)
+                self._poses.drop = None if drop is None else drop[0]
             if self._poses.drop is None:
                 self._fail("carry", "no reachable pose over the receptacle", b.t)
                 return Jaws("put back", False)
@@ -262,7 +272,7 @@ class ArmTaskMachine:
             if self._at(b, self._poses.drop, c.drop_tol_m, tol_rad):
                 self._enter("release", b.t)
                 return None
-            return Move("carry", self._poses.drop, c.drop_tol_m, tol_rad, here)
+            return self._carry(b, here)
         if self.stage == "release":
             self._end(True, "done", "", b.t)
             self._enter("fetch", b.t)
@@ -340,6 +350,14 @@ class ArmTaskMachine:
         return self.stage == "idle"
 
     # ---- helpers ---------------------------------------------------------------------------
+    def _carry(self, b: Beliefs, here: tuple[float, float]) -> Move:
+        """The move over the receptacle, and home after it (where the arm goes if nothing is left)."""
+        assert self._poses is not None and self._poses.drop is not None
+        c, tol_rad = self.cfg, float(np.deg2rad(self.cfg.tol_deg))
+        home = home_pose(self.arm, self.T_world_rcm, c, b.q, b.limits)
+        after = None if home is None else Move("home", home[0], c.via_tol_m, tol_rad, None)
+        return Move("carry", self._poses.drop, c.drop_tol_m, tol_rad, here, after)
+
     def home_pose(self, b: Beliefs) -> Array | None:
         found = home_pose(self.arm, self.T_world_rcm, self.cfg, b.q, b.limits)
         return None if found is None else found[0]

@@ -41,7 +41,7 @@ from autonomy.events import (
 )
 from autonomy.execution.arm_task import ArmTaskMachine, Beliefs, Check, Intent, Jaws, Move, Wait, fragment_box
 from autonomy.execution.coordination import PlannerBarrier
-from autonomy.geometry import Array
+from autonomy.geometry import Array, pose_error
 from autonomy.kinematics import GRASP_OPEN, ArmSide, JointLimits, fk
 from autonomy.perception.fragments import FragmentDetection
 from autonomy.perception.markers import pickup_check
@@ -49,7 +49,7 @@ from autonomy.perception.pipeline import Detections, Perception
 from autonomy.planning.arm_model import ArmGeometry
 from autonomy.planning.collision import Box, receptacle_walls
 from autonomy.planning.planner import Plan, plan
-from autonomy.planning.problem import ArmTask
+from autonomy.planning.problem import ArmTask, Problem
 from autonomy.planning.separation import swept_clearance
 from autonomy.ports import (
     ArmDriver,
@@ -70,6 +70,8 @@ STILL_POLL_S = 0.01  # granularity of per-arm stop times [s]
 PLAN_FAILURES_BEFORE_GIVING_UP = 3
 STALL_CYCLES = 40
 NEAR_SURFACE_STAGES = ("descend", "lift")
+REUSE_TOL_M = 0.0005  # a path planned before runs when the arm is this near its start [m]
+REUSE_TOL_DEG = 1.0  # ... and turned this little from it [deg]
 DETOUR_FACTOR = 2.0  # a plan whose tip travels more than this times the straight distance wanders
 DETOUR_SLACK_M = 0.005  # ... and this much more [m]
 EXTRA_MARGIN_MAX = np.array([0.1, 0.1, 0.01, 0.3, 0.3, 0.3])  # at most this much more (rad; insertion m)
@@ -216,6 +218,8 @@ class MPCExecutor:
         self._busy_until: dict[ArmSide, float] = {}
         self._sweeping: dict[ArmSide, Array] = {}  # each arm's path under way (estimated true joints)
         self._blocked: set[ArmSide] = set()  # arms whose step this cycle would have come near a moving arm
+        # Per arm, per stage: (target, path in estimated true joints) planned but not yet run.
+        self._next: dict[ArmSide, dict[str, tuple[Array, Array]]] = {}
         self.plan_compute_s: list[float] = []
         self.looks = 0
         self.last: Detections | None = None
@@ -503,25 +507,33 @@ class MPCExecutor:
         an obstacle where it stands now), step, return their travel [m]."""
         q_enc = {arm: drv.joints() for arm, drv in self.drivers.items()}
         q_true = {arm: self.est[arm].joint_estimate(q) for arm, q in q_enc.items()}
-        order = sorted(moves)
         obstacles = self._obstacles(surface)
-        result = self._plan(order, moves, surface, obstacles, q_true, q_enc)
+        reused: dict[ArmSide, Array] = {}
+        if self.cfg.overlap:
+            for arm, mv in moves.items():
+                path = self._reusable(arm, mv, q_true, q_enc, surface, obstacles)
+                if path is not None:
+                    reused[arm] = path
+        to_plan = {arm: mv for arm, mv in moves.items() if arm not in reused}
+        order = sorted(to_plan)
         planned: dict[ArmSide, Array] = {}
-        if result.ok:
-            planned = {arm: result.paths[arm] for arm in order}
-        else:
-            for arm in order:
-                self._plan_failures[arm] += 1
-            if len(order) == 2:  # each alone, the other holding still; the first that works moves
+        if order:
+            result = self._plan(order, to_plan, surface, obstacles, q_true, q_enc)
+            if result.ok:
+                planned = {arm: result.paths[arm] for arm in order}
+            else:
                 for arm in order:
-                    solo = self._plan([arm], moves, surface, obstacles, q_true, q_enc)
-                    if solo.ok:
-                        planned = {arm: solo.paths[arm]}
-                        break
-            reason = f"{result.status}: {result.reason}"
-            for arm in order:
-                if arm not in planned and self._plan_failures[arm] >= PLAN_FAILURES_BEFORE_GIVING_UP:
-                    self._give_up(arm, reason, t)
+                    self._plan_failures[arm] += 1
+                if len(order) == 2:  # each alone, the other holding still; the first that works moves
+                    for arm in order:
+                        solo = self._plan([arm], to_plan, surface, obstacles, q_true, q_enc)
+                        if solo.ok:
+                            planned = {arm: solo.paths[arm]}
+                            break
+                reason = f"{result.status}: {result.reason}"
+                for arm in order:
+                    if arm not in planned and self._plan_failures[arm] >= PLAN_FAILURES_BEFORE_GIVING_UP:
+                        self._give_up(arm, reason, t)
         for arm in [a for a in planned if moves[a].stage in NEAR_SURFACE_STAGES and self._winds(a, planned[a])]:
             # A short move by the surface that wanders off is a poor local optimum, where the
             # error model is least sure and the jaws are nearest the surface: do not run it.
@@ -529,8 +541,92 @@ class MPCExecutor:
             self._plan_failures[arm] += 1
             if self._plan_failures[arm] >= PLAN_FAILURES_BEFORE_GIVING_UP:
                 self._give_up(arm, f"the {moves[arm].stage} plan wanders by the surface", t)
+        fresh = set(planned)
+        for arm in fresh:
+            self._next[arm] = {}  # a new plan replaces whatever was left of the last one
+        planned.update(reused)
         busy = [arm for arm in self.drivers if arm not in ready]
-        return self._step(planned, moves, q_enc, busy) if planned else {}
+        travel = self._step(planned, moves, q_enc, busy, set(reused)) if planned else {}
+        for arm in fresh & set(travel):
+            then = moves[arm].then
+            if then is not None and self.cfg.overlap:
+                self._plan_then(arm, then, planned[arm][-1], surface, obstacles, q_true, q_enc)
+        return travel
+
+    def _reusable(
+        self,
+        arm: ArmSide,
+        move: Move,
+        q_true: dict,
+        q_enc: dict,
+        surface: tuple[FragmentDetection, ...],
+        obstacles: list[Box],
+    ) -> Array | None:
+        """The path already planned for this move (the rest of a cut step, or the move planned
+        with the one before), when the arm is where that path begins, within ``REUSE_TOL_M``
+        and ``REUSE_TOL_DEG``, and the path still keeps every clearance from what is seen now.
+        It then runs without planning again: better estimates need fewer plans."""
+        entry = self._next.get(arm, {}).get(move.stage)
+        if entry is None:
+            return None
+        target, path = entry
+        est, q_now = self.est[arm], q_true[arm]
+        ok = len(path) >= 2 and np.allclose(target, move.target, atol=1e-9)
+        if ok:
+            dp, dr = pose_error(est.T_world_rcm @ fk(q_now, arm), est.T_world_rcm @ fk(path[0], arm))
+            ok = dp <= REUSE_TOL_M and dr <= np.deg2rad(REUSE_TOL_DEG)
+        if ok:
+            path = np.vstack([q_now[None], path[1:]])
+            limits = self._limits(q_now, q_enc[arm], arm)
+            ok = not any(limits.violations(q, tol=1e-6) for q in path[1:])
+        if ok:
+            task = ArmTask(
+                self._geometry(arm), q_now, move.target, ignore=self._ignore(surface, move, arm), limits=limits
+            )
+            cfg = replace(self._planning_config(q_enc), waypoints=len(path))
+            ok = Problem([task], obstacles, cfg, [path], self.camera_position).clearance([path])[1] >= 0.0
+        if not ok:
+            del self._next[arm][move.stage]
+            return None
+        return path  # kept until it runs: a step held back for the other arm may run at the next look
+
+    def _plan_then(
+        self,
+        arm: ArmSide,
+        then: Move,
+        start: Array,
+        surface: tuple[FragmentDetection, ...],
+        obstacles: list[Box],
+        q_true: dict,
+        q_enc: dict,
+    ) -> None:
+        """Plan the moves after this one from where this one ends, while the arm moves, and keep
+        them for when the arm arrives (the other arm an obstacle where it stands now). They are
+        part of this look's plan: a plan counts once however many moves it covers."""
+        limits = self._limits(q_true[arm], q_enc[arm], arm)
+        if limits.violations(start, tol=1e-6):
+            return
+        task = ArmTask(self._geometry(arm), start, then.target, ignore=self._ignore(surface, then, arm), limits=limits)
+        others = [self._task(o, surface, None, q_true[o], q_enc[o]) for o in self.drivers if o != arm]
+        t0 = time.perf_counter()
+        result = plan([task, *others], obstacles, self._planning_config(q_enc), self.camera_position)
+        measured = time.perf_counter() - t0
+        compute = measured if self.cfg.compute_charge == "measured" else self.cfg.fixed_planning_s
+        self.clock.sleep(compute)
+        self.plan_compute_s.append(compute)
+        self.sink.emit(
+            PlanComputed(
+                self.clock.now(), arm, result.status, result.compute_s, result.iterations, result.min_clearance_m
+            )
+        )
+        if not result.ok:
+            return
+        path = result.paths[arm]
+        if then.stage in NEAR_SURFACE_STAGES and self._winds(arm, path):
+            return
+        self._next.setdefault(arm, {})[then.stage] = (then.target, path)
+        if then.then is not None:  # and the move after that (the carry, then home), from the same look
+            self._plan_then(arm, then.then, path[-1], surface, obstacles, q_true, q_enc)
 
     def _winds(self, arm: ArmSide, path: Array) -> bool:
         """Whether a plan's tip travels more than ``DETOUR_FACTOR`` times the straight distance."""
@@ -540,7 +636,12 @@ class MPCExecutor:
         return bool(travel > DETOUR_FACTOR * float(np.linalg.norm(b - a)) + DETOUR_SLACK_M)
 
     def _step(
-        self, planned: dict[ArmSide, Array], moves: dict[ArmSide, Move], q_enc: dict, busy: list[ArmSide]
+        self,
+        planned: dict[ArmSide, Array],
+        moves: dict[ArmSide, Move],
+        q_enc: dict,
+        busy: list[ArmSide],
+        reused: set[ArmSide] | None = None,
     ) -> dict[ArmSide, float]:
         """Have the plans reviewed, cut them and run them.
 
@@ -549,8 +650,11 @@ class MPCExecutor:
         cannot be commanded, neither moves this cycle. With ``overlap``, steps whose swept
         volumes keep the arms' margin from each other (and from a moving arm's path) run each
         at its own pace and length; a step that would come nearer a moving arm waits for it.
+        A ``reused`` path (planned before) is reviewed again but not counted as a plan, and
+        runs only where it keeps the margin from the other arm whatever either does.
         Returns each arm's planned tip travel [m].
         """
+        reused = reused or set()
         now = self.clock.now()
         commands: dict[ArmSide, Array] = {}
         ok = True
@@ -558,9 +662,9 @@ class MPCExecutor:
             if arm in self._extra_margin and self._extra_margin[arm][0] != moves[arm].stage:
                 del self._extra_margin[arm]  # a new move starts from the usual margin
             machine = self.machines.get(arm)
-            if machine is not None:
+            if machine is not None and arm not in reused:
                 machine.planned()
-            if arm in self.accounts:
+            if arm in self.accounts and arm not in reused:
                 self.accounts[arm].plans += 1
             est = self.est[arm]
             decision = self.supervisor.review_plan(
@@ -602,24 +706,51 @@ class MPCExecutor:
         if self.cfg.overlap:
             own = {arm: cut_at(path, cuts[arm]) for arm, path in planned.items()}
             margin = self._planning_config(q_enc).arm_margin_m
-            near = [
-                arm
-                for arm in planned
-                for other in busy
-                if swept_clearance(self._geometry(arm), own[arm], self._geometry(other), self._sweeping[other]) < margin
-            ]
+            near = []
+            for arm in planned:
+                for other in self.drivers:
+                    if other == arm:
+                        continue
+                    if other in busy:
+                        swept = self._sweeping[other]
+                    elif arm in reused and other not in planned:  # planned before the other arm last moved
+                        swept = self.est[other].joint_estimate(q_enc[other])[None]
+                    else:
+                        continue
+                    if swept_clearance(self._geometry(arm), own[arm], self._geometry(other), swept) < margin:
+                        near.append(arm)
+                        if other not in busy:  # it stands in the way: plan around it at the next look
+                            self._next.get(arm, {}).pop(moves[arm].stage, None)
             if near:
                 self._blocked |= set(near)
                 return {}
             if together:
                 (a, pa), (b, pb) = own.items()
                 together = swept_clearance(self._geometry(a), pa, self._geometry(b), pb) < margin
+                if together and reused:
+                    # Paths not planned together cannot run in step: the reused one waits, and
+                    # both arms are planned together at the next look.
+                    self._blocked |= reused
+                    for arm in reused:
+                        del planned[arm], commands[arm], cuts[arm]
+                        self._next.get(arm, {}).pop(moves[arm].stage, None)
+                    together = False
+                    if not planned:
+                        return {}
         if together:  # one cut for all: the shortest step any arm may take, as a fraction along the plan
             s = min(cuts.values())
             cuts = {arm: s for arm in planned}
         if min(cuts.values()) <= 0.0:
             return {}
         steps = {arm: cut_at(path, cuts[arm]) for arm, path in planned.items()}
+        if self.cfg.overlap:
+            for arm, path in planned.items():
+                k = int(np.floor(cuts[arm]))
+                ahead = self._next.setdefault(arm, {})
+                if k < len(path) - 1:  # the rest of this plan, for the next look to continue
+                    ahead[moves[arm].stage] = (moves[arm].target, np.vstack([steps[arm][-1:], path[k + 1 :]]))
+                else:
+                    ahead.pop(moves[arm].stage, None)
         cmds = {
             arm: _step_commands(planned[arm], steps[arm], commands[arm], self.est[arm], q_enc[arm]) for arm in planned
         }
@@ -647,6 +778,7 @@ class MPCExecutor:
 
     def _give_up(self, arm: ArmSide, reason: str, t: float) -> None:
         self._plan_failures[arm] = 0
+        self._next.pop(arm, None)
         self._extra_margin.pop(arm, None)
         machine = self.machines.get(arm)
         if machine is None:
