@@ -70,8 +70,8 @@ STILL_POLL_S = 0.01  # granularity of per-arm stop times [s]
 PLAN_FAILURES_BEFORE_GIVING_UP = 3
 STALL_CYCLES = 40
 NEAR_SURFACE_STAGES = ("descend", "lift")
-REUSE_TOL_M = 0.0005  # a path planned before runs when the arm is this near its start [m]
-REUSE_TOL_DEG = 1.0  # ... and turned this little from it [deg]
+REUSE_TOL_M = 0.001  # a path planned before runs when the arm is this near its start [m]
+REUSE_TOL_DEG = 2.0  # ... and turned this little from it [deg]
 DETOUR_FACTOR = 2.0  # a plan whose tip travels more than this times the straight distance wanders
 DETOUR_SLACK_M = 0.005  # ... and this much more [m]
 EXTRA_MARGIN_MAX = np.array([0.1, 0.1, 0.01, 0.3, 0.3, 0.3])  # at most this much more (rad; insertion m)
@@ -220,6 +220,7 @@ class MPCExecutor:
         self._blocked: set[ArmSide] = set()  # arms whose step this cycle would have come near a moving arm
         # Per arm, per stage: (target, path in estimated true joints) planned but not yet run.
         self._next: dict[ArmSide, dict[str, tuple[Array, Array]]] = {}
+        self._coplanned = False  # this cycle's plan was made around the other arm's kept path
         self.plan_compute_s: list[float] = []
         self.looks = 0
         self.last: Detections | None = None
@@ -479,9 +480,14 @@ class MPCExecutor:
         obstacles: list[Box],
         q_true: dict,
         q_enc: dict,
+        fixed: dict[ArmSide, Array] | None = None,
     ) -> Plan:
+        """Plan the ``moving`` arms; the others stand where they are, or follow their ``fixed`` path."""
+        fixed = fixed or {}
         tasks = [
-            self._task(arm, surface, moves.get(arm) if arm in moving else None, q_true[arm], q_enc[arm])
+            ArmTask(self._geometry(arm), q_true[arm], path=fixed[arm])
+            if arm in fixed and arm not in moving
+            else self._task(arm, surface, moves.get(arm) if arm in moving else None, q_true[arm], q_enc[arm])
             for arm in self.drivers
         ]
         if len(moving) == 1 and len(tasks) == 2:
@@ -517,8 +523,12 @@ class MPCExecutor:
         to_plan = {arm: mv for arm, mv in moves.items() if arm not in reused}
         order = sorted(to_plan)
         planned: dict[ArmSide, Array] = {}
+        self._coplanned = False
         if order:
-            result = self._plan(order, to_plan, surface, obstacles, q_true, q_enc)
+            result = self._plan(order, to_plan, surface, obstacles, q_true, q_enc, reused)
+            self._coplanned = bool(reused) and result.ok
+            if reused and not result.ok:  # against the other arm standing instead: it may wait
+                result = self._plan(order, to_plan, surface, obstacles, q_true, q_enc)
             if result.ok:
                 planned = {arm: result.paths[arm] for arm in order}
             else:
@@ -727,7 +737,7 @@ class MPCExecutor:
             if together:
                 (a, pa), (b, pb) = own.items()
                 together = swept_clearance(self._geometry(a), pa, self._geometry(b), pb) < margin
-                if together and reused:
+                if together and reused and not self._coplanned:
                     # Paths not planned together cannot run in step: the reused one waits, and
                     # both arms are planned together at the next look.
                     self._blocked |= reused
