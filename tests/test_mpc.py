@@ -9,7 +9,7 @@ from autonomy.config import ExecutionConfig, PlanningConfig, SimConfig, profile
 from autonomy.events import ListSink, PlanComputed, PlanReviewed
 from autonomy.execution.arm_task import ArmTaskMachine
 from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
-from autonomy.execution.mpc import MPCExecutor, step_length, tip_travel, truncate
+from autonomy.execution.mpc import REUSE_TOL_M, MPCExecutor, step_length, tip_travel, truncate
 from autonomy.kinematics import ARMS, fk, reach_grasp
 from autonomy.perception.pipeline import Perception
 from autonomy.ports import ArmMode, AutoSupervisor, PlanDecision
@@ -242,8 +242,8 @@ def test_a_path_planned_ahead_runs_only_from_where_it_begins(calibrated_rig, mak
     ex._next["left"] = {"home": (T_goal, path)}
     got = ex._reusable("left", move, q_true, q_enc, surface, obstacles)
     assert got is not None and np.allclose(got[1:], path[1:])
-    # A path that begins a millimetre from where the arm is, is dropped: the arm plans again.
-    shifted = path + np.array([0.0, 0.0, 0.001, 0.0, 0.0, 0.0])
+    # A path that begins twice the tolerance from where the arm is (along the shaft) is dropped.
+    shifted = path + np.array([0.0, 0.0, 2 * REUSE_TOL_M, 0.0, 0.0, 0.0])
     ex._next["left"] = {"home": (T_goal, shifted)}
     assert ex._reusable("left", move, q_true, q_enc, surface, obstacles) is None
     assert "home" not in ex._next["left"]
