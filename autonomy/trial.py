@@ -35,10 +35,11 @@ from autonomy.execution.arm_task import ArmTaskMachine, Attempt, drop_pose, gras
 from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
 from autonomy.execution.mpc import Estimator, ExecutionSummary, MPCExecutor
 from autonomy.geometry import invert
-from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, ik_nearest, jacobian, reach_grasp
+from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, capsules, ik_nearest, jacobian, reach_grasp
 from autonomy.perception.calibration import CalibrationError, StereoCalibration
 from autonomy.perception.fragments import narrow_axis
 from autonomy.perception.pipeline import Perception
+from autonomy.planning.collision import segment_segment
 from autonomy.ports import Supervisor
 from autonomy.sim.world import SimWorld
 from autonomy.trajectory import time_parameterize
@@ -208,7 +209,7 @@ class TruthLabeller:
                 if fs.status != "surface" or fs.fragment.id in self._missed:
                     continue
                 c = fs.T_world_fragment[:2, 3]
-                if any(np.linalg.norm(c - j) < OCCLUDED_M for j in jaws):
+                if any(np.linalg.norm(c - j) < OCCLUDED_M for j in jaws) or self._hidden(fs):
                     continue
                 if not any(_matches(fs, np.array(p[:2])) for p in event.positions):
                     self._missed.add(fs.fragment.id)
@@ -242,6 +243,20 @@ class TruthLabeller:
             if not held and event.holding:
                 self._add(event.t, event.arm, "pickup_false_positive", -1, "the check saw a fragment that is not held")
         self.downstream.emit(event)
+
+    def _hidden(self, fs: Any) -> bool:
+        """Whether a tool hides the fragment's top centre from either camera (the sight line from
+        the camera passes through an arm's capsule): a frame that cannot show it is no miss."""
+        truth = self.world.truth
+        top = fs.T_world_fragment[:3, 3] + np.array([0.0, 0.0, fs.fragment.height])
+        caps = [c for a in ARMS for c in capsules(truth.T_world_rcm(a), truth.joints(a), a, truth.grasp(a))]
+        for cam in (truth.rig.left, truth.rig.right):
+            o = np.asarray(cam.centre, dtype=float)
+            for c in caps:
+                d = segment_segment(o[None], top[None], c.a[None], c.b[None])[0][0]
+                if d < c.radius:
+                    return True
+        return False
 
     def finish(self) -> list[Failure]:
         """Failures only the fragments' later history tells: slips, drops, missed receptacles."""

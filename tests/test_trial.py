@@ -3,11 +3,12 @@
 import json
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from autonomy.events import DetectionsReviewed, FragmentAllocated, JawsCommanded, PickupChecked
 from autonomy.report import aggregate, format_table1, table1
-from autonomy.trial import FAILURE_MODES, TrialSpec, TruthLabeller, motion_lower_bound, run_trial
+from autonomy.trial import FAILURE_MODES, TrialSpec, TruthLabeller, motion_lower_bound, park, run_trial
 
 METRIC_KEYS = {
     "seed", "profile", "arms", "fragments_total", "fragments_removed", "sim_seconds", "per_fragment_s",
@@ -103,3 +104,53 @@ def test_table1_averages_as_the_paper_does():
     groups = table1([trial(1, 600.0, 6, 11.0, 0.0, 0), trial(2, 400.0, 6, 10.0, 0.1, 0)])
     text = format_table1(groups)
     assert "two arms over one arm, paper: 1.50x" in text and "91.8" in text and "60.3" in text
+
+
+def test_a_fragment_a_tool_hides_from_a_camera_is_no_false_negative(make_world):
+    from conftest import rect
+
+    from autonomy.kinematics import capsules, reach_grasp
+    from autonomy.planning.collision import segment_segment
+    from autonomy.scene import Fragment
+    from autonomy.trial import OCCLUDED_M
+
+    frag = Fragment(0, rect(0.01, 0.008), 0.004, 0.03, 0.03, 0.3)
+    world = make_world([frag])
+    top = np.array([0.03, 0.03, 0.004])
+    cams = [world.truth.rig.left.centre, world.truth.rig.right.centre]
+    drv = world.arms["right"]
+
+    def blocks(q):
+        caps = capsules(
+            drv.T_world_rcm, q, "right", world.truth.grasp("right")
+        )  # nominal mount: close enough to search
+        return any(
+            segment_segment(np.asarray(o)[None], top[None], c.a[None], c.b[None])[0][0] < c.radius * 0.5
+            for o in cams
+            for c in caps
+        )
+
+    # Some pose of the right arm whose shaft (not its jaws) lies on a sight line to the fragment.
+    found = None
+    for x in np.linspace(-0.03, 0.09, 25):
+        for y in np.linspace(-0.01, 0.08, 19):
+            if np.hypot(x - 0.03, y - 0.03) <= OCCLUDED_M + 0.02:  # beyond the jaw rule, whatever the arm error
+                continue
+            r = reach_grasp("right", drv.T_world_rcm, x, y, np.pi / 2, 0.03, drv.joints())
+            if r is not None and blocks(r[1]):
+                found = r[1]
+                break
+        if found is not None:
+            break
+    assert found is not None
+    drv.move(found)
+    world.clock.wait_until_still()
+    lab = TruthLabeller(world)
+    (fs,) = world.truth.fragments()
+    jaws = world.truth.T_world_gripper("right")[:2, 3]
+    assert lab._hidden(fs) and np.linalg.norm(jaws - top[:2]) > OCCLUDED_M  # the sight line, not the jaw rule
+    lab.emit(DetectionsReviewed(1.0, "left", (), "approve", "auto"))
+    assert lab.finish() == []  # hidden: the frame could not show it
+    park(world, "right")
+    lab.emit(DetectionsReviewed(2.0, "left", (), "approve", "auto"))
+    assert [f.mode for f in lab.finish()] == ["fragment_false_negative"]  # in plain view: missed

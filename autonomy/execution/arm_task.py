@@ -13,7 +13,7 @@ and fetched again; a place that keeps failing is left alone after a few attempts
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -122,7 +122,8 @@ class Move:
     may touch on this move (the one being grasped or carried), or None. ``then``: the move that
     follows once this one has arrived (over the fragment, the descent; lifted, the carry), so
     that the executor may plan both at once and, if the arm arrives where the plan said, run
-    the second without planning again."""
+    the second without planning again. ``short_of_receptacle``: travel only until just
+    outside the receptacle, and wait there (for the token)."""
 
     stage: str
     target: Array
@@ -130,6 +131,7 @@ class Move:
     tol_rad: float
     fragment: tuple[float, float] | None
     then: Move | None = None
+    short_of_receptacle: bool = False  # go only as far as the receptacle's edge (waiting for the token)
 
 
 @dataclass(frozen=True)
@@ -257,11 +259,13 @@ class ArmTaskMachine:
             self._enter("fetch", b.t)
             return Jaws("put back", False)
         if self.stage == "token":
-            if not self.token.try_acquire(self.arm, b.t):
-                return Wait("token", "token")
             if self._poses.drop is None:
                 drop = drop_pose(self.arm, self.T_world_rcm, self.receptacle, self._jaw_angle, c, b.q, b.limits)
                 self._poses.drop = None if drop is None else drop[0]
+            if not self.token.try_acquire(self.arm, b.t):
+                if self._poses.drop is None or not c.overlap:
+                    return Wait("token", "token")
+                return replace(self._carry(b, here), short_of_receptacle=True)  # as near as it may
             if self._poses.drop is None:
                 self._fail("carry", "no reachable pose over the receptacle", b.t)
                 return Jaws("put back", False)

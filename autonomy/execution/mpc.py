@@ -70,6 +70,7 @@ STILL_POLL_S = 0.01  # granularity of per-arm stop times [s]
 PLAN_FAILURES_BEFORE_GIVING_UP = 3
 STALL_CYCLES = 40
 NEAR_SURFACE_STAGES = ("descend", "lift")
+HOLD_BACK_M = 0.01  # an arm waiting for the token keeps its tip this far outside the receptacle [m]
 REUSE_TOL_M = 0.001  # a path planned before runs when the arm is this near its start [m]
 REUSE_TOL_DEG = 2.0  # ... and turned this little from it [deg]
 DETOUR_FACTOR = 2.0  # a plan whose tip travels more than this times the straight distance wanders
@@ -638,6 +639,18 @@ class MPCExecutor:
         if then.then is not None:  # and the move after that (the carry, then home), from the same look
             self._plan_then(arm, then.then, path[-1], surface, obstacles, q_true, q_enc)
 
+    def _receptacle_edge(self, arm: ArmSide, path: Array) -> float:
+        """Where along a path (fractional waypoint index) the tip comes within ``HOLD_BACK_M``
+        of the receptacle's outline, seen from above; the path's end if it never does."""
+        est, rec = self.est[arm], self.receptacle
+        tips = np.array([(est.T_world_rcm @ fk(q, arm))[:3, 3] for q in path])
+        hx, hy = rec.size[0] / 2 + rec.wall_thickness + HOLD_BACK_M, rec.size[1] / 2 + rec.wall_thickness + HOLD_BACK_M
+        inside = (np.abs(tips[:, 0] - rec.centre[0]) < hx) & (np.abs(tips[:, 1] - rec.centre[1]) < hy)
+        if not inside.any():
+            return float(len(path) - 1)
+        k = int(np.argmax(inside))
+        return float(max(k - 1, 0))
+
     def _winds(self, arm: ArmSide, path: Array) -> bool:
         """Whether a plan's tip travels more than ``DETOUR_FACTOR`` times the straight distance."""
         est = self.est[arm]
@@ -712,6 +725,13 @@ class MPCExecutor:
             )
             for arm, path in planned.items()
         }
+        for arm in [a for a in planned if moves[a].short_of_receptacle]:
+            cuts[arm] = min(cuts[arm], self._receptacle_edge(arm, planned[arm]))
+            if cuts[arm] <= 0.0:  # at the edge already: it waits there for the token, path kept
+                self._next.setdefault(arm, {})[moves[arm].stage] = (moves[arm].target, planned[arm])
+                del planned[arm], commands[arm], cuts[arm]
+        if not planned:
+            return {}
         together = len(planned) > 1
         if self.cfg.overlap:
             own = {arm: cut_at(path, cuts[arm]) for arm, path in planned.items()}
