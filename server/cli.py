@@ -5,6 +5,8 @@ debride render --seed S --out DIR [--layout ...] [--fragments N] [--bracket left
 debride calibrate [--out FILE] ...
 debride trial --arms {1,2} --fragments N --seed S --profile {paper,fast} [--set K=V ...] [--json]
 debride experiment --arms 1,2 --trials N --seed S --profile P[,P] --out DIR [--set K=V ...]
+debride db upgrade [--db PATH]
+debride export trials|fragments|failures|events|table1 [--db PATH] [--trials IDS] [--profile P] [--arms N] ...
 debride bench world|perception|estimation|planning [...]
 """
 
@@ -173,7 +175,15 @@ def cmd_trial(args: argparse.Namespace) -> int:
         f"trial: {spec.arms} arm(s), {spec.fragments} fragments, seed {spec.seed}, profile {spec.profile}",
         file=sys.stderr,
     )
-    result = run_trial(spec, calib, config=config)
+    if args.db:
+        from server.db import open_db
+        from server.store import run_and_store
+
+        _, factory = open_db(args.db)
+        tid, result = run_and_store(factory, spec, calib, config)
+        print(f"stored as trial {tid} in {args.db}", file=sys.stderr)
+    else:
+        result = run_trial(spec, calib, config=config)
     m = result.metrics()
     b = m["breakdown"]
     print(
@@ -196,6 +206,61 @@ def cmd_trial(args: argparse.Namespace) -> int:
         print(f"    {f.t:7.2f} s {f.arm or '-':5s} {f.mode}: {f.detail}")
     if args.json:
         print(json.dumps(m))
+    return 0
+
+
+def cmd_db(args: argparse.Namespace) -> int:
+    """Apply the database migrations (the server does this at start-up too)."""
+    from server.db import current_revision, make_engine, upgrade
+
+    engine = make_engine(args.db)
+    before = current_revision(engine)
+    upgrade(engine)
+    print(f"{args.db}: schema {before or 'none'} -> {current_revision(engine)}")
+    return 0
+
+
+def _when(text: str | None, name: str) -> object:
+    from datetime import UTC, datetime
+
+    if text is None:
+        return None
+    try:
+        d = datetime.fromisoformat(text)
+    except ValueError:
+        raise ValueError(
+            f"--{name}: expected an ISO 8601 date or time (2026-12-16, 2026-12-16T10:00), got {text!r}"
+        ) from None
+    return d.astimezone(UTC).replace(tzinfo=None) if d.tzinfo else d
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """Tidy CSV of stored trials (or Table I as JSON), offline, from the database file."""
+    from autonomy.report import table1
+    from server.db import make_engine, sessions, upgrade
+    from server.export import TrialFilter, export
+
+    if not Path(args.db).exists():
+        raise ValueError(f"no database at {args.db}: run a trial with --db, or start the server, first")
+    try:
+        ids = tuple(int(x) for x in args.trials.split(",")) if args.trials else ()
+    except ValueError:
+        raise ValueError(f"--trials: expected comma-separated trial ids, got {args.trials!r}") from None
+    which = TrialFilter(ids, args.profile, args.arms, _when(args.since, "since"), _when(args.until, "until"))  # type: ignore[arg-type]
+    engine = make_engine(args.db)
+    upgrade(engine)
+    with sessions(engine)() as s:
+        if args.what == "table1":
+            done = [t.metrics for t in s.scalars(which.trials()) if t.status == "done" and t.metrics]
+            text = json.dumps(table1(done), indent=2) + "\n"
+        else:
+            text = export(s, args.what, which)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+        print(f"wrote {args.out}", file=sys.stderr)
+    else:
+        sys.stdout.write(text)
     return 0
 
 
@@ -342,6 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--calibration", help="calibration file (made and saved there if missing; default out/calibration.json)"
     )
+    t.add_argument("--db", help="store the trial and its events, as they happen, in this SQLite file")
     t.set_defaults(func=cmd_trial)
     e = sub.add_parser("experiment", help="many trials: Table I, CSVs and a chart")
     e.add_argument("--arms", default="1,2", help="comma-separated arm counts (default 1,2)")
@@ -356,6 +422,20 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--jobs", type=int, default=1, help="trials run at once (default 1; compute is charged as measured)")
     e.add_argument("--calibration", help="calibration file (default out/calibration.json)")
     e.set_defaults(func=cmd_experiment)
+    d = sub.add_parser("db", help="the trial database")
+    d.add_argument("action", choices=("upgrade",), help="upgrade: apply the migrations")
+    d.add_argument("--db", default="out/debride.sqlite", help="SQLite file (default out/debride.sqlite)")
+    d.set_defaults(func=cmd_db)
+    x = sub.add_parser("export", help="tidy CSV of stored trials, fragments, failures or events; Table I as JSON")
+    x.add_argument("what", choices=("trials", "fragments", "failures", "events", "table1"))
+    x.add_argument("--db", default="out/debride.sqlite", help="SQLite file (default out/debride.sqlite)")
+    x.add_argument("--trials", help="comma-separated trial ids (default: all)")
+    x.add_argument("--profile", help="only trials of this profile")
+    x.add_argument("--arms", type=int, choices=(1, 2), help="only trials with this many arms")
+    x.add_argument("--since", help="only trials created at or after this UTC date or time (ISO 8601)")
+    x.add_argument("--until", help="only trials created before this UTC date or time (ISO 8601)")
+    x.add_argument("--out", help="file to write (default: standard output)")
+    x.set_defaults(func=cmd_export)
     b = sub.add_parser("bench", help="run a benchmark", add_help=True)
     b.add_argument("what", choices=("world", "perception", "estimation", "planning"), help="which benchmark")
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see debride bench world --help)")

@@ -1,0 +1,1 @@
+"""Alembic migrations of the server's SQLite schema (applied by ``server.db.upgrade``)."""

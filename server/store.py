@@ -1,0 +1,188 @@
+"""Trials into the database: the trial row, its true scene, its events as they happen, its end.
+
+:class:`DbSink` is the ``EventSink`` a trial reports to: every event is committed before
+``emit`` returns, so that whatever the API has shown of a trial survives a crash.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session, sessionmaker
+
+from autonomy.config import Config
+from autonomy.events import Event
+from autonomy.scene import generate_scene
+from autonomy.trial import TrialResult, TrialSpec
+from server.models import AttemptRow, ContactRow, EventRow, FailureRow, SceneFragment, Trial, utcnow
+
+
+def plain(value: Any) -> Any:
+    """``value`` as JSON-ready data: arrays to lists, numpy scalars to Python numbers, inf to None."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, dict):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return plain(value.tolist())
+    if isinstance(value, np.generic):
+        return plain(value.item())
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def code_version() -> str:
+    """The git commit of the code, when it runs from a checkout (else the package version)."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short=12", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        if out.returncode == 0 and out.stdout.strip():
+            return out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"debride {version('debride')}"
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def create_trial(session: Session, spec: TrialSpec, config: Config, supervision: str = "auto") -> Trial:
+    """A queued trial row with its request, configuration, code version and true scene."""
+    trial = Trial(
+        arms=spec.arms,
+        fragments=spec.fragments,
+        seed=spec.seed,
+        profile=spec.profile,
+        supervision=supervision,
+        overrides=list(spec.overrides),
+        config=plain(config),
+        code_version=code_version(),
+        status="queued",
+    )
+    scene = generate_scene(config.sim.scene, spec.seed)
+    trial.scene = [
+        SceneFragment(fragment=f.id, x=f.x, y=f.y, yaw=f.yaw, height=f.height, outline=plain(np.asarray(f.outline)))
+        for f in scene.fragments
+    ]
+    session.add(trial)
+    session.commit()
+    return trial
+
+
+class DbSink:
+    """EventSink: each event becomes an ``events`` row, committed before ``emit`` returns."""
+
+    def __init__(self, factory: sessionmaker[Session], trial_id: int, on_event: Callable[[Event], None] | None = None):
+        self.factory = factory
+        self.trial_id = trial_id
+        self.on_event = on_event
+        with factory() as s:
+            self.seq = int(s.scalar(select(func.max(EventRow.seq)).where(EventRow.trial_id == trial_id)) or 0)
+
+    def emit(self, event: Event) -> None:
+        self.seq += 1
+        payload = plain(event)
+        row = EventRow(
+            trial_id=self.trial_id,
+            seq=self.seq,
+            t=float(event.t),
+            kind=type(event).__name__,
+            arm=payload.get("arm") if isinstance(payload.get("arm"), str) else None,
+            payload=payload,
+        )
+        with self.factory() as s:
+            s.add(row)
+            s.commit()
+        if self.on_event is not None:
+            self.on_event(event)
+
+
+def finish_trial(session: Session, trial_id: int, result: TrialResult) -> None:
+    """The trial's end: metrics, failures (truth-labelled), attempts and contacts; status done."""
+    trial = session.get(Trial, trial_id)
+    if trial is None:
+        raise KeyError(f"no trial {trial_id}")
+    metrics = plain(result.metrics())
+    trial.metrics = metrics
+    trial.status = "done"
+    trial.finished_at = utcnow()
+    trial.progress = result.fragments_removed / max(result.spec.fragments, 1)
+    for f in result.failures:
+        session.add(
+            FailureRow(
+                trial_id=trial_id,
+                t=float(f.t),
+                arm=f.arm,
+                mode=f.mode,
+                fragment=int(f.fragment),
+                detail=f.detail,
+                source="truth",
+            )
+        )
+    for a in result.attempts:
+        fields = plain(a)
+        session.add(AttemptRow(trial_id=trial_id, **fields))
+    for c in result.contacts:
+        session.add(ContactRow(trial_id=trial_id, **plain(c)))
+    session.commit()
+
+
+def fail_trial(session: Session, trial_id: int, error: str, status: str = "failed") -> None:
+    trial = session.get(Trial, trial_id)
+    if trial is None:
+        raise KeyError(f"no trial {trial_id}")
+    trial.status = status
+    trial.error = error
+    trial.finished_at = utcnow()
+    session.commit()
+
+
+def run_and_store(
+    factory: sessionmaker[Session],
+    spec: TrialSpec,
+    calib: Any,
+    config: Config | None = None,
+    supervision: str = "auto",
+    trial_id: int | None = None,
+    **run_kw: Any,
+) -> tuple[int, TrialResult]:
+    """Run a trial with every event committed as it happens, then store its end (or its error).
+
+    ``trial_id``: a queued trial row to run; by default a new row is made. Returns the id and
+    the result; an exception is stored as the trial's error (status ``failed``) and re-raised.
+    """
+    from autonomy.trial import run_trial
+
+    cfg = config or spec.config()
+    with factory() as s:
+        trial = s.get(Trial, trial_id) if trial_id is not None else create_trial(s, spec, cfg, supervision)
+        if trial is None:
+            raise KeyError(f"no trial {trial_id}")
+        trial.status, trial.started_at = "running", utcnow()
+        s.commit()
+        tid = trial.id
+    try:
+        result = run_trial(spec, calib, sink=DbSink(factory, tid), config=cfg, **run_kw)
+    except BaseException as e:
+        with factory() as s:
+            fail_trial(s, tid, f"{type(e).__name__}: {e}")
+        raise
+    with factory() as s:
+        finish_trial(s, tid, result)
+    return tid, result

@@ -1,0 +1,164 @@
+"""The trial database: durable connections, migrations that match the models, events committed
+as they happen, and tidy exports of what a real trial stored."""
+
+import csv
+import io
+import sqlite3
+from datetime import datetime, timedelta
+
+import pytest
+from alembic.autogenerate import compare_metadata
+from alembic.migration import MigrationContext
+from sqlalchemy import func, select, text
+
+from autonomy.events import ListSink, Looked
+from autonomy.trial import TrialSpec, run_trial
+from server.cli import main
+from server.db import BUSY_TIMEOUT_MS, current_revision, make_engine, sessions, upgrade
+from server.export import TrialFilter, export
+from server.models import Base, EventRow, Trial
+from server.store import DbSink, create_trial, run_and_store
+
+
+def test_every_connection_is_durable_and_checks_foreign_keys(tmp_path):
+    engine = make_engine(tmp_path / "a.sqlite")
+    for _ in range(2):  # each new connection, not only the first
+        with engine.connect() as c:
+            assert c.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+            assert c.execute(text("PRAGMA synchronous")).scalar() == 2  # FULL
+            assert c.execute(text("PRAGMA foreign_keys")).scalar() == 1
+            assert c.execute(text("PRAGMA busy_timeout")).scalar() == BUSY_TIMEOUT_MS
+        engine.dispose()
+
+
+def _schema(path):
+    con = sqlite3.connect(path)
+    tables = [r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table' ORDER BY name")]
+    out = {}
+    for t in tables:
+        cols = sorted(tuple(r[1:]) for r in con.execute(f"PRAGMA table_info('{t}')"))
+        idx = sorted(tuple(r[1:]) for r in con.execute(f"PRAGMA index_list('{t}')"))
+        fks = sorted(tuple(r[2:]) for r in con.execute(f"PRAGMA foreign_key_list('{t}')"))
+        out[t] = (cols, idx, fks)
+    con.close()
+    return out
+
+
+def test_a_fresh_database_and_an_upgraded_one_end_identical_and_match_the_models(tmp_path):
+    fresh = make_engine(tmp_path / "fresh.sqlite")
+    upgrade(fresh)
+    old = make_engine(tmp_path / "old.sqlite")
+    upgrade(old, "0001")
+    assert current_revision(old) == "0001"
+    with sessions(old)() as s:  # data written under the old schema
+        s.execute(
+            text(
+                "INSERT INTO trials (created_at, status, arms, fragments, seed, profile, supervision, overrides,"
+                " config, code_version, progress) VALUES ('2026-01-01', 'done', 2, 6, 7, 'fast', 'auto', '[]', '{}', 'x', 1.0)"
+            )
+        )
+        s.execute(text("INSERT INTO failures (trial_id, arm, mode, fragment, detail, source, created_at)"
+                       " VALUES (1, 'left', 'grasp_failure', -1, '', 'truth', '2026-01-01')"))  # fmt: skip
+        s.commit()
+    upgrade(old)
+    assert current_revision(old) == current_revision(fresh) == "0002"
+    assert _schema(tmp_path / "old.sqlite") == _schema(tmp_path / "fresh.sqlite")
+    with sessions(old)() as s:
+        assert s.scalar(select(Trial.seed)) == 7  # nothing lost on the way
+        assert s.execute(text("SELECT by FROM failures")).scalar() == ""
+    with fresh.connect() as c:
+        assert compare_metadata(MigrationContext.configure(c), Base.metadata) == []
+
+
+def test_each_event_is_committed_before_emit_returns(tmp_path):
+    path = tmp_path / "e.sqlite"
+    engine = make_engine(path)
+    upgrade(engine)
+    factory = sessions(engine)
+    spec = TrialSpec(arms=1, fragments=1, seed=2, profile="fast")
+    with factory() as s:
+        tid = create_trial(s, spec, spec.config()).id
+    sink = DbSink(factory, tid)
+    for k in range(1, 6):
+        sink.emit(Looked(0.1 * k, 0.05, 0.01, 1, ("left",)))
+        other = sqlite3.connect(path)  # another connection, as a crashed writer would leave it
+        assert other.execute("SELECT COUNT(*) FROM events WHERE trial_id = ?", (tid,)).fetchone()[0] == k
+        other.close()
+    again = DbSink(factory, tid)  # a sink reopened on the trial goes on numbering
+    again.emit(Looked(1.0, 0.05, 0.01, 1, ()))
+    with factory() as s:
+        assert s.scalars(select(EventRow.seq).where(EventRow.trial_id == tid).order_by(EventRow.seq)).all() == [
+            1, 2, 3, 4, 5, 6,
+        ]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_a_stored_trial_exports_what_it_measured(calibrated_rig, tmp_path):
+    engine = make_engine(tmp_path / "t.sqlite")
+    upgrade(engine)
+    factory = sessions(engine)
+    spec = TrialSpec(arms=1, fragments=2, seed=4, profile="fast", overrides=("execution.compute_charge=fixed",))
+    tid, result = run_and_store(factory, spec, calibrated_rig)
+    m = result.metrics()
+    with factory() as s:
+        trial = s.get(Trial, tid)
+        assert trial.status == "done" and trial.started_at <= trial.finished_at
+        assert len(trial.scene) == 2 and trial.code_version
+        assert s.scalar(select(func.count()).select_from(EventRow).where(EventRow.trial_id == tid)) == len(
+            result.events
+        )
+        rows = list(csv.DictReader(io.StringIO(export(s, "trials"))))
+        assert len(rows) == 1
+        row = rows[0]
+        assert int(row["trial_id"]) == tid and row["profile"] == "fast" and int(row["arms"]) == 1
+        assert int(row["fragments_removed"]) == m["fragments_removed"]
+        assert float(row["sim_seconds"]) == pytest.approx(m["sim_seconds"])
+        assert float(row["replans_per_fragment"]) == pytest.approx(m["replans_per_fragment"])
+        assert float(row["share_movement"]) == pytest.approx(m["breakdown"]["movement"])
+        frags = list(csv.DictReader(io.StringIO(export(s, "fragments"))))
+        assert len(frags) == len(result.attempts)
+        events = list(csv.DictReader(io.StringIO(export(s, "events"))))
+        assert [e["kind"] for e in events] == [type(e).__name__ for e in result.events]
+        # Filters leave out what they should.
+        assert export(s, "trials", TrialFilter(profile="paper")).count("\n") == 1  # the header alone
+        assert export(s, "trials", TrialFilter(arms=2)).count("\n") == 1
+        later = datetime.now() + timedelta(days=1)
+        assert export(s, "events", TrialFilter(since=later)).count("\n") == 1
+        assert export(s, "events", TrialFilter(ids=(tid,))).count("\n") == len(result.events) + 1
+    # The same trial, run without the database, measures the same (fixed compute charges).
+    plain = run_trial(spec, calibrated_rig, sink=ListSink())
+    assert plain.metrics()["sim_seconds"] == m["sim_seconds"]
+
+
+def test_a_trial_that_crashes_is_stored_as_failed_with_its_error(calibrated_rig, tmp_path, monkeypatch):
+    import autonomy.trial
+
+    engine = make_engine(tmp_path / "f.sqlite")
+    upgrade(engine)
+    factory = sessions(engine)
+
+    def broken(*_a, **_k):
+        raise RuntimeError("the servo is stuck")
+
+    monkeypatch.setattr(autonomy.trial, "run_trial", broken)
+    with pytest.raises(RuntimeError):
+        run_and_store(factory, TrialSpec(arms=1, fragments=1, seed=1, profile="fast"), calibrated_rig)
+    with factory() as s:
+        (trial,) = s.scalars(select(Trial)).all()
+        assert trial.status == "failed" and "servo is stuck" in trial.error and trial.finished_at is not None
+
+
+def test_export_refuses_bad_input_with_a_message(tmp_path, capsys):
+    missing = tmp_path / "none.sqlite"
+    assert main(["export", "trials", "--db", str(missing)]) == 2
+    assert "no database" in capsys.readouterr().err
+    db = tmp_path / "x.sqlite"
+    upgrade(make_engine(db))
+    assert main(["export", "trials", "--db", str(db), "--since", "yesterday"]) == 2
+    assert "ISO 8601" in capsys.readouterr().err
+    assert main(["export", "trials", "--db", str(db), "--trials", "1,two"]) == 2
+    assert "trial ids" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="later than since"):
+        TrialFilter(since=datetime(2026, 2, 1), until=datetime(2026, 1, 1))
+    assert main(["export", "trials", "--db", str(db)]) == 0
+    assert capsys.readouterr().out.startswith("trial_id,created_at,status")
