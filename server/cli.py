@@ -5,6 +5,7 @@ debride render --seed S --out DIR [--layout ...] [--fragments N] [--bracket left
 debride calibrate [--out FILE] ...
 debride trial --arms {1,2} --fragments N --seed S --profile {paper,fast} [--set K=V ...] [--json]
 debride experiment --arms 1,2 --trials N --seed S --profile P[,P] --out DIR [--set K=V ...]
+debride serve [--host H] [--port P] [--db PATH]
 debride db upgrade [--db PATH]
 debride export trials|fragments|failures|events|table1 [--db PATH] [--trials IDS] [--profile P] [--arms N] ...
 debride bench world|perception|estimation|planning [...]
@@ -206,6 +207,19 @@ def cmd_trial(args: argparse.Namespace) -> int:
         print(f"    {f.t:7.2f} s {f.arm or '-':5s} {f.mode}: {f.detail}")
     if args.json:
         print(json.dumps(m))
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """The REST API on the simulated robot (127.0.0.1 unless told otherwise)."""
+    import uvicorn
+
+    from server.api import Settings, create_app
+
+    db = Path(args.db)
+    settings = Settings(db=db, tokens=db.parent / "tokens.json", calibration=args.calibration)
+    print(f"debride: serving http://{args.host}:{args.port}/api (docs at /docs), database {db}", file=sys.stderr)
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, workers=1, log_level=args.log_level)
     return 0
 
 
@@ -422,6 +436,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--jobs", type=int, default=1, help="trials run at once (default 1; compute is charged as measured)")
     e.add_argument("--calibration", help="calibration file (default out/calibration.json)")
     e.set_defaults(func=cmd_experiment)
+    v = sub.add_parser("serve", help="serve the REST API: trials, supervision, e-stop and exports")
+    v.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    v.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    v.add_argument("--db", default="out/debride.sqlite", help="SQLite file (default out/debride.sqlite)")
+    v.add_argument("--calibration", help="calibration file (default out/calibration.json; made if missing)")
+    v.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
+    v.set_defaults(func=cmd_serve)
     d = sub.add_parser("db", help="the trial database")
     d.add_argument("action", choices=("upgrade",), help="upgrade: apply the migrations")
     d.add_argument("--db", default="out/debride.sqlite", help="SQLite file (default out/debride.sqlite)")

@@ -160,6 +160,7 @@ def run_and_store(
     config: Config | None = None,
     supervision: str = "auto",
     trial_id: int | None = None,
+    on_event: Callable[[Event], None] | None = None,
     **run_kw: Any,
 ) -> tuple[int, TrialResult]:
     """Run a trial with every event committed as it happens, then store its end (or its error).
@@ -178,7 +179,7 @@ def run_and_store(
         s.commit()
         tid = trial.id
     try:
-        result = run_trial(spec, calib, sink=DbSink(factory, tid), config=cfg, **run_kw)
+        result = run_trial(spec, calib, sink=DbSink(factory, tid, on_event), config=cfg, **run_kw)
     except BaseException as e:
         with factory() as s:
             fail_trial(s, tid, f"{type(e).__name__}: {e}")

@@ -1,0 +1,369 @@
+"""The FastAPI application: trials as a service over the trial database and the robot's worker.
+
+Every endpoint needs a bearer token (``server.api.auth``); bad input is a 4xx with a message
+(422 for invalid bodies and parameters, 404 for unknown ids, 409 for a state that forbids the
+action), never a 500.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import io
+import json
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from fastapi import Depends, FastAPI, HTTPException, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
+from pydantic import BaseModel, ConfigDict, Field
+from sqlalchemy import select
+
+from autonomy.kinematics import ARMS, JointLimits, reach_grasp
+from autonomy.ports import ArmMode, DetectionDecision, PlanDecision
+from autonomy.report import table1
+from autonomy.trial import TrialSpec
+from server.api.auth import OPERATE, READ, Tokens, load_or_create_tokens
+from server.api.schemas import (
+    Decision,
+    DecisionOut,
+    EstopState,
+    EventList,
+    EventOut,
+    Message,
+    PendingList,
+    PendingOut,
+    TrialCreated,
+    TrialList,
+    TrialOut,
+    TrialRequest,
+)
+from server.db import open_db
+from server.export import TABLES, TrialFilter, export
+from server.models import EventRow, Trial
+from server.store import create_trial
+from server.worker import TrialWorker
+
+WORKSPACE_M = ((-0.08, 0.08), (-0.09, 0.08), (0.002, 0.10))  # x, y, z ranges a manual target may take [m]
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Where the server keeps its database, tokens and calibration."""
+
+    db: Path = Path("out") / "debride.sqlite"
+    tokens: Path = Path("out") / "tokens.json"
+    calibration: Path | None = None
+
+
+def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -> FastAPI:
+    cfg = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        engine, factory = open_db(cfg.db)  # migrations applied at start-up
+        app.state.factory = factory
+        app.state.tokens = tokens or load_or_create_tokens(cfg.tokens)
+        app.state.worker = TrialWorker(factory, cfg.calibration)
+        app.state.worker.start()
+        try:
+            yield
+        finally:
+            app.state.worker.shutdown()
+            engine.dispose()
+
+    app = FastAPI(
+        title="debride",
+        summary="Supervised autonomous debridement: trials, supervision, e-stop and exports",
+        version="0.1.0",
+        lifespan=lifespan,
+        responses={401: {"model": Message}, 403: {"model": Message}},
+    )
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = [
+            {"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")} for e in exc.errors()
+        ]
+        return JSONResponse(status_code=422, content={"detail": errors})
+
+    def _trial(request: Request, trial_id: int) -> Trial:
+        with request.app.state.factory() as s:
+            t = s.get(Trial, trial_id)
+        if t is None:
+            raise HTTPException(404, f"no trial {trial_id}")
+        return t
+
+    def _out(t: Trial) -> TrialOut:
+        return TrialOut.model_validate(t, from_attributes=True)
+
+    # ---- trials ------------------------------------------------------------------------------------
+    @app.post("/api/trials", status_code=201, response_model=TrialCreated, tags=["trials"])
+    def start_trial(body: TrialRequest, request: Request, _role: str = Depends(OPERATE)) -> TrialCreated:
+        """Queue a trial; it runs when the robot is free (one trial at a time)."""
+        worker: TrialWorker = request.app.state.worker
+        if worker.estop.is_set():
+            raise HTTPException(409, "the e-stop is engaged: reset it before starting a trial")
+        spec = TrialSpec(body.arms, body.fragments, body.seed, body.profile, tuple(body.overrides))
+        with request.app.state.factory() as s:
+            trial = create_trial(s, spec, spec.config(), body.supervision)
+            tid = trial.id
+        worker.submit(tid)
+        return TrialCreated(id=tid)
+
+    @app.get("/api/trials", response_model=TrialList, tags=["trials"])
+    def list_trials(
+        request: Request,
+        status: Literal["queued", "running", "done", "failed", "cancelled"] | None = None,
+        limit: int = Query(100, ge=1, le=1000),
+        _role: str = Depends(READ),
+    ) -> TrialList:
+        q = select(Trial).order_by(Trial.id.desc()).limit(limit)
+        if status is not None:
+            q = q.where(Trial.status == status)
+        with request.app.state.factory() as s:
+            return TrialList(trials=[_out(t) for t in s.scalars(q)])
+
+    @app.get("/api/trials/{trial_id}", response_model=TrialOut, responses={404: {"model": Message}}, tags=["trials"])
+    def get_trial(trial_id: int, request: Request, _role: str = Depends(READ)) -> TrialOut:
+        return _out(_trial(request, trial_id))
+
+    @app.post(
+        "/api/trials/{trial_id}/cancel",
+        response_model=TrialOut,
+        responses={404: {"model": Message}, 409: {"model": Message}},
+        tags=["trials"],
+    )
+    def cancel_trial(trial_id: int, request: Request, _role: str = Depends(OPERATE)) -> TrialOut:
+        t = _trial(request, trial_id)
+        if not request.app.state.worker.cancel(trial_id):
+            raise HTTPException(409, f"trial {trial_id} is {t.status}: only a queued or running trial can be cancelled")
+        return _out(_trial(request, trial_id))
+
+    @app.get(
+        "/api/trials/{trial_id}/events", response_model=EventList, responses={404: {"model": Message}}, tags=["trials"]
+    )
+    def trial_events(
+        trial_id: int,
+        request: Request,
+        after: int = Query(0, ge=0, description="only events after this sequence number"),
+        limit: int = Query(1000, ge=1, le=10000),
+        _role: str = Depends(READ),
+    ) -> EventList:
+        _trial(request, trial_id)
+        events = _events_after(request, trial_id, after, limit)
+        return EventList(trial_id=trial_id, events=events, last_seq=events[-1].seq if events else after)
+
+    @app.get("/api/trials/{trial_id}/stream", responses={404: {"model": Message}}, tags=["trials"])
+    async def trial_stream(
+        trial_id: int, request: Request, after: int = Query(0, ge=0), _role: str = Depends(READ)
+    ) -> StreamingResponse:
+        """Server-Sent Events: each stored event as it is committed, until the trial ends."""
+        _trial(request, trial_id)
+
+        async def gen() -> AsyncIterator[str]:
+            last = after
+            while True:
+                events = _events_after(request, trial_id, last, 1000)
+                for e in events:
+                    last = e.seq
+                    yield f"id: {e.seq}\nevent: {e.kind}\ndata: {e.model_dump_json()}\n\n"
+                t = _trial(request, trial_id)
+                if not events and t.status in ("done", "failed", "cancelled"):
+                    yield f"event: end\ndata: {json.dumps({'status': t.status})}\n\n"
+                    return
+                if await request.is_disconnected():
+                    return
+                await asyncio.sleep(0.1)
+
+        return StreamingResponse(gen(), media_type="text/event-stream")
+
+    # ---- supervision -------------------------------------------------------------------------------
+    def _supervisor(request: Request, trial_id: int) -> Any:
+        t = _trial(request, trial_id)
+        worker: TrialWorker = request.app.state.worker
+        if worker.running != trial_id or worker.supervisor is None:
+            raise HTTPException(409, f"trial {trial_id} is {t.status}, not running: nothing waits for a decision")
+        return worker.supervisor
+
+    @app.get("/api/trials/{trial_id}/pending", response_model=PendingList, tags=["supervision"])
+    def pending(trial_id: int, request: Request, _role: str = Depends(READ)) -> PendingList:
+        t = _trial(request, trial_id)
+        worker: TrialWorker = request.app.state.worker
+        if worker.running != trial_id or worker.supervisor is None:
+            return PendingList(trial_id=t.id, pending=[])
+        items = [
+            PendingOut(id=p.id, kind=p.kind, arm=p.arm, t=p.t, content=p.content) for p in worker.supervisor.pending()
+        ]  # type: ignore[arg-type]
+        return PendingList(trial_id=trial_id, pending=items)
+
+    @app.post("/api/trials/{trial_id}/decisions", response_model=DecisionOut, tags=["supervision"])
+    def decide(trial_id: int, body: Decision, request: Request, role: str = Depends(OPERATE)) -> DecisionOut:
+        sup = _supervisor(request, trial_id)
+        try:
+            kind = sup.kind_of(body.pending_id)
+        except KeyError:
+            raise HTTPException(404, f"nothing pending with id {body.pending_id} in trial {trial_id}") from None
+        by = f"{role} (api)"
+        decision: Any
+        if kind == "plan":
+            if body.action == "edit" or body.drop or body.add:
+                raise HTTPException(422, "a plan is approved or rejected, not edited")
+            decision = PlanDecision(body.action, by, body.note)
+        else:
+            if body.action != "edit" and (body.drop or body.add):
+                raise HTTPException(422, "drop and add go with action 'edit'")
+            n = len(next(p for p in sup.pending() if p.id == body.pending_id).content["positions"])
+            bad = [i for i in body.drop if not 0 <= i < n]
+            if bad:
+                raise HTTPException(422, f"drop: no detections {bad} among {n}")
+            decision = DetectionDecision(body.action, by, tuple(body.drop), tuple(body.add), body.note)
+        try:
+            sup.decide(body.pending_id, decision)
+        except KeyError:
+            raise HTTPException(409, f"pending item {body.pending_id} was answered or withdrawn meanwhile") from None
+        return DecisionOut(pending_id=body.pending_id, kind=kind, action=body.action)
+
+    class ArmModeBody(BaseModel):
+        model_config = ConfigDict(extra="forbid")
+        mode: Literal["auto", "manual"]
+
+    class ArmTargetBody(BaseModel):
+        """Where a person wants the jaws: tip position in the world [m], jaw angle about z [rad]."""
+
+        model_config = ConfigDict(extra="forbid")
+        position: tuple[float, float, float]
+        jaw_angle: float = Field(float(np.pi / 2), ge=-np.pi, le=np.pi)
+        closed: bool | None = None
+
+    def _running_supervisor(request: Request) -> Any:
+        worker: TrialWorker = request.app.state.worker
+        if worker.supervisor is None:
+            raise HTTPException(409, "no trial is running: an arm is driven within a trial")
+        return worker.supervisor
+
+    @app.post("/api/arms/{arm}/mode", response_model=Message, tags=["supervision"])
+    def arm_mode(arm: str, body: ArmModeBody, request: Request, role: str = Depends(OPERATE)) -> Message:
+        if arm not in ARMS:
+            raise HTTPException(404, f"no arm {arm!r}: choose left or right")
+        sup = _running_supervisor(request)
+        current = sup.arm_mode(arm)
+        sup.set_mode(arm, ArmMode(body.mode, current.target if body.mode == "manual" else None, current.closed, role))
+        return Message(detail=f"{arm} arm: {body.mode}")
+
+    @app.post("/api/arms/{arm}/target", response_model=Message, tags=["supervision"])
+    def arm_target(arm: str, body: ArmTargetBody, request: Request, role: str = Depends(OPERATE)) -> Message:
+        if arm not in ARMS:
+            raise HTTPException(404, f"no arm {arm!r}: choose left or right")
+        for value, (lo, hi), name in zip(body.position, WORKSPACE_M, "xyz"):
+            if not lo <= value <= hi:
+                raise HTTPException(422, f"{name} = {value:.4f} m is outside the workspace [{lo}, {hi}] m")
+        sup = _running_supervisor(request)
+        if sup.arm_mode(arm).mode != "manual":
+            raise HTTPException(409, f"the {arm} arm is under autonomy: switch it to manual first")
+        worker: TrialWorker = request.app.state.worker
+        T_rcm = worker._calib.T_world_rcm[arm]
+        x, y, z = body.position
+        found = reach_grasp(arm, T_rcm, x, y, body.jaw_angle, z, None, JointLimits())
+        if found is None:
+            raise HTTPException(
+                422, f"the {arm} arm cannot reach ({x:.4f}, {y:.4f}, {z:.4f}) m within its joint limits"
+            )
+        sup.set_mode(arm, ArmMode("manual", found[0], body.closed, role))
+        return Message(detail=f"{arm} arm: going to ({x:.4f}, {y:.4f}, {z:.4f}) m")
+
+    # ---- e-stop ------------------------------------------------------------------------------------
+    def _estop_state(request: Request) -> EstopState:
+        w: TrialWorker = request.app.state.worker
+        return EstopState(engaged=w.estop.is_set(), by=w.estop_by, running_trial=w.running)
+
+    @app.post("/api/estop", response_model=EstopState, tags=["e-stop"])
+    def estop(request: Request, role: str = Depends(OPERATE)) -> EstopState:
+        """Stop the running trial now and start no other until the e-stop is reset (latched)."""
+        request.app.state.worker.engage_estop(role)
+        return _estop_state(request)
+
+    @app.post("/api/estop/reset", response_model=EstopState, tags=["e-stop"])
+    def estop_reset(request: Request, _role: str = Depends(OPERATE)) -> EstopState:
+        request.app.state.worker.reset_estop()
+        return _estop_state(request)
+
+    @app.get("/api/estop", response_model=EstopState, tags=["e-stop"])
+    def estop_get(request: Request, _role: str = Depends(READ)) -> EstopState:
+        return _estop_state(request)
+
+    # ---- exports and reports -------------------------------------------------------------------------
+    def _filter(
+        trials: str | None = Query(None, description="comma-separated trial ids"),
+        profile: str | None = None,
+        arms: Literal[1, 2] | None = None,
+        since: datetime | None = Query(None, description="created at or after (UTC, ISO 8601)"),
+        until: datetime | None = Query(None, description="created before (UTC, ISO 8601)"),
+    ) -> TrialFilter:
+        try:
+            ids = tuple(int(x) for x in trials.split(",")) if trials else ()
+            return TrialFilter(ids, profile, arms, _naive(since), _naive(until))
+        except ValueError as e:
+            raise HTTPException(422, f"trials: expected comma-separated ids ({e})") from None
+
+    @app.get("/api/export/{table}.csv", response_class=PlainTextResponse, tags=["export"])
+    def export_csv(
+        table: str, request: Request, which: TrialFilter = Depends(_filter), _role: str = Depends(READ)
+    ) -> PlainTextResponse:
+        if table not in TABLES:
+            raise HTTPException(404, f"no export {table!r}: choose one of {', '.join(TABLES)}")
+        with request.app.state.factory() as s:
+            text = export(s, table, which)
+        return PlainTextResponse(text, media_type="text/csv")
+
+    @app.get("/api/reports/table1", tags=["export"])
+    def report_table1(
+        request: Request,
+        format: Literal["json", "csv"] = "json",
+        which: TrialFilter = Depends(_filter),
+        _role: str = Depends(READ),
+    ) -> Any:
+        """Table I (the paper's rows) for the done trials that match."""
+        with request.app.state.factory() as s:
+            done = [t.metrics for t in s.scalars(which.trials()) if t.status == "done" and t.metrics]
+        groups = table1(done)
+        if format == "json":
+            return groups
+        rows = [{"group": k, **{c: _flat(v) for c, v in g.items()}} for k, g in groups.items()]
+        cols = ["group", *sorted({c for r in rows for c in r if c != "group"})]
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+        return PlainTextResponse(buf.getvalue(), media_type="text/csv")
+
+    @app.get("/api/health", response_model=Message, tags=["meta"])
+    def health() -> Message:
+        """Liveness, without a token (for container health checks)."""
+        return Message(detail="ok")
+
+    return app
+
+
+def _events_after(request: Request, trial_id: int, after: int, limit: int) -> list[EventOut]:
+    q = select(EventRow).where(EventRow.trial_id == trial_id, EventRow.seq > after).order_by(EventRow.seq).limit(limit)
+    with request.app.state.factory() as s:
+        return [EventOut.model_validate(e, from_attributes=True) for e in s.scalars(q)]
+
+
+def _naive(d: datetime | None) -> datetime | None:
+    if d is None or d.tzinfo is None:
+        return d
+    from datetime import UTC
+
+    return d.astimezone(UTC).replace(tzinfo=None)
+
+
+def _flat(v: Any) -> Any:
+    return json.dumps(v) if isinstance(v, (dict, list)) else v

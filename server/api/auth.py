@@ -1,0 +1,84 @@
+"""Bearer tokens and the two roles: ``operator`` (start trials, decide, move arms, e-stop; may
+read too) and ``researcher`` (read and export).
+
+Tokens come from ``DEBRIDE_OPERATOR_TOKEN`` and ``DEBRIDE_RESEARCHER_TOKEN`` or, when unset,
+are generated at first start and kept in a file only its owner may read (printed once, then).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import stat
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from fastapi import Depends, HTTPException, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+ROLES = ("operator", "researcher")
+ENV = {"operator": "DEBRIDE_OPERATOR_TOKEN", "researcher": "DEBRIDE_RESEARCHER_TOKEN"}
+
+
+@dataclass(frozen=True)
+class Tokens:
+    operator: str
+    researcher: str
+
+    def role_of(self, token: str) -> str | None:
+        for role in ROLES:
+            if secrets.compare_digest(token.encode(), getattr(self, role).encode()):
+                return role
+        return None
+
+
+def load_or_create_tokens(path: Path | str, say: Callable[[str], None] = print) -> Tokens:
+    """The tokens from the environment, else from ``path``, else new ones saved there (mode 0600)."""
+    p = Path(path)
+    stored: dict[str, str] = {}
+    if p.exists():
+        mode = stat.S_IMODE(p.stat().st_mode)
+        if mode & 0o077:
+            raise PermissionError(f"{p} is readable by others (mode {mode:o}): chmod 600 it")
+        stored = json.loads(p.read_text())
+    made = {}
+    for role in ROLES:
+        if os.environ.get(ENV[role]):
+            stored[role] = os.environ[ENV[role]]
+        elif role not in stored:
+            stored[role] = made[role] = secrets.token_urlsafe(24)
+    if made:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            json.dump({r: stored[r] for r in ROLES if not os.environ.get(ENV[r])}, f)
+        for role, token in made.items():
+            say(f"{role} token (shown once; kept in {p}): {token}")
+    if stored["operator"] == stored["researcher"]:
+        raise ValueError("the operator and researcher tokens must differ")
+    return Tokens(stored["operator"], stored["researcher"])
+
+
+_bearer = HTTPBearer(auto_error=False)
+
+
+def require(*roles: str) -> Callable[..., str]:
+    """A dependency that lets through only requests whose bearer token has one of ``roles``."""
+
+    def check(request: Request, cred: HTTPAuthorizationCredentials | None = Depends(_bearer)) -> str:
+        if cred is None or cred.scheme.lower() != "bearer":
+            raise HTTPException(401, "a bearer token is needed", headers={"WWW-Authenticate": "Bearer"})
+        role = request.app.state.tokens.role_of(cred.credentials)
+        if role is None:
+            raise HTTPException(401, "unknown token", headers={"WWW-Authenticate": "Bearer"})
+        if role not in roles:
+            raise HTTPException(403, f"the {role} role may not do this (needs {' or '.join(roles)})")
+        return role
+
+    return check
+
+
+READ = require("operator", "researcher")
+OPERATE = require("operator")

@@ -1,0 +1,115 @@
+"""Every request and response body of the REST API, as pydantic models (they make the OpenAPI document)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+
+class TrialRequest(BaseModel):
+    """A trial to run: arms (1: the left arm alone), fragments, seed, profile, supervision, overrides."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    arms: Literal[1, 2] = 2
+    fragments: int = Field(6, ge=0, le=12)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    profile: Literal["paper", "fast"] = "fast"
+    supervision: Literal["auto", "supervised"] = "auto"
+    overrides: list[str] = Field(default_factory=list, description="config overrides, e.g. execution.max_step_m=0.05")
+
+    @field_validator("overrides")
+    @classmethod
+    def _overrides_apply(cls, v: list[str]) -> list[str]:
+        from autonomy.config import profile, with_overrides
+
+        with_overrides(profile("fast"), v)  # raises ValueError with the reason
+        return v
+
+
+class TrialCreated(BaseModel):
+    id: int
+
+
+class TrialOut(BaseModel):
+    """A trial: its request, where it stands, and (once done) the metrics of ``debride trial --json``."""
+
+    id: int
+    status: Literal["queued", "running", "done", "failed", "cancelled"]
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    arms: int
+    fragments: int
+    seed: int
+    profile: str
+    supervision: str
+    overrides: list[str]
+    code_version: str
+    progress: float = Field(description="fragments removed / fragments")
+    metrics: dict[str, Any] | None
+    error: str | None
+
+
+class TrialList(BaseModel):
+    trials: list[TrialOut]
+
+
+class EventOut(BaseModel):
+    seq: int
+    t: float = Field(description="trial seconds")
+    kind: str
+    arm: str | None
+    payload: dict[str, Any]
+    created_at: datetime
+
+
+class EventList(BaseModel):
+    trial_id: int
+    events: list[EventOut]
+    last_seq: int = Field(description="pass as ?after= to get only newer events")
+
+
+class PendingOut(BaseModel):
+    id: int
+    kind: Literal["detections", "plan"]
+    arm: str
+    t: float
+    content: dict[str, Any]
+
+
+class PendingList(BaseModel):
+    trial_id: int
+    pending: list[PendingOut]
+
+
+class Decision(BaseModel):
+    """An answer to a pending item: approve, reject or (detections only) edit."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    pending_id: int
+    action: Literal["approve", "reject", "edit"]
+    drop: list[int] = Field(default_factory=list, description="edit: indices of detections that are not fragments")
+    add: list[tuple[float, float]] = Field(
+        default_factory=list, description="edit: world (x, y) of missed fragments [m]"
+    )
+    note: str = Field("", max_length=500)
+
+
+class DecisionOut(BaseModel):
+    pending_id: int
+    kind: str
+    action: str
+
+
+class EstopState(BaseModel):
+    engaged: bool
+    by: str
+    running_trial: int | None
+
+
+class Message(BaseModel):
+    detail: str

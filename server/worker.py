@@ -1,0 +1,146 @@
+"""The robot's single worker: queued trials run one at a time, in order, in a background thread.
+
+Cancelling a queued trial takes it off the queue; cancelling the running one (or the e-stop)
+stops its executor at the next cycle and rejects what waits for a decision. The e-stop is
+latched: no trial starts until it is reset.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from autonomy.events import Event, FragmentReleased
+from autonomy.trial import TrialSpec
+from server.models import Trial
+from server.store import fail_trial, run_and_store
+from server.supervision import HttpSupervisor
+
+
+class TrialWorker:
+    """Runs trials from the database's queue; ``calibration`` is loaded (or made) before the first."""
+
+    def __init__(
+        self, factory: sessionmaker[Session], calibration: Path | str | None, say: Callable[[str], None] = print
+    ):
+        self.factory = factory
+        self.calibration_path = calibration
+        self.say = say
+        self._queue: queue.Queue[int | None] = queue.Queue()
+        self._calib: Any = None
+        self._lock = threading.Lock()
+        self.running: int | None = None
+        self.supervisor: HttpSupervisor | None = None
+        self._stop = threading.Event()
+        self._closing = threading.Event()
+        self._cancelled: set[int] = set()
+        self.estop = threading.Event()
+        self.estop_by = ""
+        self._thread = threading.Thread(target=self._loop, name="trial-worker", daemon=True)
+
+    def start(self) -> None:
+        with (
+            self.factory() as s
+        ):  # a restart: trials that were running when the server died are failed, queued ones run
+            for t in s.query(Trial).filter(Trial.status == "running"):
+                fail_trial(s, t.id, "the server stopped while the trial ran")
+            waiting = [t.id for t in s.query(Trial).filter(Trial.status == "queued").order_by(Trial.id)]
+        for tid in waiting:
+            self._queue.put(tid)
+        self._thread.start()
+
+    def submit(self, trial_id: int) -> None:
+        self._queue.put(trial_id)
+
+    def shutdown(self) -> None:
+        self._closing.set()
+        self._stop.set()
+        self._queue.put(None)
+
+    def cancel(self, trial_id: int) -> bool:
+        """Cancel a queued or running trial; False when it is neither."""
+        with self._lock:
+            if self.running == trial_id:
+                self._cancelled.add(trial_id)
+                self._stop.set()
+                return True
+        with self.factory() as s:
+            t = s.get(Trial, trial_id)
+            if t is None or t.status != "queued":
+                return False
+            t.status = "cancelled"
+            s.commit()
+        return True
+
+    def engage_estop(self, by: str) -> None:
+        self.estop.set()
+        self.estop_by = by
+        with self._lock:
+            if self.running is not None:
+                self._cancelled.add(self.running)
+                self._stop.set()
+
+    def reset_estop(self) -> None:
+        self.estop.clear()
+        self.estop_by = ""
+
+    # ---- the thread ------------------------------------------------------------------------------
+    def _calibration(self, config: Any) -> Any:
+        if self._calib is None:
+            from autonomy.trial import load_or_calibrate
+
+            self._calib = load_or_calibrate(self.calibration_path, config, self.say)
+        return self._calib
+
+    def _loop(self) -> None:
+        while True:
+            tid = self._queue.get()
+            if tid is None:
+                return
+            while self.estop.is_set() and not self._closing.is_set():  # latched: nothing starts until reset
+                self._closing.wait(0.1)
+            if self._closing.is_set():
+                return
+            self._run(tid)
+
+    def _run(self, tid: int) -> None:
+        with self.factory() as s:
+            t = s.get(Trial, tid)
+            if t is None or t.status != "queued":
+                return
+            spec = TrialSpec(t.arms, t.fragments, t.seed, t.profile, tuple(t.overrides))
+            supervised = t.supervision == "supervised"
+        stop = threading.Event()
+        sup = HttpSupervisor(supervised, stop)
+        with self._lock:
+            self.running, self.supervisor, self._stop = tid, sup, stop
+        removed = [0]
+
+        def progress(event: Event) -> None:
+            if isinstance(event, FragmentReleased) and event.removed:
+                removed[0] += 1
+                with self.factory() as s2:
+                    row = s2.get(Trial, tid)
+                    if row is not None:
+                        row.progress = removed[0] / max(spec.fragments, 1)
+                        s2.commit()
+
+        try:
+            config = spec.config()
+            calib = self._calibration(config)
+            run_and_store(self.factory, spec, calib, config, trial_id=tid, supervisor=sup, stop=stop, on_event=progress)
+            if tid in self._cancelled:
+                with self.factory() as s:
+                    why = f"e-stop by {self.estop_by}" if self.estop.is_set() else "cancelled"
+                    fail_trial(s, tid, why, status="cancelled")
+        except Exception as e:  # noqa: BLE001 - stored with the trial; the worker goes on
+            self.say(f"trial {tid} failed: {type(e).__name__}: {e}\n{traceback.format_exc()}")
+        finally:
+            with self._lock:
+                self.running, self.supervisor = None, None
