@@ -18,11 +18,9 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Literal
 
-import numpy as np
 from fastapi import Depends, FastAPI, HTTPException, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
-from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import select
 
 from autonomy.kinematics import ARMS, JointLimits, reach_grasp
@@ -31,6 +29,8 @@ from autonomy.report import table1
 from autonomy.trial import TrialSpec
 from server.api.auth import OPERATE, READ, Tokens, load_or_create_tokens
 from server.api.schemas import (
+    ArmModeBody,
+    ArmTargetBody,
     Decision,
     DecisionOut,
     EstopState,
@@ -230,18 +230,6 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
             raise HTTPException(409, f"pending item {body.pending_id} was answered or withdrawn meanwhile") from None
         return DecisionOut(pending_id=body.pending_id, kind=kind, action=body.action)
 
-    class ArmModeBody(BaseModel):
-        model_config = ConfigDict(extra="forbid")
-        mode: Literal["auto", "manual"]
-
-    class ArmTargetBody(BaseModel):
-        """Where a person wants the jaws: tip position in the world [m], jaw angle about z [rad]."""
-
-        model_config = ConfigDict(extra="forbid")
-        position: tuple[float, float, float]
-        jaw_angle: float = Field(float(np.pi / 2), ge=-np.pi, le=np.pi)
-        closed: bool | None = None
-
     def _running_supervisor(request: Request) -> Any:
         worker: TrialWorker = request.app.state.worker
         if worker.supervisor is None:
@@ -302,7 +290,7 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
     def _filter(
         trials: str | None = Query(None, description="comma-separated trial ids"),
         profile: str | None = None,
-        arms: Literal[1, 2] | None = None,
+        arms: int | None = Query(None, ge=1, le=2, description="1 or 2"),
         since: datetime | None = Query(None, description="created at or after (UTC, ISO 8601)"),
         until: datetime | None = Query(None, description="created before (UTC, ISO 8601)"),
     ) -> TrialFilter:

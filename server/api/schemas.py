@@ -113,3 +113,21 @@ class EstopState(BaseModel):
 
 class Message(BaseModel):
     detail: str
+
+
+class ArmModeBody(BaseModel):
+    """Hand an arm to a person (``manual``) or back to autonomy (``auto``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    mode: Literal["auto", "manual"]
+
+
+class ArmTargetBody(BaseModel):
+    """Where a person wants the jaws: tip position in the world [m], jaw angle about z [rad]."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    position: tuple[float, float, float]
+    jaw_angle: float = Field(1.5707963267948966, ge=-3.141592653589793, le=3.141592653589793)
+    closed: bool | None = None

@@ -1,0 +1,218 @@
+"""The REST API, driven only over HTTP against a real server (``debride serve`` in a subprocess)."""
+
+import json
+import os
+import signal
+import socket
+import sqlite3
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+OP, RE = "operator-token-for-tests", "researcher-token-for-tests"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Server:
+    """``debride serve`` on a free port, with known tokens, a database and a calibration file."""
+
+    def __init__(self, folder: Path, calibration: Path) -> None:
+        self.folder, self.calibration = folder, calibration
+        self.port = _free_port()
+        self.proc: subprocess.Popen | None = None
+
+    def start(self) -> "Server":
+        env = {**os.environ, "DEBRIDE_OPERATOR_TOKEN": OP, "DEBRIDE_RESEARCHER_TOKEN": RE}
+        cmd = [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port)]
+        cmd += ["--db", str(self.folder / "d.sqlite"), "--calibration", str(self.calibration)]
+        self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        for _ in range(200):
+            try:
+                if self.call("GET", "/api/health")[0] == 200:
+                    return self
+            except OSError:
+                pass
+            time.sleep(0.05)
+        raise RuntimeError("the server did not come up")
+
+    def stop(self, sig: int = signal.SIGTERM) -> None:
+        assert self.proc is not None
+        self.proc.send_signal(sig)
+        self.proc.wait(timeout=20)
+
+    def call(self, method: str, path: str, body: object = None, token: str | None = OP) -> tuple[int, object]:
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(f"http://127.0.0.1:{self.port}{path}", data=data, method=method)
+        if data is not None:
+            req.add_header("Content-Type", "application/json")
+        if token is not None:
+            req.add_header("Authorization", f"Bearer {token}")
+        try:
+            with urllib.request.urlopen(req, timeout=30) as r:
+                raw, status, ctype = r.read().decode(), r.status, r.headers.get("content-type", "")
+        except urllib.error.HTTPError as e:
+            raw, status, ctype = e.read().decode(), e.code, e.headers.get("content-type", "")
+        return status, (json.loads(raw) if "json" in ctype else raw)
+
+    def wait_for(self, tid: int, statuses: tuple[str, ...], timeout: float = 240.0) -> dict:
+        t0 = time.time()
+        while time.time() - t0 < timeout:
+            status, trial = self.call("GET", f"/api/trials/{tid}", token=RE)
+            assert status == 200
+            if trial["status"] in statuses:  # type: ignore[index]
+                return trial  # type: ignore[return-value]
+            time.sleep(0.2)
+        raise TimeoutError(f"trial {tid} did not reach {statuses}")
+
+
+@pytest.fixture(scope="module")
+def calibration_file(calibrated_rig, tmp_path_factory):
+    p = tmp_path_factory.mktemp("calib") / "calibration.json"
+    calibrated_rig.save(p)
+    return p
+
+
+@pytest.fixture
+def server(tmp_path, calibration_file):
+    s = Server(tmp_path, calibration_file).start()
+    yield s
+    if s.proc is not None and s.proc.poll() is None:
+        s.stop()
+
+
+@pytest.mark.slow
+def test_a_scripted_two_arm_trial_from_start_to_export(server):
+    status, created = server.call(
+        "POST", "/api/trials", {"arms": 2, "fragments": 2, "seed": 3, "profile": "fast", "overrides": []}
+    )
+    assert status == 201
+    tid = created["id"]  # type: ignore[index]
+    trial = server.wait_for(tid, ("done", "failed"))
+    assert trial["status"] == "done" and trial["progress"] == 1.0
+    m = trial["metrics"]
+    assert m["fragments_removed"] == 2 and set(m["failures"]) >= {"grasp_failure", "dropoff_failure"}
+    status, page = server.call("GET", f"/api/trials/{tid}/events?after=0&limit=5", token=RE)
+    assert status == 200 and [e["seq"] for e in page["events"]] == [1, 2, 3, 4, 5]  # type: ignore[index]
+    status, rest = server.call("GET", f"/api/trials/{tid}/events?after={page['last_seq']}", token=RE)  # type: ignore[index]
+    assert rest["events"][0]["seq"] == 6  # type: ignore[index]
+    status, text = server.call("GET", f"/api/export/trials.csv?trials={tid}", token=RE)
+    lines = str(text).strip().splitlines()
+    assert status == 200 and len(lines) == 2 and lines[1].startswith(f"{tid},")
+    status, events_csv = server.call("GET", f"/api/export/events.csv?trials={tid}&profile=fast&arms=2", token=RE)
+    assert len(str(events_csv).strip().splitlines()) == 1 + len(page["events"]) + len(rest["events"])  # type: ignore[index]
+    status, report = server.call("GET", f"/api/reports/table1?trials={tid}", token=RE)
+    assert status == 200 and report["fast, two arms"]["removed"] == 2  # type: ignore[index]
+    status, openapi = server.call("GET", "/openapi.json", token=None)
+    assert status == 200 and "/api/trials/{trial_id}/decisions" in openapi["paths"]  # type: ignore[index]
+
+
+@pytest.mark.slow
+def test_a_supervised_trial_runs_only_what_the_api_approves(server):
+    status, created = server.call(
+        "POST", "/api/trials", {"arms": 1, "fragments": 1, "seed": 5, "profile": "fast", "supervision": "supervised"}
+    )
+    tid = created["id"]  # type: ignore[index]
+    kinds, t0 = [], time.time()
+    while time.time() - t0 < 240:
+        _, trial = server.call("GET", f"/api/trials/{tid}", token=RE)
+        if trial["status"] in ("done", "failed"):  # type: ignore[index]
+            break
+        _, pending = server.call("GET", f"/api/trials/{tid}/pending", token=RE)
+        for item in pending["pending"]:  # type: ignore[index]
+            kinds.append(item["kind"])
+            status, out = server.call(
+                "POST", f"/api/trials/{tid}/decisions", {"pending_id": item["id"], "action": "approve"}
+            )
+            assert status == 200, out
+        time.sleep(0.05)
+    assert trial["status"] == "done" and trial["metrics"]["fragments_removed"] == 1  # type: ignore[index]
+    assert "detections" in kinds and "plan" in kinds
+    _, events = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
+    reviewed = [e["payload"] for e in events["events"] if e["kind"] == "PlanReviewed"]  # type: ignore[index]
+    assert reviewed and all(r["by"] == "operator (api)" and r["action"] == "approve" for r in reviewed)
+    # Nothing is pending once it is over, and a decision then is refused.
+    status, _ = server.call("POST", f"/api/trials/{tid}/decisions", {"pending_id": 1, "action": "approve"})
+    assert status == 409
+
+
+def test_each_role_may_do_only_its_part(server):
+    assert server.call("GET", "/api/trials", token=None)[0] == 401
+    assert server.call("GET", "/api/trials", token="not-a-token")[0] == 401
+    assert server.call("GET", "/api/trials", token=RE)[0] == 200
+    assert server.call("GET", "/api/trials", token=OP)[0] == 200
+    for path in ("/api/trials", "/api/estop", "/api/estop/reset", "/api/trials/1/cancel"):
+        status, body = server.call("POST", path, {} if path == "/api/trials" else None, token=RE)
+        assert status == 403 and "operator" in body["detail"]  # type: ignore[index]
+    assert server.call("GET", "/api/export/trials.csv", token=None)[0] == 401
+
+
+def test_bad_input_is_refused_with_a_reason(server):
+    cases = [
+        ("POST", "/api/trials", {"arms": "two"}, 422),
+        ("POST", "/api/trials", {"arms": 3}, 422),
+        ("POST", "/api/trials", {"fragments": 40}, 422),
+        ("POST", "/api/trials", {"seed": -1}, 422),
+        ("POST", "/api/trials", {"profile": "slow"}, 422),
+        ("POST", "/api/trials", {"overrides": ["execution.max_step_m=fast"]}, 422),
+        ("POST", "/api/trials", {"surprise": 1}, 422),
+        ("GET", "/api/trials/987", None, 404),
+        ("GET", "/api/trials/abc", None, 422),
+        ("GET", "/api/trials/987/events", None, 404),
+        ("GET", "/api/trials/1/events?after=-3", None, 422),
+        ("POST", "/api/trials/987/cancel", None, 404),
+        ("GET", "/api/export/secrets.csv", None, 404),
+        ("GET", "/api/export/trials.csv?trials=1,x", None, 422),
+        ("GET", "/api/export/trials.csv?since=yesterday", None, 422),
+        ("POST", "/api/arms/middle/mode", {"mode": "manual"}, 404),
+        ("POST", "/api/arms/left/mode", {"mode": "sideways"}, 422),
+        ("POST", "/api/arms/left/mode", {"mode": "manual"}, 409),  # no trial running
+        ("POST", "/api/arms/left/target", {"position": [0.5, 0.0, 0.02]}, 422),  # outside the workspace
+    ]
+    for method, path, body, want in cases:
+        status, out = server.call(method, path, body)
+        assert status == want, (method, path, body, status, out)
+        assert isinstance(out, dict) and out.get("detail"), (path, out)
+
+
+def test_the_estop_latches_until_reset(server):
+    status, state = server.call("POST", "/api/estop")
+    assert status == 200 and state["engaged"] and state["by"] == "operator"  # type: ignore[index]
+    status, out = server.call("POST", "/api/trials", {"arms": 1, "fragments": 1})
+    assert status == 409 and "e-stop" in out["detail"]  # type: ignore[index]
+    assert server.call("GET", "/api/estop", token=RE)[1]["engaged"]  # type: ignore[index]
+    status, state = server.call("POST", "/api/estop/reset")
+    assert status == 200 and not state["engaged"]  # type: ignore[index]
+
+
+@pytest.mark.slow
+def test_a_killed_server_loses_nothing_it_reported(server):
+    status, created = server.call("POST", "/api/trials", {"arms": 1, "fragments": 6, "seed": 1, "profile": "paper"})
+    tid = created["id"]  # type: ignore[index]
+    seen: list[dict] = []
+    t0 = time.time()
+    while len(seen) < 30 and time.time() - t0 < 120:
+        _, page = server.call("GET", f"/api/trials/{tid}/events?after={seen[-1]['seq'] if seen else 0}", token=RE)
+        seen += page["events"]  # type: ignore[index]
+        time.sleep(0.1)
+    assert len(seen) >= 30
+    server.stop(signal.SIGKILL)  # mid-trial, no chance to tidy up
+    con = sqlite3.connect(server.folder / "d.sqlite")
+    assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    con.close()
+    server.start()
+    _, trial = server.call("GET", f"/api/trials/{tid}", token=RE)
+    assert trial["status"] == "failed" and "stopped while the trial ran" in trial["error"]  # type: ignore[index]
+    _, after = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
+    stored = {e["seq"]: e for e in after["events"]}  # type: ignore[index]
+    for e in seen:  # every event the API had shown is still there, unchanged
+        assert stored[e["seq"]] == e
