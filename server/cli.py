@@ -8,7 +8,7 @@ debride experiment --arms 1,2 --trials N --seed S --profile P[,P] --out DIR [--s
 debride serve [--host H] [--port P] [--db PATH]
 debride db upgrade [--db PATH]
 debride export trials|fragments|failures|events|table1 [--db PATH] [--trials IDS] [--profile P] [--arms N] ...
-debride bench world|perception|estimation|planning [...]
+debride bench world|perception|estimation|planning|api [...]
 """
 
 from __future__ import annotations
@@ -103,6 +103,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from bench.planning import main as bench_planning
 
         return bench_planning(args.rest)
+    if args.what == "api":
+        from bench.api import main as bench_api
+
+        return bench_api(args.rest)
     raise AssertionError(args.what)
 
 
@@ -458,7 +462,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--out", help="file to write (default: standard output)")
     x.set_defaults(func=cmd_export)
     b = sub.add_parser("bench", help="run a benchmark", add_help=True)
-    b.add_argument("what", choices=("world", "perception", "estimation", "planning"), help="which benchmark")
+    b.add_argument("what", choices=("world", "perception", "estimation", "planning", "api"), help="which benchmark")
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see debride bench world --help)")
     b.set_defaults(func=cmd_bench)
     return p

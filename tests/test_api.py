@@ -1,78 +1,14 @@
 """The REST API, driven only over HTTP against a real server (``debride serve`` in a subprocess)."""
 
-import json
-import os
 import signal
-import socket
 import sqlite3
-import subprocess
-import sys
 import time
-import urllib.error
-import urllib.request
-from pathlib import Path
 
 import pytest
 
+from bench.api import ServerProcess
+
 OP, RE = "operator-token-for-tests", "researcher-token-for-tests"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class Server:
-    """``debride serve`` on a free port, with known tokens, a database and a calibration file."""
-
-    def __init__(self, folder: Path, calibration: Path) -> None:
-        self.folder, self.calibration = folder, calibration
-        self.port = _free_port()
-        self.proc: subprocess.Popen | None = None
-
-    def start(self) -> "Server":
-        env = {**os.environ, "DEBRIDE_OPERATOR_TOKEN": OP, "DEBRIDE_RESEARCHER_TOKEN": RE}
-        cmd = [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port)]
-        cmd += ["--db", str(self.folder / "d.sqlite"), "--calibration", str(self.calibration)]
-        self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        for _ in range(200):
-            try:
-                if self.call("GET", "/api/health")[0] == 200:
-                    return self
-            except OSError:
-                pass
-            time.sleep(0.05)
-        raise RuntimeError("the server did not come up")
-
-    def stop(self, sig: int = signal.SIGTERM) -> None:
-        assert self.proc is not None
-        self.proc.send_signal(sig)
-        self.proc.wait(timeout=20)
-
-    def call(self, method: str, path: str, body: object = None, token: str | None = OP) -> tuple[int, object]:
-        data = None if body is None else json.dumps(body).encode()
-        req = urllib.request.Request(f"http://127.0.0.1:{self.port}{path}", data=data, method=method)
-        if data is not None:
-            req.add_header("Content-Type", "application/json")
-        if token is not None:
-            req.add_header("Authorization", f"Bearer {token}")
-        try:
-            with urllib.request.urlopen(req, timeout=30) as r:
-                raw, status, ctype = r.read().decode(), r.status, r.headers.get("content-type", "")
-        except urllib.error.HTTPError as e:
-            raw, status, ctype = e.read().decode(), e.code, e.headers.get("content-type", "")
-        return status, (json.loads(raw) if "json" in ctype else raw)
-
-    def wait_for(self, tid: int, statuses: tuple[str, ...], timeout: float = 240.0) -> dict:
-        t0 = time.time()
-        while time.time() - t0 < timeout:
-            status, trial = self.call("GET", f"/api/trials/{tid}", token=RE)
-            assert status == 200
-            if trial["status"] in statuses:  # type: ignore[index]
-                return trial  # type: ignore[return-value]
-            time.sleep(0.2)
-        raise TimeoutError(f"trial {tid} did not reach {statuses}")
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +20,7 @@ def calibration_file(calibrated_rig, tmp_path_factory):
 
 @pytest.fixture
 def server(tmp_path, calibration_file):
-    s = Server(tmp_path, calibration_file).start()
+    s = ServerProcess(tmp_path, calibration_file, OP, RE).start()
     yield s
     if s.proc is not None and s.proc.poll() is None:
         s.stop()
@@ -216,3 +152,50 @@ def test_a_killed_server_loses_nothing_it_reported(server):
     stored = {e["seq"]: e for e in after["events"]}  # type: ignore[index]
     for e in seen:  # every event the API had shown is still there, unchanged
         assert stored[e["seq"]] == e
+
+
+def test_people_label_failures_and_note_a_trial(server):
+    status, created = server.call("POST", "/api/trials", {"arms": 1, "fragments": 0, "seed": 2})
+    tid = created["id"]  # type: ignore[index]
+    server.wait_for(tid, ("done", "failed"))
+    status, label = server.call(
+        "POST",
+        f"/api/trials/{tid}/labels",
+        {"mode": "grasp_failure", "t": 3.5, "arm": "left", "detail": "seen on video"},
+    )
+    assert status == 201 and label["source"] == "person" and label["by"] == "operator"  # type: ignore[index]
+    assert server.call("POST", f"/api/trials/{tid}/labels", {"mode": "sneezed"})[0] == 422
+    assert server.call("POST", f"/api/trials/{tid}/labels", {"mode": "grasp_failure"}, token=RE)[0] == 403
+    status, out = server.call("GET", f"/api/trials/{tid}/failures", token=RE)
+    assert [f["mode"] for f in out["failures"]] == ["grasp_failure"]  # type: ignore[index]
+    assert server.call("POST", f"/api/trials/{tid}/notes", {"text": "lighting changed at 2 s"})[0] == 201
+    assert server.call("POST", f"/api/trials/{tid}/notes", {"text": ""})[0] == 422
+    _, notes = server.call("GET", f"/api/trials/{tid}/notes", token=RE)
+    assert [n["text"] for n in notes["notes"]] == ["lighting changed at 2 s"]  # type: ignore[index]
+    status, failures_csv = server.call("GET", f"/api/export/failures.csv?trials={tid}", token=RE)
+    assert "seen on video" in str(failures_csv) and ",person,operator," in str(failures_csv)
+
+
+@pytest.mark.slow
+def test_a_person_drives_one_arm_while_the_other_works(server):
+    status, created = server.call(
+        "POST", "/api/trials", {"arms": 2, "fragments": 2, "seed": 8, "profile": "paper", "supervision": "auto"}
+    )
+    tid = created["id"]  # type: ignore[index]
+    server.wait_for(tid, ("running",))
+    assert server.call("POST", "/api/arms/right/target", {"position": [0.05, 0.045, 0.03]})[0] == 409  # not manual yet
+    assert server.call("POST", "/api/arms/right/mode", {"mode": "manual"})[0] == 200
+    status, out = server.call("POST", "/api/arms/right/target", {"position": [0.05, 0.045, 0.03]})
+    assert status == 200, out
+    status, out = server.call("POST", "/api/arms/right/target", {"position": [-0.08, 0.08, 0.1]})
+    assert status == 422 and "cannot reach" in out["detail"]  # type: ignore[index]
+    t0, modes = time.time(), []
+    while time.time() - t0 < 120 and not modes:
+        _, events = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
+        modes = [e["payload"] for e in events["events"] if e["kind"] == "ModeChanged"]  # type: ignore[index]
+        time.sleep(0.2)
+    assert modes and modes[0]["arm"] == "right" and modes[0]["mode"] == "manual" and modes[0]["by"] == "operator"
+    assert server.call("POST", "/api/arms/right/mode", {"mode": "auto"})[0] == 200  # handed back
+    trial = server.wait_for(tid, ("done", "failed"))
+    assert trial["status"] == "done"
+    assert server.call("POST", f"/api/trials/{tid}/cancel")[0] == 409  # over: nothing to cancel

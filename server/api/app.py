@@ -36,7 +36,13 @@ from server.api.schemas import (
     EstopState,
     EventList,
     EventOut,
+    FailureList,
+    FailureOut,
+    LabelIn,
     Message,
+    NoteIn,
+    NoteList,
+    NoteOut,
     PendingList,
     PendingOut,
     TrialCreated,
@@ -46,7 +52,7 @@ from server.api.schemas import (
 )
 from server.db import open_db
 from server.export import TABLES, TrialFilter, export
-from server.models import EventRow, Trial
+from server.models import EventRow, FailureRow, NoteRow, Trial
 from server.store import create_trial
 from server.worker import TrialWorker
 
@@ -183,6 +189,43 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
                 await asyncio.sleep(0.1)
 
         return StreamingResponse(gen(), media_type="text/event-stream")
+
+    # ---- labels and notes (people's word, for trials with no sim truth) ----------------------------
+    @app.get("/api/trials/{trial_id}/failures", response_model=FailureList, tags=["labels"])
+    def failures(trial_id: int, request: Request, _role: str = Depends(READ)) -> FailureList:
+        """Every failure mode of the trial: labelled by the sim's truth or by a person."""
+        _trial(request, trial_id)
+        q = select(FailureRow).where(FailureRow.trial_id == trial_id).order_by(FailureRow.id)
+        with request.app.state.factory() as s:
+            rows = [FailureOut.model_validate(f, from_attributes=True) for f in s.scalars(q)]
+        return FailureList(trial_id=trial_id, failures=rows)
+
+    @app.post("/api/trials/{trial_id}/labels", status_code=201, response_model=FailureOut, tags=["labels"])
+    def add_label(trial_id: int, body: LabelIn, request: Request, role: str = Depends(OPERATE)) -> FailureOut:
+        _trial(request, trial_id)
+        row = FailureRow(trial_id=trial_id, source="person", by=role, **body.model_dump())
+        with request.app.state.factory() as s:
+            s.add(row)
+            s.commit()
+            return FailureOut.model_validate(row, from_attributes=True)
+
+    @app.get("/api/trials/{trial_id}/notes", response_model=NoteList, tags=["labels"])
+    def notes(trial_id: int, request: Request, _role: str = Depends(READ)) -> NoteList:
+        _trial(request, trial_id)
+        q = select(NoteRow).where(NoteRow.trial_id == trial_id).order_by(NoteRow.id)
+        with request.app.state.factory() as s:
+            return NoteList(
+                trial_id=trial_id, notes=[NoteOut.model_validate(n, from_attributes=True) for n in s.scalars(q)]
+            )
+
+    @app.post("/api/trials/{trial_id}/notes", status_code=201, response_model=NoteOut, tags=["labels"])
+    def add_note(trial_id: int, body: NoteIn, request: Request, role: str = Depends(OPERATE)) -> NoteOut:
+        _trial(request, trial_id)
+        row = NoteRow(trial_id=trial_id, by=role, text=body.text)
+        with request.app.state.factory() as s:
+            s.add(row)
+            s.commit()
+            return NoteOut.model_validate(row, from_attributes=True)
 
     # ---- supervision -------------------------------------------------------------------------------
     def _supervisor(request: Request, trial_id: int) -> Any:

@@ -131,3 +131,60 @@ class ArmTargetBody(BaseModel):
     position: tuple[float, float, float]
     jaw_angle: float = Field(1.5707963267948966, ge=-3.141592653589793, le=3.141592653589793)
     closed: bool | None = None
+
+
+class LabelIn(BaseModel):
+    """A failure mode a person observed (for trials with no sim truth, or to correct it)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    mode: Literal[
+        "fragment_false_negative",
+        "fragment_false_positive",
+        "pickup_false_negative",
+        "pickup_false_positive",
+        "grasp_failure",
+        "multiple_grasp",
+        "pickup_failure",
+        "drop_en_route",
+        "dropoff_failure",
+    ]
+    t: float | None = Field(None, ge=0, description="trial seconds, if known")
+    arm: Literal["left", "right", ""] = ""
+    fragment: int = Field(-1, ge=-1)
+    detail: str = Field("", max_length=2000)
+
+
+class FailureOut(BaseModel):
+    id: int
+    t: float | None
+    arm: str
+    mode: str
+    fragment: int
+    detail: str
+    source: str
+    by: str
+    created_at: datetime
+
+
+class FailureList(BaseModel):
+    trial_id: int
+    failures: list[FailureOut]
+
+
+class NoteIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    text: str = Field(min_length=1, max_length=10000)
+
+
+class NoteOut(BaseModel):
+    id: int
+    by: str
+    text: str
+    created_at: datetime
+
+
+class NoteList(BaseModel):
+    trial_id: int
+    notes: list[NoteOut]
