@@ -323,3 +323,17 @@ def test_suite_plans_pass_the_independent_check():
             done += 1
             assert independent_check(tasks, result.paths, boxes, cfg) == []
     assert valid >= 20 and done >= 0.9 * valid
+
+
+def test_a_plan_does_not_depend_on_the_plans_made_before_it():
+    """The QP solver is set up once per problem shape and reused; each plan starts it afresh."""
+    cfg = PlanningConfig()
+    problems = [p for k in range(24) if (p := make_problem(KINDS[k % len(KINDS)], 9100 + k)) is not None]
+    worked = [(t, b) for t, b in problems if plan(t, b, cfg, CAMERA).iterations > 0]  # ones the QP works on
+    assert len(worked) >= 3
+    first = [plan(t, b, cfg, CAMERA) for t, b in worked]
+    again = [plan(t, b, cfg, CAMERA) for t, b in reversed(worked)][::-1]  # after other plans of the same shape
+    for a, b in zip(first, again):
+        assert a.status == b.status
+        for arm in a.paths:  # the same to rounding (a refactorisation may differ in the last bit)
+            np.testing.assert_allclose(a.paths[arm], b.paths[arm], rtol=0, atol=1e-9)

@@ -48,6 +48,8 @@ def test_a_two_arm_trial_clears_the_surface_with_no_collision(calibrated_rig):
 def test_same_seed_and_fixed_compute_charges_give_the_same_trial(calibrated_rig):
     spec = TrialSpec(arms=1, fragments=2, seed=5, profile="fast")
     a = run_trial(spec, calibrated_rig, config=fixed(spec)).metrics()
+    other = TrialSpec(arms=1, fragments=2, seed=6, profile="paper")  # plans of another trial in between
+    run_trial(other, calibrated_rig, config=fixed(other))
     b = run_trial(spec, calibrated_rig, config=fixed(spec)).metrics()
     a.pop("wall_seconds"), b.pop("wall_seconds")
     assert a == b

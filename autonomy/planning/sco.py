@@ -5,7 +5,7 @@ the current waypoints; an L-infinity trust region around them grows when the tru
 improves as the model predicted and shrinks when it does not; when the model can improve no
 more, the penalty is raised tenfold until the constraints hold or the rounds run out. Joint
 limits and step limits are hard bounds. The QP has the same sparsity at every iteration, so
-OSQP is set up once and then only given new numbers, warm-started from the last solution.
+OSQP is set up once per plan and then only given new numbers, warm-started from the last solution.
 """
 
 from __future__ import annotations
@@ -158,11 +158,8 @@ def _project(problem: Problem, X: list[Array], limits: JointLimits) -> list[Arra
     return out
 
 
-_SOLVERS: dict[tuple[int, int, bool, int, int], osqp.OSQP] = {}
-
-
 class _QP:
-    """The QP of one SCO step, with the fixed sparsity of ``Problem`` and OSQP set up once."""
+    """The QP of one SCO step, with the fixed sparsity of ``Problem`` and OSQP set up once per plan."""
 
     def __init__(self, problem: Problem, limits: JointLimits) -> None:
         self.p = problem
@@ -206,12 +203,9 @@ class _QP:
                         step_u.append(step[d])
         self.fixed_vals = np.concatenate(vals)
         self.step_l, self.step_u = np.array(step_l), np.array(step_u)
-        key = problem.shape_key()
-        if key in _SOLVERS:  # same shape: same P and sparsity; only numbers change
-            self.solver = _SOLVERS[key]
-            return
+        # A solver of its own for each plan: one reused across plans carries their state (rho,
+        # factorisation) into the next, and then a plan depends on the plans made before it.
         self.solver = osqp.OSQP()
-        _SOLVERS[key] = self.solver
         A = problem.A_pattern.copy()
         A.data = np.ones_like(A.data)  # placeholder numbers with the final pattern
         self.solver.setup(
