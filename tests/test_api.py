@@ -199,3 +199,25 @@ def test_a_person_drives_one_arm_while_the_other_works(server):
     trial = server.wait_for(tid, ("done", "failed"))
     assert trial["status"] == "done"
     assert server.call("POST", f"/api/trials/{tid}/cancel")[0] == 409  # over: nothing to cancel
+
+
+def test_the_event_stream_sends_every_event_then_the_end(server):
+    import urllib.request
+
+    _, created = server.call("POST", "/api/trials", {"arms": 1, "fragments": 0, "seed": 4})
+    tid = created["id"]  # type: ignore[index]
+    server.wait_for(tid, ("done", "failed"))
+    _, stored = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
+    req = urllib.request.Request(f"http://127.0.0.1:{server.port}/api/trials/{tid}/stream?after=0")
+    req.add_header("Authorization", f"Bearer {RE}")
+    ids, kinds = [], []
+    with urllib.request.urlopen(req, timeout=30) as r:
+        assert r.headers["content-type"].startswith("text/event-stream")
+        for raw in r:
+            line = raw.decode().rstrip("\n")
+            if line.startswith("id: "):
+                ids.append(int(line[4:]))
+            elif line.startswith("event: "):
+                kinds.append(line[7:])
+    assert ids == [e["seq"] for e in stored["events"]] and ids  # type: ignore[index]
+    assert kinds[-1] == "end"
