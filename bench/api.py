@@ -166,7 +166,9 @@ def run(seed: int = 0, clients: int = 50, calibration: Path | None = None) -> di
 
 
 def report(r: dict[str, object]) -> str:
-    lines = [f"API under load: {r['clients']} clients polling while a trial runs (one server process)"]
+    lines = [
+        f"API under load: {r['clients']} clients polling while a trial runs (on the same 2 cores as the server and the trial)"
+    ]
     for k in ("status", "events"):
         lines.append(
             f"  {k:7s} p50 {r[f'{k}_p50_ms']:7.1f} ms   p99 {r[f'{k}_p99_ms']:7.1f} ms   ({r[f'{k}_requests']} requests)"

@@ -1,15 +1,18 @@
-"""A person supervising a trial over HTTP: what waits for a decision, and the arms' modes.
+"""A person supervising a trial over HTTP, with the trial in its own process.
 
-The trial's thread asks (:class:`HttpSupervisor` is the trial's ``Supervisor``) and blocks until
-a decision is posted; the API thread lists what is pending and posts decisions. A trial that is
-stopped (cancel, e-stop) rejects whatever is pending, so that nothing runs unapproved.
+The trial's process asks (:class:`TrialSideSupervisor` is its ``Supervisor``) and blocks until
+the answer comes; the server's process lists what is pending and answers
+(:class:`ServerSideSupervisor`). They talk through three queues of plain data: questions up,
+answers down, arm modes down. A trial that is stopped (cancel, e-stop) withdraws what it
+asked and takes it as rejected, so that nothing runs unapproved.
 """
 
 from __future__ import annotations
 
 import itertools
+import queue
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -17,52 +20,57 @@ import numpy as np
 from autonomy.kinematics import ArmSide
 from autonomy.ports import ArmMode, DetectionDecision, DetectionReview, PlanDecision, PlanReview
 
+POLL_S = 0.05
 
-@dataclass
+
+@dataclass(frozen=True)
 class Pending:
     """One question waiting for a person: ``detections`` or ``plan``, with what it is about."""
 
     id: int
     kind: str
-    arm: ArmSide
+    arm: str
     t: float
     content: dict[str, Any]
-    done: threading.Event = field(default_factory=threading.Event)
-    decision: Any = None
 
 
-class Stopped(Exception):
-    """The trial was stopped while it waited for a person."""
+def _mode_message(arm: str, mode: ArmMode) -> dict[str, Any]:
+    target = None if mode.target is None else np.asarray(mode.target).tolist()
+    return {"arm": arm, "mode": mode.mode, "target": target, "closed": mode.closed, "by": mode.by}
 
 
-class HttpSupervisor:
-    """Supervisor whose answers come from HTTP decisions; ``auto`` approves without asking."""
+class TrialSideSupervisor:
+    """The trial's Supervisor: ``auto`` approves without asking; ``supervised`` asks the server."""
 
-    def __init__(self, supervised: bool, stop: threading.Event) -> None:
+    def __init__(self, supervised: bool, stop: Any, ask: Any, answer: Any, modes: Any) -> None:
         self.supervised = supervised
-        self.stop = stop
+        self.stop, self.ask, self.answer, self.modes = stop, ask, answer, modes
         self._ids = itertools.count(1)
-        self._lock = threading.Lock()
-        self._pending: dict[int, Pending] = {}
         self._modes: dict[str, ArmMode] = {"left": ArmMode(), "right": ArmMode()}
 
-    # ---- the trial's side ----------------------------------------------------------------------
-    def _ask(self, kind: str, arm: ArmSide, t: float, content: dict[str, Any], refuse: Any) -> Any:
-        item = Pending(next(self._ids), kind, arm, t, content)
-        with self._lock:
-            self._pending[item.id] = item
-        while not item.done.wait(0.05):
-            if self.stop.is_set():
-                with self._lock:
-                    self._pending.pop(item.id, None)
-                return refuse
-        return item.decision
+    def _question(self, kind: str, arm: ArmSide, t: float, content: dict[str, Any]) -> dict[str, Any] | None:
+        pid = next(self._ids)
+        self.ask.put({"id": pid, "kind": kind, "arm": arm, "t": float(t), "content": content})
+        while True:
+            try:
+                msg = self.answer.get(timeout=POLL_S)
+            except queue.Empty:
+                if self.stop.is_set():
+                    self.ask.put({"withdraw": pid})
+                    return None
+                continue
+            if msg.get("id") == pid:
+                return msg  # type: ignore[no-any-return]
 
     def review_detections(self, review: DetectionReview) -> DetectionDecision:
         if not self.supervised:
             return DetectionDecision("approve", "auto")
-        content = {"positions": [list(p) for p in review.positions]}
-        return self._ask("detections", review.arm, review.t, content, DetectionDecision("reject", "stop"))  # type: ignore[no-any-return]
+        msg = self._question("detections", review.arm, review.t, {"positions": [list(p) for p in review.positions]})
+        if msg is None:
+            return DetectionDecision("reject", "stop")
+        drop = tuple(int(i) for i in msg.get("drop", ()))
+        add = tuple((float(x), float(y)) for x, y in msg.get("add", ()))
+        return DetectionDecision(msg["action"], msg["by"], drop, add, msg.get("note", ""))
 
     def review_plan(self, review: PlanReview) -> PlanDecision:
         if not self.supervised:
@@ -72,29 +80,74 @@ class HttpSupervisor:
             "start": np.asarray(review.T_start)[:3, 3].tolist(),
             "target": np.asarray(review.T_target)[:3, 3].tolist(),
         }
-        return self._ask("plan", review.arm, review.t, content, PlanDecision("reject", "stop", "trial stopped"))  # type: ignore[no-any-return]
+        msg = self._question("plan", review.arm, review.t, content)
+        if msg is None:
+            return PlanDecision("reject", "stop", "trial stopped")
+        return PlanDecision(msg["action"], msg["by"], msg.get("note", ""))
 
     def arm_mode(self, arm: ArmSide) -> ArmMode:
-        with self._lock:
-            return self._modes[arm]
+        while True:  # the newest word of the server on each arm
+            try:
+                m = self.modes.get_nowait()
+            except queue.Empty:
+                break
+            target = None if m["target"] is None else np.asarray(m["target"], dtype=float)
+            self._modes[m["arm"]] = ArmMode(m["mode"], target, m["closed"], m["by"])
+        return self._modes[arm]
 
-    # ---- the API's side ------------------------------------------------------------------------
+
+class ServerSideSupervisor:
+    """The server's view of a running trial's questions, and its word on the arms' modes."""
+
+    def __init__(self, ask: Any, answer: Any, modes: Any) -> None:
+        self.ask, self.answer, self.modes = ask, answer, modes
+        self._lock = threading.Lock()
+        self._pending: dict[int, Pending] = {}
+        self._modes: dict[str, ArmMode] = {"left": ArmMode(), "right": ArmMode()}
+        self._closed = threading.Event()
+        self._reader = threading.Thread(target=self._read, name="supervision-reader", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        while not self._closed.is_set():
+            try:
+                msg = self.ask.get(timeout=POLL_S)
+            except (queue.Empty, EOFError, OSError):
+                continue
+            with self._lock:
+                if "withdraw" in msg:
+                    self._pending.pop(msg["withdraw"], None)
+                else:
+                    self._pending[msg["id"]] = Pending(msg["id"], msg["kind"], msg["arm"], msg["t"], msg["content"])
+
+    def close(self) -> None:
+        self._closed.set()
+        with self._lock:
+            self._pending.clear()
+
     def pending(self) -> list[Pending]:
         with self._lock:
             return sorted(self._pending.values(), key=lambda p: p.id)
-
-    def decide(self, pending_id: int, decision: Any) -> Pending:
-        """Answer a pending question (KeyError when there is no such question waiting)."""
-        with self._lock:
-            item = self._pending.pop(pending_id)
-        item.decision = decision
-        item.done.set()
-        return item
 
     def kind_of(self, pending_id: int) -> str:
         with self._lock:
             return self._pending[pending_id].kind
 
+    def decide(self, pending_id: int, decision: DetectionDecision | PlanDecision) -> Pending:
+        """Answer a pending question (KeyError when there is no such question waiting)."""
+        with self._lock:
+            item = self._pending.pop(pending_id)
+        msg: dict[str, Any] = {"id": pending_id, "action": decision.action, "by": decision.by, "note": decision.note}
+        if isinstance(decision, DetectionDecision):
+            msg["drop"], msg["add"] = list(decision.drop), [list(p) for p in decision.add]
+        self.answer.put(msg)
+        return item
+
+    def arm_mode(self, arm: str) -> ArmMode:
+        with self._lock:
+            return self._modes[arm]
+
     def set_mode(self, arm: str, mode: ArmMode) -> None:
         with self._lock:
             self._modes[arm] = mode
+        self.modes.put(_mode_message(arm, mode))

@@ -1,5 +1,8 @@
-"""The robot's single worker: queued trials run one at a time, in order, in a background thread.
+"""The robot's single worker: queued trials run one at a time, in order, each in a process of
+its own (so that the robot's computing and the API's answering do not share one interpreter).
 
+The trial's process writes its events to the database itself (SQLite in WAL lets the server
+read meanwhile) and talks to the server only about supervision (``server.supervision``).
 Cancelling a queued trial takes it off the queue; cancelling the running one (or the e-stop)
 stops its executor at the next cycle and rejects what waits for a decision. The e-stop is
 latched: no trial starts until it is reset.
@@ -7,6 +10,7 @@ latched: no trial starts until it is reset.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import queue
 import threading
 import traceback
@@ -20,23 +24,75 @@ from autonomy.events import Event, FragmentReleased
 from autonomy.trial import TrialSpec
 from server.models import Trial
 from server.store import fail_trial, run_and_store
-from server.supervision import HttpSupervisor
+from server.supervision import ServerSideSupervisor, TrialSideSupervisor
+
+_SPAWN = mp.get_context("spawn")  # a fresh interpreter: forking a threaded server is not safe
+
+
+def trial_process(db: str, tid: int, calibration: str | None, stop: Any, ask: Any, answer: Any, modes: Any) -> None:
+    """Run one queued trial from the database at ``db`` (the body of the trial's process)."""
+    import os
+    import time
+
+    from autonomy.trial import load_or_calibrate
+    from server.db import make_engine, sessions
+
+    parent = os.getppid()
+
+    def orphaned() -> None:  # the server died (even by SIGKILL): end at once, as a crash would
+        while True:
+            if os.getppid() != parent:
+                os._exit(3)
+            time.sleep(0.2)
+
+    threading.Thread(target=orphaned, name="orphan-watch", daemon=True).start()
+    engine = make_engine(db)
+    factory = sessions(engine)
+    with factory() as s:
+        t = s.get(Trial, tid)
+        if t is None or t.status != "queued":
+            return
+        spec = TrialSpec(t.arms, t.fragments, t.seed, t.profile, tuple(t.overrides))
+        supervised = t.supervision == "supervised"
+    removed = [0]
+
+    def progress(event: Event) -> None:
+        if isinstance(event, FragmentReleased) and event.removed:
+            removed[0] += 1
+            with factory() as s2:
+                row = s2.get(Trial, tid)
+                if row is not None:
+                    row.progress = removed[0] / max(spec.fragments, 1)
+                    s2.commit()
+
+    config = spec.config()
+    calib = load_or_calibrate(calibration, config)
+    sup = TrialSideSupervisor(supervised, stop, ask, answer, modes)
+    try:
+        run_and_store(factory, spec, calib, config, trial_id=tid, supervisor=sup, stop=stop, on_event=progress)
+    finally:
+        engine.dispose()
 
 
 class TrialWorker:
     """Runs trials from the database's queue; ``calibration`` is loaded (or made) before the first."""
 
     def __init__(
-        self, factory: sessionmaker[Session], calibration: Path | str | None, say: Callable[[str], None] = print
+        self,
+        factory: sessionmaker[Session],
+        db: Path | str,
+        calibration: Path | str | None,
+        say: Callable[[str], None] = print,
     ):
         self.factory = factory
+        self.db = str(db)
         self.calibration_path = calibration
         self.say = say
         self._queue: queue.Queue[int | None] = queue.Queue()
         self._calib: Any = None
         self._lock = threading.Lock()
         self.running: int | None = None
-        self.supervisor: HttpSupervisor | None = None
+        self.supervisor: ServerSideSupervisor | None = None
         self._stop = threading.Event()
         self._closing = threading.Event()
         self._cancelled: set[int] = set()
@@ -65,6 +121,10 @@ class TrialWorker:
 
     def cancel(self, trial_id: int) -> bool:
         """Cancel a queued or running trial; False when it is neither."""
+        with self.factory() as s:
+            t = s.get(Trial, trial_id)
+            if t is None or t.status not in ("queued", "running"):
+                return False
         with self._lock:
             if self.running == trial_id:
                 self._cancelled.add(trial_id)
@@ -115,32 +175,42 @@ class TrialWorker:
             if t is None or t.status != "queued":
                 return
             spec = TrialSpec(t.arms, t.fragments, t.seed, t.profile, tuple(t.overrides))
-            supervised = t.supervision == "supervised"
-        stop = threading.Event()
-        sup = HttpSupervisor(supervised, stop)
+        stop, ask, answer, modes = _SPAWN.Event(), _SPAWN.Queue(), _SPAWN.Queue(), _SPAWN.Queue()
+        try:
+            self._calibration(spec.config())  # made here once if missing (and used for manual targets)
+        except Exception as e:  # noqa: BLE001 - stored with the trial
+            with self.factory() as s:
+                fail_trial(s, tid, f"calibration: {type(e).__name__}: {e}")
+            return
+        sup = ServerSideSupervisor(ask, answer, modes)
+        calib = None if self.calibration_path is None else str(self.calibration_path)
+        proc = _SPAWN.Process(
+            target=trial_process, args=(self.db, tid, calib, stop, ask, answer, modes), name=f"trial-{tid}", daemon=True
+        )
         with self._lock:
             self.running, self.supervisor, self._stop = tid, sup, stop
-        removed = [0]
-
-        def progress(event: Event) -> None:
-            if isinstance(event, FragmentReleased) and event.removed:
-                removed[0] += 1
-                with self.factory() as s2:
-                    row = s2.get(Trial, tid)
-                    if row is not None:
-                        row.progress = removed[0] / max(spec.fragments, 1)
-                        s2.commit()
-
         try:
-            config = spec.config()
-            calib = self._calibration(config)
-            run_and_store(self.factory, spec, calib, config, trial_id=tid, supervisor=sup, stop=stop, on_event=progress)
-            if tid in self._cancelled:
+            proc.start()
+            while proc.is_alive():
+                proc.join(timeout=0.2)
+                if self._closing.is_set():
+                    stop.set()
+            with self.factory() as s:
+                row = s.get(Trial, tid)
+                if row is not None and row.status in ("queued", "running"):  # the process died without a word
+                    fail_trial(s, tid, f"the trial's process ended with code {proc.exitcode}")
+            with self.factory() as s:
+                row = s.get(Trial, tid)
+                stopped = (
+                    row is not None and row.status == "done" and (row.metrics or {}).get("stop_reason") == "stopped"
+                )
+            if tid in self._cancelled and stopped:  # a stop that came after the end changes nothing
                 with self.factory() as s:
                     why = f"e-stop by {self.estop_by}" if self.estop.is_set() else "cancelled"
                     fail_trial(s, tid, why, status="cancelled")
-        except Exception as e:  # noqa: BLE001 - stored with the trial; the worker goes on
+        except Exception as e:  # noqa: BLE001 - the worker goes on
             self.say(f"trial {tid} failed: {type(e).__name__}: {e}\n{traceback.format_exc()}")
         finally:
+            sup.close()
             with self._lock:
                 self.running, self.supervisor = None, None

@@ -142,6 +142,7 @@ def test_a_killed_server_loses_nothing_it_reported(server):
         time.sleep(0.1)
     assert len(seen) >= 30
     server.stop(signal.SIGKILL)  # mid-trial, no chance to tidy up
+    time.sleep(1.0)  # the trial's process sees its server gone and ends too
     con = sqlite3.connect(server.folder / "d.sqlite")
     assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     con.close()
@@ -152,6 +153,9 @@ def test_a_killed_server_loses_nothing_it_reported(server):
     stored = {e["seq"]: e for e in after["events"]}  # type: ignore[index]
     for e in seen:  # every event the API had shown is still there, unchanged
         assert stored[e["seq"]] == e
+    time.sleep(1.0)
+    _, later = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
+    assert len(later["events"]) == len(after["events"])  # nothing writes for the dead server's trial  # type: ignore[index]
 
 
 def test_people_label_failures_and_note_a_trial(server):

@@ -76,7 +76,7 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
         engine, factory = open_db(cfg.db)  # migrations applied at start-up
         app.state.factory = factory
         app.state.tokens = tokens or load_or_create_tokens(cfg.tokens)
-        app.state.worker = TrialWorker(factory, cfg.calibration)
+        app.state.worker = TrialWorker(factory, cfg.db, cfg.calibration)
         app.state.worker.start()
         try:
             yield
@@ -231,7 +231,7 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
     def _supervisor(request: Request, trial_id: int) -> Any:
         t = _trial(request, trial_id)
         worker: TrialWorker = request.app.state.worker
-        if worker.running != trial_id or worker.supervisor is None:
+        if t.status != "running" or worker.running != trial_id or worker.supervisor is None:
             raise HTTPException(409, f"trial {trial_id} is {t.status}, not running: nothing waits for a decision")
         return worker.supervisor
 
@@ -239,7 +239,7 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
     def pending(trial_id: int, request: Request, _role: str = Depends(READ)) -> PendingList:
         t = _trial(request, trial_id)
         worker: TrialWorker = request.app.state.worker
-        if worker.running != trial_id or worker.supervisor is None:
+        if t.status != "running" or worker.running != trial_id or worker.supervisor is None:
             return PendingList(trial_id=t.id, pending=[])
         items = [
             PendingOut(id=p.id, kind=p.kind, arm=p.arm, t=p.t, content=p.content) for p in worker.supervisor.pending()
