@@ -225,3 +225,45 @@ def test_the_event_stream_sends_every_event_then_the_end(server):
                 kinds.append(line[7:])
     assert ids == [e["seq"] for e in stored["events"]] and ids  # type: ignore[index]
     assert kinds[-1] == "end"
+
+
+@pytest.mark.slow
+def test_a_surgeon_edits_the_detections_and_plans_cannot_be_edited(server):
+    _, created = server.call(
+        "POST", "/api/trials", {"arms": 1, "fragments": 3, "seed": 6, "profile": "fast", "supervision": "supervised"}
+    )
+    tid = created["id"]  # type: ignore[index]
+    edited = checked_plan = False
+    shown = 0
+    t0 = time.time()
+    while time.time() - t0 < 240:
+        _, trial = server.call("GET", f"/api/trials/{tid}", token=RE)
+        if trial["status"] in ("done", "failed"):  # type: ignore[index]
+            break
+        _, pending = server.call("GET", f"/api/trials/{tid}/pending", token=RE)
+        for item in pending["pending"]:  # type: ignore[index]
+            pid = item["id"]
+            if item["kind"] == "detections" and not edited and len(item["content"]["positions"]) >= 2:
+                n = shown = len(item["content"]["positions"])
+                bad = {"pending_id": pid, "action": "edit", "drop": [n]}
+                assert server.call("POST", f"/api/trials/{tid}/decisions", bad)[0] == 422
+                mixed = {"pending_id": pid, "action": "approve", "drop": [0]}
+                assert server.call("POST", f"/api/trials/{tid}/decisions", mixed)[0] == 422
+                body = {"pending_id": pid, "action": "edit", "drop": [n - 1], "add": []}
+                assert server.call("POST", f"/api/trials/{tid}/decisions", body)[0] == 200
+                edited = True
+                continue
+            if item["kind"] == "plan" and not checked_plan:
+                assert (
+                    server.call("POST", f"/api/trials/{tid}/decisions", {"pending_id": pid, "action": "edit"})[0] == 422
+                )
+                checked_plan = True
+            assert (
+                server.call("POST", f"/api/trials/{tid}/decisions", {"pending_id": pid, "action": "approve"})[0] == 200
+            )
+        time.sleep(0.05)
+    assert edited and checked_plan and trial["status"] == "done"  # type: ignore[index]
+    _, events = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
+    reviews = [e["payload"] for e in events["events"] if e["kind"] == "DetectionsReviewed"]  # type: ignore[index]
+    edits = [r for r in reviews if r["action"] == "edit"]
+    assert len(edits) == 1 and len(edits[0]["positions"]) == shown - 1 and edits[0]["by"] == "operator (api)"
