@@ -52,7 +52,7 @@ class TrialFilter:
         if self.since is not None and self.until is not None and self.until <= self.since:
             raise ValueError("until must be later than since")
 
-    def trials(self) -> Select[tuple[Trial]]:
+    def trials(self) -> Select[Trial]:
         q = select(Trial).order_by(Trial.id)
         if self.ids:
             q = q.where(Trial.id.in_(self.ids))
@@ -123,10 +123,10 @@ def export(session: Session, table: str, which: TrialFilter | None = None) -> st
         return _csv(TRIAL_HEAD + METRIC_COLUMNS, trial_rows(session, which))
     ids = select(Trial.id).where(Trial.id.in_(which.trials().with_only_columns(Trial.id)))
     if table == "fragments":
-        q = select(AttemptRow).where(AttemptRow.trial_id.in_(ids)).order_by(AttemptRow.trial_id, AttemptRow.t_start)
-        return _csv(FRAGMENT_COLUMNS, ({c: getattr(a, c) for c in FRAGMENT_COLUMNS} for a in session.scalars(q)))
+        qa = select(AttemptRow).where(AttemptRow.trial_id.in_(ids)).order_by(AttemptRow.trial_id, AttemptRow.t_start)
+        return _csv(FRAGMENT_COLUMNS, ({c: getattr(a, c) for c in FRAGMENT_COLUMNS} for a in session.scalars(qa)))
     if table == "failures":
-        q = select(FailureRow).where(FailureRow.trial_id.in_(ids)).order_by(FailureRow.trial_id, FailureRow.t)
-        return _csv(FAILURE_COLUMNS, ({c: getattr(f, c) for c in FAILURE_COLUMNS} for f in session.scalars(q)))
+        qf = select(FailureRow).where(FailureRow.trial_id.in_(ids)).order_by(FailureRow.trial_id, FailureRow.t)
+        return _csv(FAILURE_COLUMNS, ({c: getattr(f, c) for c in FAILURE_COLUMNS} for f in session.scalars(qf)))
     q = select(EventRow).where(EventRow.trial_id.in_(ids)).order_by(EventRow.trial_id, EventRow.seq)
     return _csv(EVENT_COLUMNS, ({c: getattr(e, c) for c in EVENT_COLUMNS} for e in session.scalars(q)))

@@ -93,7 +93,7 @@ class TrialWorker:
         self._lock = threading.Lock()
         self.running: int | None = None
         self.supervisor: ServerSideSupervisor | None = None
-        self._stop = threading.Event()
+        self._stop: Any = threading.Event()  # the running trial's (a process-shared event)
         self._closing = threading.Event()
         self._cancelled: set[int] = set()
         self.estop = threading.Event()

@@ -241,9 +241,7 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
         worker: TrialWorker = request.app.state.worker
         if t.status != "running" or worker.running != trial_id or worker.supervisor is None:
             return PendingList(trial_id=t.id, pending=[])
-        items = [
-            PendingOut(id=p.id, kind=p.kind, arm=p.arm, t=p.t, content=p.content) for p in worker.supervisor.pending()
-        ]  # type: ignore[arg-type]
+        items = [PendingOut.model_validate(vars(p)) for p in worker.supervisor.pending()]
         return PendingList(trial_id=trial_id, pending=items)
 
     @app.post("/api/trials/{trial_id}/decisions", response_model=DecisionOut, tags=["supervision"])
