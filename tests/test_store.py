@@ -162,3 +162,15 @@ def test_export_refuses_bad_input_with_a_message(tmp_path, capsys):
         TrialFilter(since=datetime(2026, 2, 1), until=datetime(2026, 1, 1))
     assert main(["export", "trials", "--db", str(db)]) == 0
     assert capsys.readouterr().out.startswith("trial_id,created_at,status")
+
+
+def test_debride_trial_with_db_stores_the_trial_for_export(calibrated_rig, tmp_path, capsys):
+    calib = tmp_path / "calibration.json"
+    calibrated_rig.save(calib)
+    db = tmp_path / "cli.sqlite"
+    args = ["--arms", "1", "--fragments", "0", "--seed", "1", "--profile", "fast", "--calibration", str(calib)]
+    assert main(["trial", *args, "--db", str(db)]) == 0
+    assert "stored as trial 1" in capsys.readouterr().err
+    assert main(["export", "trials", "--db", str(db), "--out", str(tmp_path / "t.csv")]) == 0
+    rows = list(csv.DictReader((tmp_path / "t.csv").open()))
+    assert [(r["trial_id"], r["status"], r["profile"]) for r in rows] == [("1", "done", "fast")]
