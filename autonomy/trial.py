@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import cv2
 import numpy as np
@@ -44,7 +44,7 @@ from autonomy.ports import Supervisor
 from autonomy.sim.world import SimWorld
 from autonomy.trajectory import time_parameterize
 
-FAILURE_MODES = (
+FailureMode = Literal[
     "fragment_false_negative",
     "fragment_false_positive",
     "pickup_false_negative",
@@ -54,7 +54,8 @@ FAILURE_MODES = (
     "pickup_failure",
     "drop_en_route",
     "dropoff_failure",
-)
+]
+FAILURE_MODES: tuple[str, ...] = get_args(FailureMode)  # the paper's nine, in its order
 MATCH_M = 0.008  # a detection within this of a true fragment (or inside its outline) is that fragment
 OCCLUDED_M = 0.025  # a fragment this close (x-y) to a jaw may be hidden by it: not a false negative
 DEFAULT_CALIBRATION = Path("out") / "calibration.json"
@@ -250,12 +251,12 @@ class TruthLabeller:
         truth = self.world.truth
         top = fs.T_world_fragment[:3, 3] + np.array([0.0, 0.0, fs.fragment.height])
         caps = [c for a in ARMS for c in capsules(truth.T_world_rcm(a), truth.joints(a), a, truth.grasp(a))]
+        a, b = np.array([c.a for c in caps]), np.array([c.b for c in caps])
+        radius = np.array([c.radius for c in caps])
         for cam in (truth.rig.left, truth.rig.right):
-            o = np.asarray(cam.centre, dtype=float)
-            for c in caps:
-                d = segment_segment(o[None], top[None], c.a[None], c.b[None])[0][0]
-                if d < c.radius:
-                    return True
+            o = np.broadcast_to(np.asarray(cam.centre, dtype=float), a.shape)
+            if (segment_segment(o, np.broadcast_to(top, a.shape), a, b)[0] < radius).any():
+                return True
         return False
 
     def finish(self) -> list[Failure]:
@@ -291,8 +292,9 @@ def motion_lower_bound(world: SimWorld, arms: tuple[ArmSide, ...], cfg: Executio
 
     Each arm moves straight in joint space through the same poses the task uses (over the
     fragment, down, lift, over the receptacle, and at the end home, where a trial ends) at the
-    servo's limits, stopping only to close and open the jaws; fragments are shared out greedily as the allocator would (the arm that
-    is free first takes its left-most or right-most), and the receptacle token is ignored.
+    servo's limits, stopping only to close and open the jaws; fragments are shared out
+    greedily as the allocator would (the arm that is free first takes its left-most or
+    right-most), and the receptacle token is ignored.
     """
     sv = world.config.servo
     rec = world.scene.receptacle

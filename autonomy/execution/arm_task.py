@@ -184,6 +184,7 @@ class _Poses:
     down: Array
     lift: Array
     drop: Array | None = None
+    home: Array | None = None
 
 
 @dataclass
@@ -221,8 +222,9 @@ class ArmTaskMachine:
         if self.stage in ("fetch", "idle"):
             return self._fetch(b)
         assert self._poses is not None or self.stage == "home"
-        if self.stage == "home":
-            target = self.home_pose(b)
+        if self.stage == "home":  # where the last carry planned to go on to, if it did
+            last = self._poses.home if self._poses is not None else None
+            target = last if last is not None else self.home_pose(b)
             if target is None or self._at(b, target, c.via_tol_m, tol_rad):
                 self._enter("idle", b.t)
                 return Wait("idle", "idle")
@@ -247,10 +249,7 @@ class ArmTaskMachine:
             if self._at(b, self._poses.lift, c.via_tol_m, tol_rad):
                 self._enter("check", b.t)
                 return None
-            if self._poses.drop is None:
-                drop = drop_pose(self.arm, self.T_world_rcm, self.receptacle, self._jaw_angle, c, b.q, b.limits)
-                self._poses.drop = None if drop is None else drop[0]
-            carry = None if self._poses.drop is None else self._carry(b, here)
+            carry = None if self._drop(b) is None else self._carry(b, here)
             return Move("lift", self._poses.lift, c.via_tol_m, tol_rad, here, carry)
         if self.stage == "check":
             return Check("check")
@@ -259,14 +258,11 @@ class ArmTaskMachine:
             self._enter("fetch", b.t)
             return Jaws("put back", False)
         if self.stage == "token":
-            if self._poses.drop is None:
-                drop = drop_pose(self.arm, self.T_world_rcm, self.receptacle, self._jaw_angle, c, b.q, b.limits)
-                self._poses.drop = None if drop is None else drop[0]
             if not self.token.try_acquire(self.arm, b.t):
-                if self._poses.drop is None or not c.overlap:
+                if self._drop(b) is None or not c.overlap:
                     return Wait("token", "token")
                 return replace(self._carry(b, here), short_of_receptacle=True)  # as near as it may
-            if self._poses.drop is None:
+            if self._drop(b) is None:
                 self._fail("carry", "no reachable pose over the receptacle", b.t)
                 return Jaws("put back", False)
             self._enter("carry", b.t)
@@ -354,12 +350,22 @@ class ArmTaskMachine:
         return self.stage == "idle"
 
     # ---- helpers ---------------------------------------------------------------------------
+    def _drop(self, b: Beliefs) -> Array | None:
+        """The attempt's pose over the receptacle, chosen once (None when out of reach)."""
+        assert self._poses is not None
+        if self._poses.drop is None:
+            drop = drop_pose(self.arm, self.T_world_rcm, self.receptacle, self._jaw_angle, self.cfg, b.q, b.limits)
+            self._poses.drop = None if drop is None else drop[0]
+        return self._poses.drop
+
     def _carry(self, b: Beliefs, here: tuple[float, float]) -> Move:
         """The move over the receptacle, and home after it (where the arm goes if nothing is left)."""
         assert self._poses is not None and self._poses.drop is not None
         c, tol_rad = self.cfg, float(np.deg2rad(self.cfg.tol_deg))
-        home = home_pose(self.arm, self.T_world_rcm, c, b.q, b.limits)
-        after = None if home is None else Move("home", home[0], c.via_tol_m, tol_rad, None)
+        if self._poses.home is None:  # chosen once per attempt, so that a path planned to it can be kept
+            self._poses.home = self.home_pose(b)
+        home = self._poses.home
+        after = None if home is None else Move("home", home, c.via_tol_m, tol_rad, None)
         return Move("carry", self._poses.drop, c.drop_tol_m, tol_rad, here, after)
 
     def home_pose(self, b: Beliefs) -> Array | None:

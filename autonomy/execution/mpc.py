@@ -103,9 +103,14 @@ class Estimator(Protocol):
     def sigma_m(self, q_encoder: Array, t: float) -> float: ...
 
 
+def tip_positions(path: Array, arm: ArmSide, T_world_rcm: Array) -> Array:
+    """World positions (N, 3) of the tip at each waypoint of a joint path [m]."""
+    return np.array([(T_world_rcm @ fk(q, arm))[:3, 3] for q in path])
+
+
 def tip_travel(path: Array, arm: ArmSide, T_world_rcm: Array) -> Array:
     """Cumulative tip travel along a joint path (chord per waypoint) [m], starting at 0."""
-    tips = np.array([(T_world_rcm @ fk(q, arm))[:3, 3] for q in path])
+    tips = tip_positions(path, arm, T_world_rcm)
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(tips, axis=0), axis=1))])
 
 
@@ -221,7 +226,7 @@ class MPCExecutor:
         self._blocked: set[ArmSide] = set()  # arms whose step this cycle would have come near a moving arm
         # Per arm, per stage: (target, path in estimated true joints) planned but not yet run.
         self._next: dict[ArmSide, dict[str, tuple[Array, Array]]] = {}
-        self._coplanned = False  # this cycle's plan was made around the other arm's kept path
+        self._low_jaws: dict[ArmSide, Array] = {}  # arms whose jaws hide the surface under them, at this look
         self.plan_compute_s: list[float] = []
         self.looks = 0
         self.last: Detections | None = None
@@ -258,6 +263,7 @@ class MPCExecutor:
         frame, det = self._look(ready)
         t_sensed = self.clock.now()
         surface = self._surface_fragments(det)
+        self._low_jaws = self._jaws_over_surface()
         fragments = tuple(d for d in surface if not self._under_jaws(d))  # the ones to choose from
         intents: dict[ArmSide, Intent] = {}
         manual: dict[ArmSide, ArmMode] = {}
@@ -349,14 +355,24 @@ class MPCExecutor:
 
         return tuple(d for d in det.fragments if float(d.centroid[2]) <= self.cfg.max_fragment_z_m and not removed(d))
 
+    def _jaws_over_surface(self) -> dict[ArmSide, Array]:
+        """World (x, y) of each arm's estimated jaws that are low enough to hide what lies under them."""
+        out = {}
+        for arm, drv in self.drivers.items():
+            p = self.est[arm].estimate(drv.joints())[:3, 3]
+            if p[2] < UNDER_JAWS_Z_M:
+                out[arm] = p[:2]
+        return out
+
     def _under_jaws(self, d: FragmentDetection, arms: list[ArmSide] | None = None) -> bool:
-        """Whether a detection lies under an arm's low jaws, which hide part of it from one
-        camera, so that its stereo match, and so its place, are not to be trusted."""
-        for arm in arms if arms is not None else list(self.drivers):
-            p = self.est[arm].estimate(self.drivers[arm].joints())[:3, 3]
-            if p[2] < UNDER_JAWS_Z_M and float(np.hypot(*(d.centroid[:2] - p[:2]))) < UNDER_JAWS_M:
-                return True
-        return False
+        """Whether a detection lies under an arm's low jaws (as they were at this cycle's look),
+        which hide part of it from one camera, so that its stereo match, and so its place, are
+        not to be trusted."""
+        return any(
+            float(np.hypot(*(d.centroid[:2] - p))) < UNDER_JAWS_M
+            for arm, p in self._low_jaws.items()
+            if arms is None or arm in arms
+        )
 
     def _review(
         self, arm: ArmSide, fragments: tuple[FragmentDetection, ...], t: float
@@ -493,13 +509,17 @@ class MPCExecutor:
         ]
         if len(moving) == 1 and len(tasks) == 2:
             tasks.sort(key=lambda t: t.path is not None)  # the planned arm first
+        return self._run_planner(moving, tasks, obstacles, q_enc)
+
+    def _run_planner(self, arms: list[ArmSide], tasks: list[ArmTask], obstacles: list[Box], q_enc: dict) -> Plan:
+        """One call of the planner, its compute charged to the clock and reported for ``arms``."""
         t0 = time.perf_counter()
         result = plan(tasks, obstacles, self._planning_config(q_enc), self.camera_position)
         measured = time.perf_counter() - t0
         compute = measured if self.cfg.compute_charge == "measured" else self.cfg.fixed_planning_s
         self.clock.sleep(compute)
         self.plan_compute_s.append(compute)
-        for arm in moving:
+        for arm in arms:
             self.sink.emit(
                 PlanComputed(
                     self.clock.now(), arm, result.status, result.compute_s, result.iterations, result.min_clearance_m
@@ -524,10 +544,10 @@ class MPCExecutor:
         to_plan = {arm: mv for arm, mv in moves.items() if arm not in reused}
         order = sorted(to_plan)
         planned: dict[ArmSide, Array] = {}
-        self._coplanned = False
+        coplanned = False  # the fresh plan was made around the other arm's kept path
         if order:
             result = self._plan(order, to_plan, surface, obstacles, q_true, q_enc, reused)
-            self._coplanned = bool(reused) and result.ok
+            coplanned = bool(reused) and result.ok
             if reused and not result.ok:  # against the other arm standing instead: it may wait
                 result = self._plan(order, to_plan, surface, obstacles, q_true, q_enc)
             if result.ok:
@@ -557,7 +577,7 @@ class MPCExecutor:
             self._next[arm] = {}  # a new plan replaces whatever was left of the last one
         planned.update(reused)
         busy = [arm for arm in self.drivers if arm not in ready]
-        travel = self._step(planned, moves, q_enc, busy, set(reused)) if planned else {}
+        travel = self._step(planned, moves, q_enc, busy, set(reused), coplanned) if planned else {}
         for arm in fresh & set(travel):
             then = moves[arm].then
             if then is not None and self.cfg.overlap:
@@ -619,17 +639,7 @@ class MPCExecutor:
             return
         task = ArmTask(self._geometry(arm), start, then.target, ignore=self._ignore(surface, then, arm), limits=limits)
         others = [self._task(o, surface, None, q_true[o], q_enc[o]) for o in self.drivers if o != arm]
-        t0 = time.perf_counter()
-        result = plan([task, *others], obstacles, self._planning_config(q_enc), self.camera_position)
-        measured = time.perf_counter() - t0
-        compute = measured if self.cfg.compute_charge == "measured" else self.cfg.fixed_planning_s
-        self.clock.sleep(compute)
-        self.plan_compute_s.append(compute)
-        self.sink.emit(
-            PlanComputed(
-                self.clock.now(), arm, result.status, result.compute_s, result.iterations, result.min_clearance_m
-            )
-        )
+        result = self._run_planner([arm], [task, *others], obstacles, q_enc)
         if not result.ok:
             return
         path = result.paths[arm]
@@ -643,7 +653,7 @@ class MPCExecutor:
         """Where along a path (fractional waypoint index) the tip comes within ``HOLD_BACK_M``
         of the receptacle's outline, seen from above; the path's end if it never does."""
         est, rec = self.est[arm], self.receptacle
-        tips = np.array([(est.T_world_rcm @ fk(q, arm))[:3, 3] for q in path])
+        tips = tip_positions(path, arm, est.T_world_rcm)
         hx, hy = rec.size[0] / 2 + rec.wall_thickness + HOLD_BACK_M, rec.size[1] / 2 + rec.wall_thickness + HOLD_BACK_M
         inside = (np.abs(tips[:, 0] - rec.centre[0]) < hx) & (np.abs(tips[:, 1] - rec.centre[1]) < hy)
         if not inside.any():
@@ -653,10 +663,9 @@ class MPCExecutor:
 
     def _winds(self, arm: ArmSide, path: Array) -> bool:
         """Whether a plan's tip travels more than ``DETOUR_FACTOR`` times the straight distance."""
-        est = self.est[arm]
-        travel = tip_travel(path, arm, est.T_world_rcm)[-1]
-        a, b = ((est.T_world_rcm @ fk(q, arm))[:3, 3] for q in (path[0], path[-1]))
-        return bool(travel > DETOUR_FACTOR * float(np.linalg.norm(b - a)) + DETOUR_SLACK_M)
+        tips = tip_positions(path, arm, self.est[arm].T_world_rcm)
+        travel = float(np.linalg.norm(np.diff(tips, axis=0), axis=1).sum())
+        return travel > DETOUR_FACTOR * float(np.linalg.norm(tips[-1] - tips[0])) + DETOUR_SLACK_M
 
     def _step(
         self,
@@ -665,6 +674,7 @@ class MPCExecutor:
         q_enc: dict,
         busy: list[ArmSide],
         reused: set[ArmSide] | None = None,
+        coplanned: bool = False,
     ) -> dict[ArmSide, float]:
         """Have the plans reviewed, cut them and run them.
 
@@ -674,8 +684,8 @@ class MPCExecutor:
         volumes keep the arms' margin from each other (and from a moving arm's path) run each
         at its own pace and length; a step that would come nearer a moving arm waits for it.
         A ``reused`` path (planned before) is reviewed again but not counted as a plan, and
-        runs only where it keeps the margin from the other arm whatever either does.
-        Returns each arm's planned tip travel [m].
+        runs only where it keeps the margin from the other arm whatever either does, or in step
+        with a plan made around it (``coplanned``). Returns each arm's planned tip travel [m].
         """
         reused = reused or set()
         now = self.clock.now()
@@ -757,7 +767,7 @@ class MPCExecutor:
             if together:
                 (a, pa), (b, pb) = own.items()
                 together = swept_clearance(self._geometry(a), pa, self._geometry(b), pb) < margin
-                if together and reused and not self._coplanned:
+                if together and reused and not coplanned:
                     # Paths not planned together cannot run in step: the reused one waits, and
                     # both arms are planned together at the next look.
                     self._blocked |= reused
