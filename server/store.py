@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import subprocess
 from collections.abc import Callable
 from pathlib import Path
@@ -40,8 +41,10 @@ def plain(value: Any) -> Any:
     return value
 
 
+@functools.cache
 def code_version() -> str:
-    """The git commit of the code, when it runs from a checkout (else the package version)."""
+    """The git commit of the code, when it runs from a checkout (else the package version);
+    asked once per process: the code that runs does not change under it."""
     try:
         out = subprocess.run(
             ["git", "rev-parse", "--short=12", "HEAD"],
@@ -114,13 +117,17 @@ class DbSink:
 
 
 def finish_trial(session: Session, trial_id: int, result: TrialResult) -> None:
-    """The trial's end: metrics, failures (truth-labelled), attempts and contacts; status done."""
+    """The trial's end: metrics, failures (truth-labelled), attempts and contacts; status done
+    (``cancelled`` when it was stopped)."""
     trial = session.get(Trial, trial_id)
     if trial is None:
         raise KeyError(f"no trial {trial_id}")
     metrics = plain(result.metrics())
     trial.metrics = metrics
-    trial.status = "done"
+    if result.summary.reason == "stopped":  # whoever stopped it wrote why (see mark_stopping)
+        trial.status, trial.error = "cancelled", trial.error or "stopped"
+    else:  # it ended on its own, even if a stop came too late to matter
+        trial.status, trial.error = "done", None
     trial.finished_at = utcnow()
     trial.progress = result.fragments_removed / max(result.spec.fragments, 1)
     for f in result.failures:
@@ -141,6 +148,14 @@ def finish_trial(session: Session, trial_id: int, result: TrialResult) -> None:
     for c in result.contacts:
         session.add(ContactRow(trial_id=trial_id, **plain(c)))
     session.commit()
+
+
+def mark_stopping(session: Session, trial_id: int, why: str) -> None:
+    """Record why a running trial is about to be stopped, before it is; it ends ``cancelled``."""
+    trial = session.get(Trial, trial_id)
+    if trial is not None and trial.status == "running":
+        trial.error = why
+        session.commit()
 
 
 def fail_trial(session: Session, trial_id: int, error: str, status: str = "failed") -> None:

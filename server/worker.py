@@ -23,7 +23,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from autonomy.events import Event, FragmentReleased
 from autonomy.trial import TrialSpec
 from server.models import Trial
-from server.store import fail_trial, run_and_store
+from server.store import fail_trial, mark_stopping, run_and_store
 from server.supervision import ServerSideSupervisor, TrialSideSupervisor
 
 _SPAWN = mp.get_context("spawn")  # a fresh interpreter: forking a threaded server is not safe
@@ -95,7 +95,6 @@ class TrialWorker:
         self.supervisor: ServerSideSupervisor | None = None
         self._stop: Any = threading.Event()  # the running trial's (a process-shared event)
         self._closing = threading.Event()
-        self._cancelled: set[int] = set()
         self.estop = threading.Event()
         self.estop_by = ""
         self._thread = threading.Thread(target=self._loop, name="trial-worker", daemon=True)
@@ -127,8 +126,7 @@ class TrialWorker:
                 return False
         with self._lock:
             if self.running == trial_id:
-                self._cancelled.add(trial_id)
-                self._stop.set()
+                self._stop_running("cancelled")
                 return True
         with self.factory() as s:
             t = s.get(Trial, trial_id)
@@ -143,8 +141,14 @@ class TrialWorker:
         self.estop_by = by
         with self._lock:
             if self.running is not None:
-                self._cancelled.add(self.running)
-                self._stop.set()
+                self._stop_running(f"e-stop by {by}")
+
+    def _stop_running(self, why: str) -> None:
+        """Stop the running trial (the lock held): why first, so that it ends ``cancelled`` with it."""
+        assert self.running is not None
+        with self.factory() as s:
+            mark_stopping(s, self.running, why)
+        self._stop.set()
 
     def reset_estop(self) -> None:
         self.estop.clear()
@@ -199,15 +203,6 @@ class TrialWorker:
                 row = s.get(Trial, tid)
                 if row is not None and row.status in ("queued", "running"):  # the process died without a word
                     fail_trial(s, tid, f"the trial's process ended with code {proc.exitcode}")
-            with self.factory() as s:
-                row = s.get(Trial, tid)
-                stopped = (
-                    row is not None and row.status == "done" and (row.metrics or {}).get("stop_reason") == "stopped"
-                )
-            if tid in self._cancelled and stopped:  # a stop that came after the end changes nothing
-                with self.factory() as s:
-                    why = f"e-stop by {self.estop_by}" if self.estop.is_set() else "cancelled"
-                    fail_trial(s, tid, why, status="cancelled")
         except Exception as e:  # noqa: BLE001 - the worker goes on
             self.say(f"trial {tid} failed: {type(e).__name__}: {e}\n{traceback.format_exc()}")
         finally:

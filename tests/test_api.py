@@ -11,6 +11,20 @@ from bench.api import ServerProcess
 OP, RE = "operator-token-for-tests", "researcher-token-for-tests"
 
 
+def supervise(server, tid, answer, timeout=240.0):
+    """Answer every item the trial asks about with ``answer(item)`` until it ends; the trial."""
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        _, trial = server.call("GET", f"/api/trials/{tid}", token=RE)
+        if trial["status"] in ("done", "failed"):  # type: ignore[index]
+            return trial
+        _, pending = server.call("GET", f"/api/trials/{tid}/pending", token=RE)
+        for item in pending["pending"]:  # type: ignore[index]
+            answer(item)
+        time.sleep(0.05)
+    raise TimeoutError(f"trial {tid} did not end")
+
+
 @pytest.fixture(scope="module")
 def calibration_file(calibrated_rig, tmp_path_factory):
     p = tmp_path_factory.mktemp("calib") / "calibration.json"
@@ -58,19 +72,16 @@ def test_a_supervised_trial_runs_only_what_the_api_approves(server):
         "POST", "/api/trials", {"arms": 1, "fragments": 1, "seed": 5, "profile": "fast", "supervision": "supervised"}
     )
     tid = created["id"]  # type: ignore[index]
-    kinds, t0 = [], time.time()
-    while time.time() - t0 < 240:
-        _, trial = server.call("GET", f"/api/trials/{tid}", token=RE)
-        if trial["status"] in ("done", "failed"):  # type: ignore[index]
-            break
-        _, pending = server.call("GET", f"/api/trials/{tid}/pending", token=RE)
-        for item in pending["pending"]:  # type: ignore[index]
-            kinds.append(item["kind"])
-            status, out = server.call(
-                "POST", f"/api/trials/{tid}/decisions", {"pending_id": item["id"], "action": "approve"}
-            )
-            assert status == 200, out
-        time.sleep(0.05)
+    kinds = []
+
+    def approve(item):
+        kinds.append(item["kind"])
+        status, out = server.call(
+            "POST", f"/api/trials/{tid}/decisions", {"pending_id": item["id"], "action": "approve"}
+        )
+        assert status == 200, out
+
+    trial = supervise(server, tid, approve)
     assert trial["status"] == "done" and trial["metrics"]["fragments_removed"] == 1  # type: ignore[index]
     assert "detections" in kinds and "plan" in kinds
     _, events = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
@@ -235,35 +246,52 @@ def test_a_surgeon_edits_the_detections_and_plans_cannot_be_edited(server):
     tid = created["id"]  # type: ignore[index]
     edited = checked_plan = False
     shown = 0
-    t0 = time.time()
-    while time.time() - t0 < 240:
-        _, trial = server.call("GET", f"/api/trials/{tid}", token=RE)
-        if trial["status"] in ("done", "failed"):  # type: ignore[index]
-            break
-        _, pending = server.call("GET", f"/api/trials/{tid}/pending", token=RE)
-        for item in pending["pending"]:  # type: ignore[index]
-            pid = item["id"]
-            if item["kind"] == "detections" and not edited and len(item["content"]["positions"]) >= 2:
-                n = shown = len(item["content"]["positions"])
-                bad = {"pending_id": pid, "action": "edit", "drop": [n]}
-                assert server.call("POST", f"/api/trials/{tid}/decisions", bad)[0] == 422
-                mixed = {"pending_id": pid, "action": "approve", "drop": [0]}
-                assert server.call("POST", f"/api/trials/{tid}/decisions", mixed)[0] == 422
-                body = {"pending_id": pid, "action": "edit", "drop": [n - 1], "add": []}
-                assert server.call("POST", f"/api/trials/{tid}/decisions", body)[0] == 200
-                edited = True
-                continue
-            if item["kind"] == "plan" and not checked_plan:
-                assert (
-                    server.call("POST", f"/api/trials/{tid}/decisions", {"pending_id": pid, "action": "edit"})[0] == 422
-                )
-                checked_plan = True
-            assert (
-                server.call("POST", f"/api/trials/{tid}/decisions", {"pending_id": pid, "action": "approve"})[0] == 200
-            )
-        time.sleep(0.05)
+
+    def answer(item):
+        nonlocal edited, checked_plan, shown
+        pid = item["id"]
+        if item["kind"] == "detections" and not edited and len(item["content"]["positions"]) >= 2:
+            n = shown = len(item["content"]["positions"])
+            bad = {"pending_id": pid, "action": "edit", "drop": [n]}
+            assert server.call("POST", f"/api/trials/{tid}/decisions", bad)[0] == 422
+            mixed = {"pending_id": pid, "action": "approve", "drop": [0]}
+            assert server.call("POST", f"/api/trials/{tid}/decisions", mixed)[0] == 422
+            body = {"pending_id": pid, "action": "edit", "drop": [n - 1], "add": []}
+            assert server.call("POST", f"/api/trials/{tid}/decisions", body)[0] == 200
+            edited = True
+            return
+        if item["kind"] == "plan" and not checked_plan:
+            assert server.call("POST", f"/api/trials/{tid}/decisions", {"pending_id": pid, "action": "edit"})[0] == 422
+            checked_plan = True
+        assert server.call("POST", f"/api/trials/{tid}/decisions", {"pending_id": pid, "action": "approve"})[0] == 200
+
+    trial = supervise(server, tid, answer)
     assert edited and checked_plan and trial["status"] == "done"  # type: ignore[index]
     _, events = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
     reviews = [e["payload"] for e in events["events"] if e["kind"] == "DetectionsReviewed"]  # type: ignore[index]
     edits = [r for r in reviews if r["action"] == "edit"]
     assert len(edits) == 1 and len(edits[0]["positions"]) == shown - 1 and edits[0]["by"] == "operator (api)"
+
+
+@pytest.mark.slow
+def test_a_running_trial_stops_on_cancel_and_on_the_estop(server):
+    long = {"arms": 1, "fragments": 6, "seed": 1, "profile": "paper"}
+    _, first = server.call("POST", "/api/trials", long)
+    _, queued = server.call("POST", "/api/trials", long)
+    a, b = first["id"], queued["id"]  # type: ignore[index]
+    server.wait_for(a, ("running",))
+    status, out = server.call("POST", f"/api/trials/{b}/cancel")  # still queued: off the queue at once
+    assert status == 200 and out["status"] == "cancelled"  # type: ignore[index]
+    assert server.call("POST", f"/api/trials/{a}/cancel")[0] == 200
+    trial = server.wait_for(a, ("cancelled", "done", "failed"))
+    assert trial["status"] == "cancelled" and trial["error"] == "cancelled"
+    assert trial["metrics"]["stop_reason"] == "stopped" and trial["metrics"]["fragments_removed"] < 6
+    _, third = server.call("POST", "/api/trials", long)
+    c = third["id"]  # type: ignore[index]
+    server.wait_for(c, ("running",))
+    assert server.call("POST", "/api/estop")[1]["running_trial"] == c  # type: ignore[index]
+    trial = server.wait_for(c, ("cancelled", "done", "failed"))
+    assert trial["status"] == "cancelled" and trial["error"] == "e-stop by operator"
+    assert server.call("POST", "/api/trials", long)[0] == 409  # latched
+    server.call("POST", "/api/estop/reset")
+    assert server.call("GET", f"/api/trials/{b}", token=RE)[1]["status"] == "cancelled"  # type: ignore[index]

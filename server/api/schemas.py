@@ -7,6 +7,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from autonomy.trial import FailureMode
+
 
 class TrialRequest(BaseModel):
     """A trial to run: arms (1: the left arm alone), fragments, seed, profile, supervision, overrides."""
@@ -138,17 +140,7 @@ class LabelIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    mode: Literal[
-        "fragment_false_negative",
-        "fragment_false_positive",
-        "pickup_false_negative",
-        "pickup_false_positive",
-        "grasp_failure",
-        "multiple_grasp",
-        "pickup_failure",
-        "drop_en_route",
-        "dropoff_failure",
-    ]
+    mode: FailureMode
     t: float | None = Field(None, ge=0, description="trial seconds, if known")
     arm: Literal["left", "right", ""] = ""
     fragment: int = Field(-1, ge=-1)
