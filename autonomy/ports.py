@@ -66,8 +66,10 @@ class ArmDriver(Protocol):
         """Servo towards joint vector q under the speed limits (replaces any motion under way)."""
         ...
 
-    def follow(self, path: Array) -> None:
-        """Servo along the piecewise-linear joint path (N, 6), ending at rest at its last point."""
+    def follow(self, path: Array, tip_speed_mps: float | None = None) -> None:
+        """Servo along the piecewise-linear joint path (N, 6), ending at rest at its last point.
+        ``tip_speed_mps``: a lower cap on the tip speed than the arm's own limit [m/s] (a person
+        driving slowly); a cap above the limit is refused (ValueError)."""
         ...
 
     def set_grasp(self, closed: bool) -> None:
@@ -88,7 +90,7 @@ class ArmGroup(Protocol):
     """The arms driven together: each follows its joint path (all with the same number of
     waypoints), every arm reaching each waypoint at the same instant, from rest."""
 
-    def follow_together(self, paths: dict[ArmSide, Array]) -> None: ...
+    def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None: ...
 
 
 @runtime_checkable
@@ -179,10 +181,13 @@ class ArmMode:
     target: Array | None = None
     closed: bool | None = None
     by: str = "auto"
+    speed_mps: float | None = None  # the person's tip-speed cap [m/s]; None: the arm's own limit
 
     def __post_init__(self) -> None:
         if self.mode not in ("auto", "manual"):
             raise ValueError(f"an arm mode is 'auto' or 'manual', not {self.mode!r}")
+        if self.speed_mps is not None and not self.speed_mps > 0:
+            raise ValueError(f"a tip-speed cap is positive, not {self.speed_mps!r} m/s")
 
 
 @runtime_checkable

@@ -36,7 +36,7 @@ class Pending:
 
 def _mode_message(arm: str, mode: ArmMode) -> dict[str, Any]:
     target = None if mode.target is None else np.asarray(mode.target).tolist()
-    return {"arm": arm, "mode": mode.mode, "target": target, "closed": mode.closed, "by": mode.by}
+    return {"arm": arm, "mode": mode.mode, "target": target, "closed": mode.closed, "by": mode.by, "speed": mode.speed_mps}
 
 
 class TrialSideSupervisor:
@@ -92,7 +92,7 @@ class TrialSideSupervisor:
             except queue.Empty:
                 break
             target = None if m["target"] is None else np.asarray(m["target"], dtype=float)
-            self._modes[m["arm"]] = ArmMode(m["mode"], target, m["closed"], m["by"])
+            self._modes[m["arm"]] = ArmMode(m["mode"], target, m["closed"], m["by"], m["speed"])
         return self._modes[arm]
 
 

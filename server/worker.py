@@ -92,6 +92,7 @@ class TrialWorker:
         self._calib: Any = None
         self._lock = threading.Lock()
         self.running: int | None = None
+        self.config: Any = None
         self.supervisor: ServerSideSupervisor | None = None
         self._stop: Any = threading.Event()  # the running trial's (a process-shared event)
         self._closing = threading.Event()
@@ -193,6 +194,7 @@ class TrialWorker:
         )
         with self._lock:
             self.running, self.supervisor, self._stop = tid, sup, stop
+            self.config = spec.config()  # the running trial's limits, for checking manual targets
         try:
             proc.start()
             while proc.is_alive():
@@ -208,4 +210,4 @@ class TrialWorker:
         finally:
             sup.close()
             with self._lock:
-                self.running, self.supervisor = None, None
+                self.running, self.supervisor, self.config = None, None, None

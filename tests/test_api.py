@@ -124,6 +124,7 @@ def test_bad_input_is_refused_with_a_reason(server):
         ("POST", "/api/arms/left/mode", {"mode": "sideways"}, 422),
         ("POST", "/api/arms/left/mode", {"mode": "manual"}, 409),  # no trial running
         ("POST", "/api/arms/left/target", {"position": [0.5, 0.0, 0.02]}, 422),  # outside the workspace
+        ("POST", "/api/arms/left/target", {"position": [0.0, 0.0, 0.02], "speed_mps": -0.01}, 422),
     ]
     for method, path, body, want in cases:
         status, out = server.call(method, path, body)
@@ -200,16 +201,25 @@ def test_a_person_drives_one_arm_while_the_other_works(server):
     server.wait_for(tid, ("running",))
     assert server.call("POST", "/api/arms/right/target", {"position": [0.05, 0.045, 0.03]})[0] == 409  # not manual yet
     assert server.call("POST", "/api/arms/right/mode", {"mode": "manual"})[0] == 200
-    status, out = server.call("POST", "/api/arms/right/target", {"position": [0.05, 0.045, 0.03]})
+    fast = {"position": [0.05, 0.045, 0.03], "speed_mps": 0.02}  # the paper profile's limit is 0.01 m/s
+    status, out = server.call("POST", "/api/arms/right/target", fast)
+    assert status == 422 and "above this trial's limit of 0.0100 m/s" in out["detail"]  # type: ignore[index]
+    status, out = server.call("POST", "/api/arms/right/target", {"position": [0.05, 0.045, 0.03], "speed_mps": 0.008})
     assert status == 200, out
     status, out = server.call("POST", "/api/arms/right/target", {"position": [-0.08, 0.08, 0.1]})
     assert status == 422 and "cannot reach" in out["detail"]  # type: ignore[index]
-    t0, modes = time.time(), []
-    while time.time() - t0 < 120 and not modes:
+    t0, modes, steps = time.time(), [], []
+    while time.time() - t0 < 120 and not (modes and steps):
         _, events = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
         modes = [e["payload"] for e in events["events"] if e["kind"] == "ModeChanged"]  # type: ignore[index]
+        steps = [
+            e["payload"]
+            for e in events["events"]  # type: ignore[index]
+            if e["kind"] == "StepExecuted" and e["payload"]["stage"] == "manual"
+        ]
         time.sleep(0.2)
     assert modes and modes[0]["arm"] == "right" and modes[0]["mode"] == "manual" and modes[0]["by"] == "operator"
+    assert steps and all(st["duration_s"] >= st["travel_m"] / 0.008 for st in steps)  # under the person's cap
     assert server.call("POST", "/api/arms/right/mode", {"mode": "auto"})[0] == 200  # handed back
     trial = server.wait_for(tid, ("done", "failed"))
     assert trial["status"] == "done"

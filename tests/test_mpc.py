@@ -158,15 +158,16 @@ def test_a_rejected_plan_is_not_run_and_the_arm_gives_the_fragment_up(calibrated
 def test_a_manual_arm_goes_where_the_person_points_while_the_other_works(calibrated_rig, make_world):
     from conftest import rect
 
-    from autonomy.events import ModeChanged
+    from autonomy.events import ModeChanged, StepExecuted
     from autonomy.geometry import pose_error
     from autonomy.scene import Fragment
 
     target = reach_grasp("right", calibrated_rig.T_world_rcm["right"], 0.05, 0.045, np.pi / 2, 0.03)[0]
+    slow = 0.02  # the person's tip-speed cap [m/s], below the arm's 0.05
 
     class Teleop(AutoSupervisor):
         def arm_mode(self, arm):
-            return ArmMode("manual", target, None, "surgeon") if arm == "right" else ArmMode()
+            return ArmMode("manual", target, None, "surgeon", slow) if arm == "right" else ArmMode()
 
     world = make_world([Fragment(0, rect(0.010, 0.007), 0.004, -0.035, 0.03, 0.4)], seed=15)
     sink = ListSink()
@@ -176,6 +177,8 @@ def test_a_manual_arm_goes_where_the_person_points_while_the_other_works(calibra
     dp, _ = pose_error(world.truth.T_world_gripper("right"), target)
     assert dp < 0.003  # the manual arm reached the person's target through the cameras
     assert [(e.arm, e.mode) for e in sink.of(ModeChanged)] == [("right", "manual")]
+    steps = [e for e in sink.of(StepExecuted) if e.arm == "right"]
+    assert steps and all(e.duration_s >= e.travel_m / slow for e in steps)  # never faster than the cap
     assert ex.machines["left"].stage not in ("fetch",)  # the left arm kept working meanwhile
     assert world.truth.contacts() == []
 

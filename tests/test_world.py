@@ -264,3 +264,35 @@ def test_following_together_needs_matching_paths_from_rest():
     world.advance(0.05)
     with pytest.raises(ValueError, match="still moving"):
         world.follow_together({"left": q["left"][None], "right": q["right"][None]})
+
+
+def test_a_tip_speed_cap_slows_a_motion_and_one_above_the_limit_is_refused():
+    import pytest
+
+    from autonomy.config import SimConfig
+    from autonomy.sim.world import SimWorld
+
+    from autonomy.kinematics import fk
+
+    def peak_tip_speed(cap):
+        """Peak speed [m/s] of the commanded tip (forward kinematics of the motor joints)."""
+        world = SimWorld(SimConfig(), seed=3)
+        q0 = world.truth.motor_joints("left")
+        path = q0 + np.linspace(0, 1, 30)[1:, None] * np.array([0.3, -0.2, 0.02, 0.0, 0.0, 0.0])
+        world.arms["left"].follow(path, cap)
+        p, peak, dt = fk(q0, "left")[:3, 3], 0.0, 0.005
+        while world.arms["left"].is_moving():
+            world.advance(dt)
+            p_new = fk(world.truth.motor_joints("left"), "left")[:3, 3]
+            peak, p = max(peak, float(np.linalg.norm(p_new - p)) / dt), p_new
+        return peak
+
+    limit = SimConfig().servo.tip_speed_mps
+    assert peak_tip_speed(None) > 0.9 * limit  # the move is long enough to reach the limit
+    assert peak_tip_speed(0.01) <= 0.01 * 1.01
+    world = SimWorld(SimConfig(), seed=3)
+    q = world.truth.motor_joints("left")[None]
+    with pytest.raises(ValueError, match="above the arm's limit"):
+        world.arms["left"].follow(q, limit * 1.5)
+    with pytest.raises(ValueError, match="positive"):
+        world.follow_together({"left": q, "right": world.truth.motor_joints("right")[None]}, 0.0)

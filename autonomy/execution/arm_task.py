@@ -132,6 +132,7 @@ class Move:
     fragment: tuple[float, float] | None
     then: Move | None = None
     short_of_receptacle: bool = False  # go only as far as the receptacle's edge (waiting for the token)
+    speed_mps: float | None = None  # a person's tip-speed cap [m/s] (manual moves); None: the arm's limit
 
 
 @dataclass(frozen=True)

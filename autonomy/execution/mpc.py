@@ -285,7 +285,7 @@ class MPCExecutor:
                 self._jaws(arm, Jaws("manual", mode.closed))
             if mode.target is not None:
                 tol = float(np.deg2rad(self.cfg.tol_deg))
-                intents[arm] = Move("manual", mode.target, self.cfg.grasp_tol_m, tol, None)
+                intents[arm] = Move("manual", mode.target, self.cfg.grasp_tol_m, tol, None, speed_mps=mode.speed_mps)
         reviewed = False
         # The token's holder goes first, so that an arm waiting for it can take it in the same look.
         order = sorted(self.machines.items(), key=lambda kv: kv[1].token.holder != kv[0])
@@ -794,13 +794,14 @@ class MPCExecutor:
         cmds = {
             arm: _step_commands(planned[arm], steps[arm], commands[arm], self.est[arm], q_enc[arm]) for arm in planned
         }
+        caps = {arm: moves[arm].speed_mps for arm in cmds}
         try:
-            if together:
+            if together:  # in step, so the slowest cap holds for both
                 assert self.group is not None
-                self.group.follow_together(cmds)
+                self.group.follow_together(cmds, min((c for c in caps.values() if c is not None), default=None))
             else:
                 for arm, cmd in cmds.items():
-                    self.drivers[arm].follow(cmd)
+                    self.drivers[arm].follow(cmd, caps[arm])
         except ValueError as e:  # the driver refuses commands outside the joint limits
             for arm in cmds:
                 self._give_up(arm, f"the arm refused the step: {e}", now)

@@ -123,8 +123,9 @@ class SimArm:
     def move(self, q: Array) -> None:
         self.follow(np.atleast_2d(q))
 
-    def follow(self, path: Array) -> None:
-        self._world._start_path(self.name, self.checked(path))
+    def follow(self, path: Array, tip_speed_mps: float | None = None) -> None:
+        cap = self._world.tip_speed_cap(tip_speed_mps)
+        self._world._start_path(self.name, self.checked(path), cap)
 
     def checked(self, path: Array) -> Array:
         """The path as an (N, 6) array, refused when not finite or outside the joint limits."""
@@ -295,7 +296,19 @@ class SimWorld:
 
         return gain
 
-    def _start_path(self, arm: ArmSide, P: Array) -> None:
+    def tip_speed_cap(self, requested: float | None) -> float:
+        """The tip-speed limit a motion runs under [m/s]: the servo's, or a lower one asked for
+        (a higher one is refused, so no caller can drive an arm faster than its limit)."""
+        limit = self.config.servo.tip_speed_mps
+        if requested is None:
+            return limit
+        if not np.isfinite(requested) or requested <= 0:
+            raise ValueError(f"a tip-speed cap must be positive and finite, not {requested!r} m/s")
+        if requested > limit:
+            raise ValueError(f"a tip speed of {requested:.4f} m/s is above the arm's limit of {limit:.4f} m/s")
+        return float(requested)
+
+    def _start_path(self, arm: ArmSide, P: Array, tip_speed_mps: float) -> None:
         st = self._arms[arm]
         sv = self.config.servo
         v0 = 0.0
@@ -311,16 +324,17 @@ class SimWorld:
             path,
             np.asarray(sv.velocity_max),
             np.asarray(sv.accel_max),
-            sv.tip_speed_mps,
+            tip_speed_mps,
             self._tip_gain(arm),
             sv.corner_blend_s,
             v0,
         )
         st.traj_t0 = self.t
 
-    def follow_together(self, paths: dict[ArmSide, Array]) -> None:
+    def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None:
         """ArmGroup: the arms follow their paths (same number of waypoints) in step, reaching
         each waypoint at the same instant, as a centralized plan assumes. The arms must be still."""
+        cap = self.tip_speed_cap(tip_speed_mps)
         arms = list(paths)
         P = {a: self.arms[a].checked(paths[a]) for a in arms}
         if len({len(p) for p in P.values()}) != 1:
@@ -340,7 +354,7 @@ class SimWorld:
             stacked,
             np.tile(sv.velocity_max, n),
             np.tile(sv.accel_max, n),
-            sv.tip_speed_mps,
+            cap,
             gain,
             sv.corner_blend_s,
         )

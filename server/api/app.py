@@ -283,7 +283,9 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
             raise HTTPException(404, f"no arm {arm!r}: choose left or right")
         sup = _running_supervisor(request)
         current = sup.arm_mode(arm)
-        sup.set_mode(arm, ArmMode(body.mode, current.target if body.mode == "manual" else None, current.closed, role))
+        manual = body.mode == "manual"
+        target, speed = (current.target, current.speed_mps) if manual else (None, None)
+        sup.set_mode(arm, ArmMode(body.mode, target, current.closed, role, speed))
         return Message(detail=f"{arm} arm: {body.mode}")
 
     @app.post("/api/arms/{arm}/target", response_model=Message, tags=["supervision"])
@@ -297,6 +299,11 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
         if sup.arm_mode(arm).mode != "manual":
             raise HTTPException(409, f"the {arm} arm is under autonomy: switch it to manual first")
         worker: TrialWorker = request.app.state.worker
+        limit = worker.config.sim.servo.tip_speed_mps if worker.config is not None else None
+        if body.speed_mps is not None and limit is not None and body.speed_mps > limit:
+            raise HTTPException(
+                422, f"a tip speed of {body.speed_mps:.4f} m/s is above this trial's limit of {limit:.4f} m/s"
+            )
         T_rcm = worker._calib.T_world_rcm[arm]
         x, y, z = body.position
         found = reach_grasp(arm, T_rcm, x, y, body.jaw_angle, z, None, JointLimits())
@@ -304,7 +311,7 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
             raise HTTPException(
                 422, f"the {arm} arm cannot reach ({x:.4f}, {y:.4f}, {z:.4f}) m within its joint limits"
             )
-        sup.set_mode(arm, ArmMode("manual", found[0], body.closed, role))
+        sup.set_mode(arm, ArmMode("manual", found[0], body.closed, role, body.speed_mps))
         return Message(detail=f"{arm} arm: going to ({x:.4f}, {y:.4f}, {z:.4f}) m")
 
     # ---- e-stop ------------------------------------------------------------------------------------

@@ -133,6 +133,9 @@ class ArmTargetBody(BaseModel):
     position: tuple[float, float, float]
     jaw_angle: float = Field(1.5707963267948966, ge=-3.141592653589793, le=3.141592653589793)
     closed: bool | None = None
+    speed_mps: float | None = Field(
+        None, gt=0, description="tip-speed cap [m/s], at most the trial's limit; default: that limit"
+    )
 
 
 class LabelIn(BaseModel):
