@@ -36,7 +36,14 @@ class Pending:
 
 def _mode_message(arm: str, mode: ArmMode) -> dict[str, Any]:
     target = None if mode.target is None else np.asarray(mode.target).tolist()
-    return {"arm": arm, "mode": mode.mode, "target": target, "closed": mode.closed, "by": mode.by, "speed": mode.speed_mps}
+    return {
+        "arm": arm,
+        "mode": mode.mode,
+        "target": target,
+        "closed": mode.closed,
+        "by": mode.by,
+        "speed": mode.speed_mps,
+    }
 
 
 class TrialSideSupervisor:

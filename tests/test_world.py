@@ -270,9 +270,8 @@ def test_a_tip_speed_cap_slows_a_motion_and_one_above_the_limit_is_refused():
     import pytest
 
     from autonomy.config import SimConfig
-    from autonomy.sim.world import SimWorld
-
     from autonomy.kinematics import fk
+    from autonomy.sim.world import SimWorld
 
     def peak_tip_speed(cap):
         """Peak speed [m/s] of the commanded tip (forward kinematics of the motor joints)."""
