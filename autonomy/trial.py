@@ -36,6 +36,7 @@ from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
 from autonomy.execution.mpc import Estimator, ExecutionSummary, MPCExecutor
 from autonomy.geometry import invert
 from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, capsules, ik_nearest, jacobian, reach_grasp
+from autonomy.live import LiveFeed, Pacer
 from autonomy.perception.calibration import CalibrationError, StereoCalibration
 from autonomy.perception.fragments import narrow_axis
 from autonomy.perception.pipeline import Perception
@@ -59,6 +60,7 @@ FAILURE_MODES: tuple[str, ...] = get_args(FailureMode)  # the paper's nine, in i
 MATCH_M = 0.008  # a detection within this of a true fragment (or inside its outline) is that fragment
 OCCLUDED_M = 0.025  # a fragment this close (x-y) to a jaw may be hidden by it: not a false negative
 DEFAULT_CALIBRATION = Path("out") / "calibration.json"
+LIVE_PERIOD_S = 1 / 30  # a paced or watched trial is looked at every this many wall seconds
 
 Progress = Callable[[str], None]
 
@@ -362,8 +364,15 @@ def run_trial(
     supervisor: Supervisor | None = None,
     stop: object = None,
     config: Config | None = None,
+    pace: float | None = None,
+    live: Callable[[dict[str, Any]], None] | None = None,
 ) -> TrialResult:
-    """Run one trial; events go to ``sink`` (after truth labelling) as they happen."""
+    """Run one trial; events go to ``sink`` (after truth labelling) as they happen.
+
+    ``pace``: hold sim time to this multiple of real time (a console trial a person follows);
+    None runs as fast as the computer allows. ``live``: called with snapshots of belief and
+    truth (:class:`autonomy.live.LiveFeed`), the first being the static scene.
+    """
     wall0 = time.perf_counter()
     cfg = config or spec.config()
     world = SimWorld(cfg.sim, seed=spec.seed)
@@ -398,8 +407,23 @@ def run_trial(
         labeller,
         group=world,
     )
+    watchers: list[Callable[[float], None]] = []
+    if pace is not None:
+        watchers.append(Pacer(pace))
+    if live is not None:
+        feed = LiveFeed(world, executor, live)
+        live(feed.static())
+        watchers.append(feed)
+    if watchers:
+
+        def look(t: float) -> None:
+            for w in watchers:
+                w(t)
+
+        world.watch(look, LIVE_PERIOD_S * (pace or 1.0))
     t_start = world.t
     summary = executor.run(t_start + cfg.execution.time_limit_s, stop)
+    world.watch(None)
     failures = labeller.finish()
     removed = sum(fs.status == "receptacle" for fs in world.truth.fragments())
     contacts = [

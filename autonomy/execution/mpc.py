@@ -229,7 +229,9 @@ class MPCExecutor:
         self._low_jaws: dict[ArmSide, Array] = {}  # arms whose jaws hide the surface under them, at this look
         self.plan_compute_s: list[float] = []
         self.looks = 0
-        self.last: Detections | None = None
+        self.last: Detections | None = None  # the last look's detections, and its frame (for a live view)
+        self.last_frame: StereoFrame | None = None
+        self.running_plans: dict[ArmSide, Array] = {}  # each arm's last plan that ran (estimated true joints)
 
     # ---- one cycle -------------------------------------------------------------------------
     def run(self, time_limit_s: float | None = None, stop: object = None) -> ExecutionSummary:
@@ -340,7 +342,7 @@ class MPCExecutor:
             else:
                 self.est[arm].track(q)
         self.sink.emit(Looked(now, t_cam, compute, len(det.fragments), tuple(seen)))
-        self.last = det
+        self.last, self.last_frame = det, frame
         return frame, det
 
     def _surface_fragments(self, det: Detections) -> tuple[FragmentDetection, ...]:
@@ -806,6 +808,7 @@ class MPCExecutor:
             for arm in cmds:
                 self._give_up(arm, f"the arm refused the step: {e}", now)
             return {}
+        self.running_plans.update(planned)
         for arm, step in steps.items():
             self._started(arm, now, step)
         travel: dict[ArmSide, float] = {}

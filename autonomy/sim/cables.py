@@ -94,6 +94,8 @@ class CableErrorModel:
         q = np.asarray(q_motor, dtype=float)
         return q + self.systematic(q) + self.backlash() + self._offset + self._drift
 
-    def encoder_reading(self, q_motor: Array) -> Array:
-        """What the encoders report: the motor position plus per-reading noise."""
-        return np.asarray(q_motor) + self._noise_rng.normal(0.0, 1.0, 6) * np.asarray(self.cfg.reading_noise_rad)
+    def encoder_reading(self, q_motor: Array, rng: np.random.Generator | None = None) -> Array:
+        """What the encoders report: the motor position plus per-reading noise (from ``rng``, for a
+        reader other than the robot's own, so that it leaves the trial's noise untouched)."""
+        noise = (rng or self._noise_rng).normal(0.0, 1.0, 6)
+        return np.asarray(q_motor) + noise * np.asarray(self.cfg.reading_noise_rad)

@@ -8,6 +8,7 @@ Time advances only when the clock sleeps, waits or a frame is captured.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -116,6 +117,12 @@ class SimArm:
 
     def grasp(self) -> float:
         return float(self._world._arms[self.name].grasp)
+
+    def peek_joints(self) -> Array:
+        """The encoders as a second reader (a live view) sees them: noise of its own, so that
+        looking changes nothing in the trial."""
+        st = self._world._arms[self.name]
+        return st.cable.encoder_reading(st.q_motor, self._world.peek_rng)
 
     def calculated_pose(self) -> Array:
         return self.T_world_rcm @ fk(self.joints(), self.name)
@@ -242,6 +249,7 @@ class SimWorld:
         self.limits = JointLimits()
         self.scene = scene if scene is not None else generate_scene(self.config.scene, seed)
         self.rng = np.random.default_rng([seed, 11])
+        self.peek_rng = np.random.default_rng([seed, 12])  # encoder noise for readers outside the robot
         self.t = 0.0
         self.mounts = true_mounts(self.config.rig)
         self.rig = make_rig(self.config.camera, self.config.rig.seed)
@@ -258,6 +266,8 @@ class SimWorld:
         self.board: BoardView | None = None
         self._spans: dict[int, float] = {}
         self._checker = ContactChecker(self.scene.receptacle.walls())
+        self._watch: Callable[[float], None] | None = None
+        self._watch_period, self._watch_next = 1 / 30, 0.0
         self._arms: dict[ArmSide, _ArmState] = {}
         for i, arm in enumerate(ARMS):
             rig_rng = np.random.default_rng([self.config.rig.seed, 21 + i])
@@ -393,12 +403,29 @@ class SimWorld:
         while self.t < end - 1e-12:
             step = min(h, end - self.t)
             if not any(self._arm_busy(a) for a in ARMS):
-                self.t = end  # nothing moves: skip ahead
-                break
+                if self._watch is None:
+                    self.t = end  # nothing moves: skip ahead
+                    break
+                self.t = min(end, max(self._watch_next, self.t))  # skip ahead, to the next look of a watcher
+                self._notify()
+                continue
             self.t += step
             self._step(step)
+            self._notify()
         for a in ARMS:
             self._arms[a].cable.advance_drift(self.t)
+
+    def watch(self, fn: Callable[[float], None] | None, period_s: float = 1 / 30) -> None:
+        """Call ``fn(t)`` every ``period_s`` simulated seconds as time passes (a live view, a pacer);
+        None removes it. The watcher only reads: the sim evolves the same with or without it."""
+        if period_s <= 0:
+            raise ValueError(f"a watch period must be positive, not {period_s} s")
+        self._watch, self._watch_period, self._watch_next = fn, period_s, self.t
+
+    def _notify(self) -> None:
+        if self._watch is not None and self.t >= self._watch_next - 1e-12:
+            self._watch_next = self.t + self._watch_period
+            self._watch(self.t)
 
     def _step(self, step: float) -> None:
         caps = {}

@@ -1,0 +1,192 @@
+"""A trial followed live: paced to the wall clock, and seen as snapshots of belief and truth.
+
+The console shows a sim trial as it happens, so that a person can follow it and act. The
+:class:`Pacer` holds simulated time to a chosen multiple of the wall clock; a
+:class:`LiveFeed` takes snapshots (plain data, cheap to send to another process) of what the
+brain believes (estimated arms, detections, the plans under way, the triangulated points) and,
+beside it, the sim's truth (true arms and fragments), for a faint ghost. Both are harness: the
+brain is only read, and the sim evolves the same with or without them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import cv2
+import numpy as np
+
+from autonomy.geometry import Array
+from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide
+from autonomy.planning.arm_model import ArmGeometry
+
+RESYNC_S = 0.25  # behind the wall clock by more than this (a person took their time): start again from now
+IMAGE_WIDTH = 320  # camera images in a snapshot [px], JPEG
+
+
+class Pacer:
+    """Holds simulated time to ``multiple`` x the wall clock (1.0: real time).
+
+    Called with the sim time [s] as it passes, it sleeps until the wall clock has caught up. When
+    the wall clock is ahead (the trial waited for a person), it takes up the pace from there,
+    rather than racing to catch up.
+    """
+
+    def __init__(
+        self,
+        multiple: float,
+        clock: Callable[[], float] = time.perf_counter,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        if not np.isfinite(multiple) or multiple <= 0:
+            raise ValueError(f"a pace is a positive multiple of real time, not {multiple!r}")
+        self.multiple, self.clock, self.sleep = float(multiple), clock, sleep
+        self._anchor: tuple[float, float] | None = None  # (sim t, wall t) the pace counts from
+
+    def __call__(self, t_sim: float) -> None:
+        now = self.clock()
+        if self._anchor is None:
+            self._anchor = (t_sim, now)
+            return
+        t0, w0 = self._anchor
+        due = w0 + (t_sim - t0) / self.multiple
+        if due > now:
+            self.sleep(due - now)
+        elif now - due > RESYNC_S:
+            self._anchor = (t_sim, now)
+
+
+def _capsules(geometry: ArmGeometry, q: Array) -> Array:
+    """The arm's shaft, wrist and two jaws as segments (4, 2, 3) in the world [m]."""
+    a, b = geometry.capsules(geometry.world_frames(q[None]))
+    return np.stack([a[0], b[0]], axis=1)
+
+
+def _tips(geometry: ArmGeometry, path: Array) -> Array:
+    """Jaw tip positions (N, 3) along a joint path (N, 6) [m]."""
+    T, _ = geometry.gripper(geometry.world_frames(np.atleast_2d(path)))
+    return np.asarray(T[:, :3, 3])
+
+
+def _jpeg(image: np.ndarray) -> bytes:
+    h, w = image.shape[:2]
+    small = cv2.resize(image, (IMAGE_WIDTH, int(round(h * IMAGE_WIDTH / w))), interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 70])
+    return bytes(buf) if ok else b""
+
+
+class LiveFeed:
+    """Snapshots of a running trial for a live view, handed to ``publish`` (at most ``rate_hz`` per
+    wall second). Reads the executor's beliefs and the world's truth; changes neither."""
+
+    def __init__(
+        self,
+        world: Any,
+        executor: Any,
+        publish: Callable[[dict[str, Any]], None],
+        rate_hz: float = 30.0,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.world, self.executor, self.publish = world, executor, publish
+        self.min_gap_s = 1.0 / rate_hz
+        self.clock = clock
+        self._last_wall = -np.inf
+        self._frame_t: float | None = None
+        self._plans: dict[ArmSide, tuple[int, Array]] = {}  # by the plan array's id: tips computed once
+
+    def static(self) -> dict[str, Any]:
+        """What does not move: the worksurface and receptacle, sent once."""
+        scene = self.world.scene
+        r = scene.receptacle
+        return {
+            "kind": "static",
+            "worksurface": list(scene.worksurface),
+            "receptacle": {
+                "centre": list(r.centre),
+                "size": list(r.size),
+                "wall_height": r.wall_height,
+                "wall_thickness": r.wall_thickness,
+            },
+            "arms": list(self.executor.drivers),
+        }
+
+    def __call__(self, t_sim: float) -> None:
+        now = self.clock()
+        if now - self._last_wall < self.min_gap_s:
+            return
+        self._last_wall = now
+        self.publish(self.snapshot(t_sim))
+
+    def snapshot(self, t_sim: float) -> dict[str, Any]:
+        """Belief and truth now, as plain data (lists, arrays, bytes)."""
+        ex, truth = self.executor, self.world.truth
+        arms: dict[str, Any] = {}
+        for arm in ARMS:
+            opening_true = truth.grasp(arm)
+            ghost = ArmGeometry(arm, truth.T_world_rcm(arm), opening_true)
+            entry: dict[str, Any] = {"true": _capsules(ghost, truth.joints(arm))}
+            if arm in ex.drivers:
+                drv = ex.drivers[arm]
+                est = ex.est[arm]
+                opening = GRASP_OPEN if ex.jaws_open[arm] else drv.grasp()
+                geometry = ArmGeometry(arm, est.T_world_rcm, opening)
+                q_enc = drv.peek_joints() if hasattr(drv, "peek_joints") else drv.joints()
+                entry["est"] = _capsules(geometry, est.joint_estimate(q_enc))
+                entry["mode"] = ex.modes.get(arm, "auto")
+                entry["tip"] = entry["est"][1, 1].tolist()
+                path = ex.running_plans.get(arm)
+                if path is not None:
+                    cached = self._plans.get(arm)
+                    if cached is None or cached[0] != id(path):
+                        cached = (id(path), _tips(geometry, path))
+                        self._plans[arm] = cached
+                    entry["plan"] = cached[1]
+                step = ex._sweeping.get(arm)
+                if step is not None and ex.drivers[arm].is_moving():
+                    entry["step"] = _tips(geometry, step)
+            arms[arm] = entry
+        out: dict[str, Any] = {"kind": "pose", "t": float(t_sim), "arms": arms}
+        out["fragments_true"] = [
+            {
+                "id": fs.fragment.id,
+                "xyz": np.asarray(fs.T_world_fragment)[:3, 3].tolist(),
+                "status": fs.status,
+                "outline": _outline(fs),
+            }
+            for fs in truth.fragments()
+        ]
+        det = ex.last
+        if det is not None:
+            out["detections"] = [
+                {"centroid": np.asarray(d.centroid).tolist(), "outline": np.asarray(d.outline).tolist()}
+                for d in det.fragments
+            ]
+            out["cloud"] = _cloud(det)
+        frame = ex.last_frame
+        if frame is not None and frame.t != self._frame_t:
+            self._frame_t = frame.t
+            out["images"] = {"left": _jpeg(frame.left), "right": _jpeg(frame.right), "t": float(frame.t)}
+        return out
+
+
+def _outline(fs: Any) -> list[list[float]]:
+    """A true fragment's outline in the world x-y plane [m]."""
+    T = np.asarray(fs.T_world_fragment)
+    pts = np.asarray(fs.fragment.outline, dtype=float)
+    xy = pts @ T[:2, :2].T + T[:2, 3]
+    return xy.tolist()  # type: ignore[no-any-return]
+
+
+def _cloud(det: Any) -> Array:
+    """The stereo points of the last look (N, 3) [m]: each fragment's triangulated outline at its
+    height, and the jaw marks of each gripper seen."""
+    pts = []
+    for d in det.fragments:
+        o = np.asarray(d.outline, dtype=float)
+        if len(o):
+            pts.append(np.column_stack([o, np.full(len(o), float(d.centroid[2]))]))
+    for g in det.grippers.values():
+        if g.marks:
+            pts.append(np.array(list(g.marks.values()), dtype=float))
+    return np.vstack(pts) if pts else np.zeros((0, 3))
