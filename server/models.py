@@ -51,7 +51,8 @@ class Trial(Base):
     fragments: Mapped[int]
     seed: Mapped[int]
     profile: Mapped[str] = mapped_column(String(32))
-    supervision: Mapped[str] = mapped_column(String(16), default="auto")
+    supervision: Mapped[str] = mapped_column(String(24), default="auto")
+    pace: Mapped[float | None]  # sim time held to this multiple of real time; None: as fast as it runs
     overrides: Mapped[list[str]] = mapped_column(JSON, default=list)
     config: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     code_version: Mapped[str] = mapped_column(String(64), default="")

@@ -65,9 +65,12 @@ def code_version() -> str:
         return "unknown"
 
 
-def create_trial(session: Session, spec: TrialSpec, config: Config, supervision: str = "auto") -> Trial:
+def create_trial(
+    session: Session, spec: TrialSpec, config: Config, supervision: str = "auto", pace: float | None = None
+) -> Trial:
     """A queued trial row with its request, configuration, code version and true scene."""
     trial = Trial(
+        pace=pace,
         arms=spec.arms,
         fragments=spec.fragments,
         seed=spec.seed,

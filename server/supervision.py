@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from autonomy.corridor import Corridors, tip_path
 from autonomy.kinematics import ArmSide
 from autonomy.ports import ArmMode, DetectionDecision, DetectionReview, PlanDecision, PlanReview
 
@@ -46,12 +47,32 @@ def _mode_message(arm: str, mode: ArmMode) -> dict[str, Any]:
     }
 
 
-class TrialSideSupervisor:
-    """The trial's Supervisor: ``auto`` approves without asking; ``supervised`` asks the server."""
+SUPERVISION = ("auto", "confirm-detections", "confirm-plans", "supervised")
+"""``auto`` asks nothing; ``confirm-detections`` asks about every set of detections;
+``confirm-plans`` about detections and every new plan (a replan inside an approved plan's
+corridor passes); ``supervised`` about detections and every plan, replans included."""
 
-    def __init__(self, supervised: bool, stop: Any, ask: Any, answer: Any, modes: Any) -> None:
-        self.supervised = supervised
+
+class TrialSideSupervisor:
+    """The trial's Supervisor: asks the server what the supervision mode says a person decides.
+
+    ``T_world_rcm``: each arm's mount, to see a plan's jaw tips (for the approved corridors)."""
+
+    def __init__(
+        self,
+        supervision: str,
+        stop: Any,
+        ask: Any,
+        answer: Any,
+        modes: Any,
+        T_world_rcm: dict[str, Any] | None = None,
+    ) -> None:
+        if supervision not in SUPERVISION:
+            raise ValueError(f"supervision is one of {', '.join(SUPERVISION)}, not {supervision!r}")
+        self.supervision = supervision
         self.stop, self.ask, self.answer, self.modes = stop, ask, answer, modes
+        self.T_world_rcm = T_world_rcm or {}
+        self.corridors = Corridors()
         self._ids = itertools.count(1)
         self._modes: dict[str, ArmMode] = {"left": ArmMode(), "right": ArmMode()}
 
@@ -70,7 +91,7 @@ class TrialSideSupervisor:
                 return msg  # type: ignore[no-any-return]
 
     def review_detections(self, review: DetectionReview) -> DetectionDecision:
-        if not self.supervised:
+        if self.supervision == "auto":
             return DetectionDecision("approve", "auto")
         msg = self._question("detections", review.arm, review.t, {"positions": [list(p) for p in review.positions]})
         if msg is None:
@@ -80,16 +101,27 @@ class TrialSideSupervisor:
         return DetectionDecision(msg["action"], msg["by"], drop, add, msg.get("note", ""))
 
     def review_plan(self, review: PlanReview) -> PlanDecision:
-        if not self.supervised:
+        if self.supervision in ("auto", "confirm-detections"):
             return PlanDecision("approve", "auto")
+        tips = None
+        if review.arm in self.T_world_rcm:
+            tips = tip_path(review.path, review.arm, np.asarray(self.T_world_rcm[review.arm]))
+            if self.supervision == "confirm-plans" and self.corridors.covers(review.arm, tips):
+                return PlanDecision("approve", "corridor", "inside an approved plan's corridor")
         content = {
             "path": np.asarray(review.path).tolist(),
+            "tips": None if tips is None else tips.tolist(),
             "start": np.asarray(review.T_start)[:3, 3].tolist(),
             "target": np.asarray(review.T_target)[:3, 3].tolist(),
         }
         msg = self._question("plan", review.arm, review.t, content)
         if msg is None:
             return PlanDecision("reject", "stop", "trial stopped")
+        if tips is not None:
+            if msg["action"] == "approve":
+                self.corridors.approve(review.arm, tips)
+            else:
+                self.corridors.clear(review.arm)
         return PlanDecision(msg["action"], msg["by"], msg.get("note", ""))
 
     def arm_mode(self, arm: ArmSide) -> ArmMode:

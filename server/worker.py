@@ -26,12 +26,18 @@ from server.models import Trial
 from server.store import fail_trial, mark_stopping, run_and_store
 from server.supervision import ServerSideSupervisor, TrialSideSupervisor
 
-_SPAWN = mp.get_context("spawn")  # a fresh interpreter: forking a threaded server is not safe
+_SPAWN = mp.get_context("spawn")
+LIVE_QUEUE = 90  # snapshots in flight to the console (3 s at 30 Hz) before the newest are dropped  # a fresh interpreter: forking a threaded server is not safe
 
 
-def trial_process(db: str, tid: int, calibration: str | None, stop: Any, ask: Any, answer: Any, modes: Any) -> None:
-    """Run one queued trial from the database at ``db`` (the body of the trial's process)."""
+def trial_process(
+    db: str, tid: int, calibration: str | None, stop: Any, ask: Any, answer: Any, modes: Any, live: Any = None
+) -> None:
+    """Run one queued trial from the database at ``db`` (the body of the trial's process).
+
+    ``live``: a queue for the console's snapshots of the trial (dropped when the console lags)."""
     import os
+    import queue as queues
     import time
 
     from autonomy.trial import load_or_calibrate
@@ -53,7 +59,7 @@ def trial_process(db: str, tid: int, calibration: str | None, stop: Any, ask: An
         if t is None or t.status != "queued":
             return
         spec = TrialSpec(t.arms, t.fragments, t.seed, t.profile, tuple(t.overrides))
-        supervised = t.supervision == "supervised"
+        supervision, pace = t.supervision, t.pace
     removed = [0]
 
     def progress(event: Event) -> None:
@@ -67,9 +73,17 @@ def trial_process(db: str, tid: int, calibration: str | None, stop: Any, ask: An
 
     config = spec.config()
     calib = load_or_calibrate(calibration, config)
-    sup = TrialSideSupervisor(supervised, stop, ask, answer, modes)
+    sup = TrialSideSupervisor(supervision, stop, ask, answer, modes, dict(calib.T_world_rcm))
+
+    def publish(snapshot: dict[str, Any]) -> None:
+        try:
+            live.put_nowait(snapshot)
+        except queues.Full:
+            pass  # the console is behind: it gets the next one
+
+    kw: dict[str, Any] = {"pace": pace, "live": publish if live is not None else None}
     try:
-        run_and_store(factory, spec, calib, config, trial_id=tid, supervisor=sup, stop=stop, on_event=progress)
+        run_and_store(factory, spec, calib, config, trial_id=tid, supervisor=sup, stop=stop, on_event=progress, **kw)
     finally:
         engine.dispose()
 
@@ -83,8 +97,10 @@ class TrialWorker:
         db: Path | str,
         calibration: Path | str | None,
         say: Callable[[str], None] = print,
+        on_live: Callable[[int, dict[str, Any]], None] | None = None,
     ):
         self.factory = factory
+        self.on_live = on_live  # the console: each running trial's snapshots, in the server's process
         self.db = str(db)
         self.calibration_path = calibration
         self.say = say
@@ -163,6 +179,19 @@ class TrialWorker:
             self._calib = load_or_calibrate(self.calibration_path, config, self.say)
         return self._calib
 
+    def _relay(self, tid: int, live: Any, done: threading.Event) -> None:
+        """Hand the trial's snapshots to the console until the trial ends."""
+        while not done.is_set():
+            try:
+                snap = live.get(timeout=0.1)
+            except (queue.Empty, EOFError, OSError):
+                continue
+            try:
+                assert self.on_live is not None
+                self.on_live(tid, snap)
+            except Exception as e:  # noqa: BLE001 - a view's error never stops a trial
+                self.say(f"console: {type(e).__name__}: {e}")
+
     def _loop(self) -> None:
         while True:
             tid = self._queue.get()
@@ -189,9 +218,16 @@ class TrialWorker:
             return
         sup = ServerSideSupervisor(ask, answer, modes)
         calib = None if self.calibration_path is None else str(self.calibration_path)
+        live = _SPAWN.Queue(maxsize=LIVE_QUEUE) if self.on_live is not None else None
         proc = _SPAWN.Process(
-            target=trial_process, args=(self.db, tid, calib, stop, ask, answer, modes), name=f"trial-{tid}", daemon=True
+            target=trial_process,
+            args=(self.db, tid, calib, stop, ask, answer, modes, live),
+            name=f"trial-{tid}",
+            daemon=True,
         )
+        done = threading.Event()
+        if live is not None:
+            threading.Thread(target=self._relay, args=(tid, live, done), name="live-relay", daemon=True).start()
         with self._lock:
             self.running, self.supervisor, self._stop = tid, sup, stop
             self.config = spec.config()  # the running trial's limits, for checking manual targets
@@ -208,6 +244,7 @@ class TrialWorker:
         except Exception as e:  # noqa: BLE001 - the worker goes on
             self.say(f"trial {tid} failed: {type(e).__name__}: {e}\n{traceback.format_exc()}")
         finally:
+            done.set()
             sup.close()
             with self._lock:
                 self.running, self.supervisor, self.config = None, None, None

@@ -19,7 +19,14 @@ class TrialRequest(BaseModel):
     fragments: int = Field(6, ge=0, le=12)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     profile: Literal["paper", "fast"] = "fast"
-    supervision: Literal["auto", "supervised"] = "auto"
+    supervision: Literal["auto", "confirm-detections", "confirm-plans", "supervised"] = Field(
+        "auto",
+        description="auto: ask nothing; confirm-detections: every detection set; confirm-plans: detections and "
+        "every new plan (replans inside an approved plan's corridor pass); supervised: detections and every plan",
+    )
+    pace: float | None = Field(
+        None, gt=0, le=20, description="hold sim time to this multiple of real time (1: real time); none: full speed"
+    )
     overrides: list[str] = Field(default_factory=list, description="config overrides, e.g. execution.max_step_m=0.05")
 
     @field_validator("overrides")
@@ -48,6 +55,7 @@ class TrialOut(BaseModel):
     seed: int
     profile: str
     supervision: str
+    pace: float | None = None
     overrides: list[str]
     code_version: str
     progress: float = Field(description="fragments removed / fragments")
