@@ -15,7 +15,7 @@ depends_on = None
 
 def upgrade() -> None:
     with op.batch_alter_table("trials") as batch:
-        batch.add_column(sa.Column("pace", sa.Float(), nullable=True))
+        batch.add_column(sa.Column("pace", sa.Double(), nullable=True))
         batch.alter_column("supervision", existing_type=sa.String(length=16), type_=sa.String(length=24))
 
 
