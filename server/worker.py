@@ -172,6 +172,12 @@ class TrialWorker:
         self.estop_by = ""
 
     # ---- the thread ------------------------------------------------------------------------------
+    def calibration(self) -> Any:
+        """The rig's calibration the running trial uses (loaded before its first trial)."""
+        if self._calib is None:
+            raise RuntimeError("no calibration is loaded yet: it is loaded before the first trial")
+        return self._calib
+
     def _calibration(self, config: Any) -> Any:
         if self._calib is None:
             from autonomy.trial import load_or_calibrate

@@ -23,10 +23,10 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
 from sqlalchemy import select
 
-from autonomy.kinematics import ARMS, JointLimits, reach_grasp
-from autonomy.ports import ArmMode, DetectionDecision, PlanDecision
+from autonomy.ports import DetectionDecision, PlanDecision
 from autonomy.report import table1
 from autonomy.trial import TrialSpec
+from server import teleop
 from server.api.auth import OPERATE, READ, Tokens, load_or_create_tokens
 from server.api.schemas import (
     ArmModeBody,
@@ -54,9 +54,8 @@ from server.db import open_db
 from server.export import TABLES, TrialFilter, export
 from server.models import EventRow, FailureRow, NoteRow, Trial
 from server.store import create_trial
+from server.teleop import Refused
 from server.worker import TrialWorker
-
-WORKSPACE_M = ((-0.08, 0.08), (-0.09, 0.08), (0.002, 0.10))  # x, y, z ranges a manual target may take [m]
 
 
 @dataclass(frozen=True)
@@ -271,48 +270,22 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
             raise HTTPException(409, f"pending item {body.pending_id} was answered or withdrawn meanwhile") from None
         return DecisionOut(pending_id=body.pending_id, kind=kind, action=body.action)
 
-    def _running_supervisor(request: Request) -> Any:
-        worker: TrialWorker = request.app.state.worker
-        if worker.supervisor is None:
-            raise HTTPException(409, "no trial is running: an arm is driven within a trial")
-        return worker.supervisor
+    def _teleop(fn: Any, *args: Any, **kw: Any) -> Message:
+        try:
+            return Message(detail=fn(*args, **kw))
+        except Refused as e:
+            raise HTTPException(e.status, e.detail) from None
 
     @app.post("/api/arms/{arm}/mode", response_model=Message, tags=["supervision"])
     def arm_mode(arm: str, body: ArmModeBody, request: Request, role: str = Depends(OPERATE)) -> Message:
-        if arm not in ARMS:
-            raise HTTPException(404, f"no arm {arm!r}: choose left or right")
-        sup = _running_supervisor(request)
-        current = sup.arm_mode(arm)
-        manual = body.mode == "manual"
-        target, speed = (current.target, current.speed_mps) if manual else (None, None)
-        sup.set_mode(arm, ArmMode(body.mode, target, current.closed, role, speed))
-        return Message(detail=f"{arm} arm: {body.mode}")
+        """Hand an arm to a person (``manual``) or back to autonomy (``auto``)."""
+        return _teleop(teleop.set_mode, request.app.state.worker, arm, body.mode, role)
 
     @app.post("/api/arms/{arm}/target", response_model=Message, tags=["supervision"])
     def arm_target(arm: str, body: ArmTargetBody, request: Request, role: str = Depends(OPERATE)) -> Message:
-        if arm not in ARMS:
-            raise HTTPException(404, f"no arm {arm!r}: choose left or right")
-        for value, (lo, hi), name in zip(body.position, WORKSPACE_M, "xyz"):
-            if not lo <= value <= hi:
-                raise HTTPException(422, f"{name} = {value:.4f} m is outside the workspace [{lo}, {hi}] m")
-        sup = _running_supervisor(request)
-        if sup.arm_mode(arm).mode != "manual":
-            raise HTTPException(409, f"the {arm} arm is under autonomy: switch it to manual first")
-        worker: TrialWorker = request.app.state.worker
-        limit = worker.config.sim.servo.tip_speed_mps if worker.config is not None else None
-        if body.speed_mps is not None and limit is not None and body.speed_mps > limit:
-            raise HTTPException(
-                422, f"a tip speed of {body.speed_mps:.4f} m/s is above this trial's limit of {limit:.4f} m/s"
-            )
-        T_rcm = worker._calib.T_world_rcm[arm]
-        x, y, z = body.position
-        found = reach_grasp(arm, T_rcm, x, y, body.jaw_angle, z, None, JointLimits())
-        if found is None:
-            raise HTTPException(
-                422, f"the {arm} arm cannot reach ({x:.4f}, {y:.4f}, {z:.4f}) m within its joint limits"
-            )
-        sup.set_mode(arm, ArmMode("manual", found[0], body.closed, role, body.speed_mps))
-        return Message(detail=f"{arm} arm: going to ({x:.4f}, {y:.4f}, {z:.4f}) m")
+        """Send a manual arm's jaws somewhere (checked against workspace, reach, joint limits and speed)."""
+        worker = request.app.state.worker
+        return _teleop(teleop.drive, worker, arm, body.position, role, body.jaw_angle, body.closed, body.speed_mps)
 
     # ---- e-stop ------------------------------------------------------------------------------------
     def _estop_state(request: Request) -> EstopState:
