@@ -42,10 +42,18 @@ def free_port() -> int:
 class ServerProcess:
     """``debride serve`` in a subprocess on a free port, with known tokens (tests use it too)."""
 
-    def __init__(self, folder: Path, calibration: Path | None, operator: str = OP, researcher: str = RE) -> None:
+    def __init__(
+        self,
+        folder: Path,
+        calibration: Path | None,
+        operator: str = OP,
+        researcher: str = RE,
+        console: bool = False,
+    ) -> None:
         self.folder, self.calibration = Path(folder), calibration
         self.tokens = (operator, researcher)
         self.port = free_port()
+        self.viser_port = free_port() if console else None
         self.proc: subprocess.Popen[bytes] | None = None
 
     def start(self) -> ServerProcess:
@@ -62,6 +70,7 @@ class ServerProcess:
         ]
         if self.calibration is not None:
             cmd += ["--calibration", str(self.calibration)]
+        cmd += ["--viser-port", str(self.viser_port)] if self.viser_port is not None else ["--no-console"]
         self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         for _ in range(400):
             try:

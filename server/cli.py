@@ -5,7 +5,7 @@ debride render --seed S --out DIR [--layout ...] [--fragments N] [--bracket left
 debride calibrate [--out FILE] ...
 debride trial --arms {1,2} --fragments N --seed S --profile {paper,fast} [--set K=V ...] [--json]
 debride experiment --arms 1,2 --trials N --seed S --profile P[,P] --out DIR [--set K=V ...]
-debride serve [--host H] [--port P] [--db PATH]
+debride serve [--host H] [--port P] [--viser-port V] [--db PATH]
 debride db upgrade [--db PATH]
 debride export trials|fragments|failures|events|table1 [--db PATH] [--trials IDS] [--profile P] [--arms N] ...
 debride bench world|perception|estimation|planning|api [...]
@@ -221,8 +221,19 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from server.api import Settings, create_app
 
     db = Path(args.db)
-    settings = Settings(db=db, tokens=db.parent / "tokens.json", calibration=args.calibration)
-    print(f"debride: serving http://{args.host}:{args.port}/api (docs at /docs), database {db}", file=sys.stderr)
+    viser_port = None if args.no_console else args.viser_port
+    settings = Settings(
+        db=db,
+        tokens=db.parent / "tokens.json",
+        calibration=args.calibration,
+        viser_host=args.viser_host or args.host,
+        viser_port=viser_port,
+    )
+    print(
+        f"debride: the console at http://{args.host}:{args.port}/ (API docs at /docs), database {db}", file=sys.stderr
+    )
+    if viser_port is not None:
+        print(f"debride: the 3D scene at http://{settings.viser_host}:{viser_port}/", file=sys.stderr)
     uvicorn.run(create_app(settings), host=args.host, port=args.port, workers=1, log_level=args.log_level)
     return 0
 
@@ -445,6 +456,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=int, default=8000, help="port (default 8000)")
     v.add_argument("--db", default="out/debride.sqlite", help="SQLite file (default out/debride.sqlite)")
     v.add_argument("--calibration", help="calibration file (default out/calibration.json; made if missing)")
+    v.add_argument("--viser-port", type=int, default=8080, help="the 3D console's port (default 8080)")
+    v.add_argument("--viser-host", help="address the 3D console binds (default: as --host)")
+    v.add_argument("--no-console", action="store_true", help="serve the API and page without the 3D console")
     v.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
     v.set_defaults(func=cmd_serve)
     d = sub.add_parser("db", help="the trial database")

@@ -21,6 +21,7 @@ from typing import Any, Literal
 from fastapi import Depends, FastAPI, HTTPException, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
+from fastapi.staticfiles import StaticFiles
 from sqlalchemy import select
 
 from autonomy.ports import DetectionDecision, PlanDecision
@@ -31,6 +32,7 @@ from server.api.auth import OPERATE, READ, Tokens, load_or_create_tokens
 from server.api.schemas import (
     ArmModeBody,
     ArmTargetBody,
+    ConsoleInfo,
     Decision,
     DecisionOut,
     EstopState,
@@ -38,6 +40,7 @@ from server.api.schemas import (
     EventOut,
     FailureList,
     FailureOut,
+    JawsBody,
     LabelIn,
     Message,
     NoteIn,
@@ -49,6 +52,7 @@ from server.api.schemas import (
     TrialList,
     TrialOut,
     TrialRequest,
+    WhoAmI,
 )
 from server.db import open_db
 from server.export import TABLES, TrialFilter, export
@@ -65,6 +69,8 @@ class Settings:
     db: Path = Path("out") / "debride.sqlite"
     tokens: Path = Path("out") / "tokens.json"
     calibration: Path | None = None
+    viser_host: str = "127.0.0.1"
+    viser_port: int | None = None  # the 3D console's port; None: no console
 
 
 def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -> FastAPI:
@@ -76,11 +82,19 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
         app.state.factory = factory
         app.state.tokens = tokens or load_or_create_tokens(cfg.tokens)
         app.state.worker = TrialWorker(factory, cfg.db, cfg.calibration)
+        app.state.scene = None
+        if cfg.viser_port is not None:
+            from server.scene import ConsoleScene
+
+            app.state.scene = ConsoleScene(cfg.viser_host, cfg.viser_port, app.state.tokens, app.state.worker)
+            app.state.worker.on_live = app.state.scene.update
         app.state.worker.start()
         try:
             yield
         finally:
             app.state.worker.shutdown()
+            if app.state.scene is not None:
+                app.state.scene.close()
             engine.dispose()
 
     app = FastAPI(
@@ -287,6 +301,16 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
         worker = request.app.state.worker
         return _teleop(teleop.drive, worker, arm, body.position, role, body.jaw_angle, body.closed, body.speed_mps)
 
+    @app.post("/api/arms/{arm}/jaws", response_model=Message, tags=["supervision"])
+    def arm_jaws(arm: str, body: JawsBody, request: Request, role: str = Depends(OPERATE)) -> Message:
+        """Close or open a manual arm's jaws."""
+        return _teleop(teleop.set_jaws, request.app.state.worker, arm, body.closed, role)
+
+    @app.get("/api/whoami", response_model=WhoAmI, tags=["meta"])
+    def whoami(role: str = Depends(READ)) -> WhoAmI:
+        """The role of the token sent (the page shows it, and offers only what the role may do)."""
+        return WhoAmI(role=role)  # type: ignore[arg-type]
+
     # ---- e-stop ------------------------------------------------------------------------------------
     def _estop_state(request: Request) -> EstopState:
         w: TrialWorker = request.app.state.worker
@@ -356,6 +380,19 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
     def health() -> Message:
         """Liveness, without a token (for container health checks)."""
         return Message(detail="ok")
+
+    @app.get("/api/console", response_model=ConsoleInfo, tags=["meta"])
+    def console(request: Request, _role: str = Depends(READ)) -> ConsoleInfo:
+        """Where the 3D console is (its port on this host), and how fast it is drawing."""
+        scene = request.app.state.scene
+        workspace = [list(r) for r in teleop.WORKSPACE_M]
+        if scene is None:
+            return ConsoleInfo(port=None, frames=0, rate_hz=0.0, workspace=workspace)
+        return ConsoleInfo(port=scene.port, frames=scene.applied, rate_hz=scene.rate_hz(), workspace=workspace)
+
+    web = Path(__file__).resolve().parents[2] / "web"
+    if web.is_dir():  # the page: static files, no build step
+        app.mount("/", StaticFiles(directory=web, html=True), name="web")
 
     return app
 

@@ -191,3 +191,24 @@ class NoteOut(BaseModel):
 class NoteList(BaseModel):
     trial_id: int
     notes: list[NoteOut]
+
+
+class ConsoleInfo(BaseModel):
+    """The 3D console: its port on the server's host (None: not running), snapshots drawn, their rate."""
+
+    port: int | None
+    frames: int
+    rate_hz: float
+    workspace: list[list[float]] = Field(description="x, y, z ranges [m] a manual target may take")
+
+
+class JawsBody(BaseModel):
+    """Close or open a manual arm's jaws where it is."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    closed: bool
+
+
+class WhoAmI(BaseModel):
+    role: Literal["operator", "researcher"]

@@ -1,0 +1,287 @@
+"""The 3D console (viser): the robot, the worksurface and what the robot believes, live.
+
+Runs in the server's process on its own port (127.0.0.1 by default). The static geometry (the
+worksurface, the receptacle) is sent once; after that each frame moves a few nodes: each
+arm's shaft, wrist and jaws at their estimated pose and, faint, at their true pose (sim
+only), the plans under way with the current step bright, the detections, the true fragments,
+the stereo points and the camera images. All of one frame goes in one viser batch.
+
+Viser's share-URL request would open a public tunnel to this port: it is refused. The GUI
+moves an arm only for a client that has entered the operator's token, and then through
+``server.teleop``, the same checks as the REST API.
+"""
+
+from __future__ import annotations
+
+import functools
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import cv2
+import numpy as np
+import viser
+
+from server import teleop
+from server.api.auth import Tokens
+
+ARM_COLOURS = {"left": (40, 170, 90), "right": (200, 150, 30)}  # the jaw marks' colours, roughly
+GHOST = (190, 190, 200)
+SHAFT = (110, 110, 120)
+
+
+class GuardedViser(viser.ViserServer):
+    """A viser server whose share-URL tunnel cannot be opened, by a client's request or ours."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.share_refusals = 0
+        super().__init__(host=host, port=port, label="debride console", verbose=False)
+        self.gui.configure_theme(show_share_button=False, control_width="medium", show_logo=False)
+        self.scene.set_up_direction("+z")
+        cam = self.initial_camera  # from the front and above, as the stereo cameras look [m]
+        cam.position, cam.look_at, cam.up = (0.0, -0.26, 0.22), (0.0, -0.01, 0.0), (0.0, 0.0, 1.0)
+        cam.near, cam.far = 0.01, 10.0
+
+    def request_share_url(self, verbose: bool = True) -> str | None:
+        """Refused: a share URL is a public tunnel into the surgical console."""
+        self.share_refusals += 1
+        return None
+
+
+def _segments(caps: np.ndarray) -> np.ndarray:
+    return np.asarray(caps, dtype=np.float32).reshape(4, 2, 3)
+
+
+def _polyline(points: np.ndarray) -> np.ndarray:
+    """Line segments (N-1, 2, 3) through points (N, 3)."""
+    p = np.asarray(points, dtype=np.float32)
+    if len(p) < 2:
+        return np.zeros((1, 2, 3), np.float32) + (p[:1] if len(p) else 0.0)
+    return np.stack([p[:-1], p[1:]], axis=1)
+
+
+def _set_segments(node: Any, segments: np.ndarray, colour: tuple[int, int, int]) -> None:
+    """New segments for a one-colour node (its colours follow the segment count)."""
+    if node.points.shape != segments.shape:
+        node.colors = np.broadcast_to(np.array(colour, np.uint8), segments.shape).copy()
+    node.points = segments
+
+
+def _set_points(node: Any, points: np.ndarray, colour: tuple[int, int, int]) -> None:
+    if node.points.shape != points.shape:
+        node.colors = np.broadcast_to(np.array(colour, np.uint8), points.shape).copy()
+    node.points = points
+
+
+PLAN = {"left": (120, 200, 150), "right": (230, 200, 120)}
+STEP = (230, 40, 40)
+TRUE_FRAGMENT = (240, 150, 150)
+CLOUD = (30, 30, 220)
+
+
+class ConsoleScene:
+    """The live 3D view of the running trial, and the gizmos a person drives a manual arm with."""
+
+    def __init__(self, host: str, port: int, tokens: Tokens, worker: Any) -> None:
+        self.tokens, self.worker = tokens, worker
+        self.viser = GuardedViser(host, port)
+        self.port = self.viser.get_port()
+        self._lock = threading.Lock()
+        self._tokens: dict[int, str] = {}  # client id -> the token that client entered
+        self.refused: list[str] = []  # GUI actions refused (no operator token), newest last
+        self.applied = 0  # snapshots drawn
+        self._times: deque[float] = deque(maxlen=120)  # wall times of the last snapshots drawn
+        self._trial: int | None = None
+        self._built = False
+        self._arms: list[str] = []
+        self._modes: dict[str, str] = {}
+        self._detections: list[Any] = []
+        self._detection_nodes: list[Any] = []
+        self._nodes: dict[str, Any] = {}
+        self._gizmos: dict[str, Any] = {}
+        self._build_gui()
+        self.viser.on_client_connect(self._client_connected)
+        self.viser.on_client_disconnect(self._client_left)
+
+    # ---- GUI ---------------------------------------------------------------------------------------
+    def _build_gui(self) -> None:
+        gui = self.viser.gui
+        self.status = gui.add_markdown("**No trial running.**")
+        self.selected = gui.add_markdown("")
+        blank = np.zeros((240, 320, 3), np.uint8)
+        self.image_left = gui.add_image(blank, label="left camera", format="jpeg")
+        self.image_right = gui.add_image(blank, label="right camera", format="jpeg")
+
+    def _client_connected(self, client: Any) -> None:
+        box = client.gui.add_text("Operator token", "", hint="needed to move an arm from here")
+        box.on_update(lambda e: self._tokens.__setitem__(e.client_id, e.target.value.strip()))
+        for arm in ("left", "right"):
+            take = client.gui.add_button(f"Take the {arm} arm", hint="drive it with the gizmo at its jaws")
+            give = client.gui.add_button(f"Hand the {arm} arm back")
+            close = client.gui.add_button(f"{arm}: close jaws")
+            opened = client.gui.add_button(f"{arm}: open jaws")
+            take.on_click(lambda e, a=arm: self.act(e.client_id, "mode", a, "manual"))
+            give.on_click(lambda e, a=arm: self.act(e.client_id, "mode", a, "auto"))
+            close.on_click(lambda e, a=arm: self.act(e.client_id, "jaws", a, True))
+            opened.on_click(lambda e, a=arm: self.act(e.client_id, "jaws", a, False))
+
+    def _client_left(self, client: Any) -> None:
+        self._tokens.pop(client.client_id, None)
+
+    def set_client_token(self, client_id: int, token: str) -> None:
+        self._tokens[client_id] = token
+
+    def act(self, client_id: int | None, what: str, arm: str, value: Any) -> str:
+        """A GUI action by a client: allowed only with the operator's token, then checked by teleop."""
+        token = self._tokens.get(client_id, "") if client_id is not None else ""
+        role = self.tokens.role_of(token) if token else None
+        if role != "operator":
+            why = "enter the operator token first" if role is None else f"the {role} role may not move an arm"
+            self.refused.append(f"{what} {arm}: {why}")
+            self._notify(client_id, "Refused", why)
+            return why
+        try:
+            if what == "mode":
+                message = teleop.set_mode(self.worker, arm, value, role)
+            elif what == "jaws":
+                message = teleop.set_jaws(self.worker, arm, bool(value), role)
+            else:
+                message = teleop.drive(self.worker, arm, tuple(value), role)
+        except teleop.Refused as e:
+            self.refused.append(f"{what} {arm}: {e.detail}")
+            self._notify(client_id, "Refused", e.detail)
+            return e.detail
+        return message
+
+    def _notify(self, client_id: int | None, title: str, body: str) -> None:
+        client = self.viser.get_clients().get(client_id) if client_id is not None else None
+        if client is not None:
+            client.add_notification(title, body, auto_close_seconds=4.0, color="red")
+
+    # ---- scene -------------------------------------------------------------------------------------
+    def update(self, trial_id: int, snap: dict[str, Any]) -> None:
+        """Draw one snapshot of the running trial (``autonomy.live.LiveFeed``)."""
+        with self._lock:
+            if snap.get("kind") == "static":
+                self._static(trial_id, snap)
+                return
+            if not self._built or trial_id != self._trial:
+                return
+            with self.viser.atomic():
+                self._pose(snap)
+            self.applied += 1
+            self._times.append(time.perf_counter())
+
+    def rate_hz(self) -> float:
+        """Snapshots drawn per wall second, over the last ones."""
+        t = list(self._times)
+        return (len(t) - 1) / (t[-1] - t[0]) if len(t) > 2 and t[-1] > t[0] else 0.0
+
+    def _static(self, trial_id: int, snap: dict[str, Any]) -> None:
+        sc = self.viser.scene
+        for node in [*self._nodes.values(), *self._detection_nodes, *self._gizmos.values()]:
+            node.remove()
+        self._nodes, self._detection_nodes, self._gizmos, self._detections = {}, [], {}, []
+        self._trial, self._arms, self._modes = trial_id, list(snap["arms"]), {}
+        x0, x1, y0, y1 = snap["worksurface"]
+        sc.add_box(
+            "/surface", color=(245, 245, 245), dimensions=(x1 - x0, y1 - y0, 0.002),
+            position=((x0 + x1) / 2, (y0 + y1) / 2, -0.001),
+        )  # fmt: skip
+        r = snap["receptacle"]
+        (cx, cy), (sx, sy), h, w = r["centre"], r["size"], r["wall_height"], r["wall_thickness"]
+        for i, (px, py, dx, dy) in enumerate(
+            [(cx, cy - sy / 2 - w / 2, sx + 2 * w, w), (cx, cy + sy / 2 + w / 2, sx + 2 * w, w),
+             (cx - sx / 2 - w / 2, cy, w, sy), (cx + sx / 2 + w / 2, cy, w, sy)]
+        ):  # fmt: skip
+            sc.add_box(f"/receptacle/wall{i}", color=(90, 110, 160), dimensions=(dx, dy, h), position=(px, py, h / 2))
+        zero = np.zeros((4, 2, 3), np.float32)
+        colours = lambda c: np.array([SHAFT, SHAFT, c, c], np.uint8)[:, None, :].repeat(2, 1)  # noqa: E731
+        for arm in ("left", "right"):
+            self._nodes[f"ghost_{arm}"] = sc.add_line_segments(
+                f"/truth/{arm}", zero, np.array(GHOST, np.uint8), thickness=0.004
+            )
+            if arm in self._arms:
+                self._nodes[f"arm_{arm}"] = sc.add_line_segments(
+                    f"/belief/{arm}", zero, colours(ARM_COLOURS[arm]), thickness=0.004
+                )
+                self._nodes[f"plan_{arm}"] = sc.add_line_segments(
+                    f"/plans/{arm}/plan", zero[:1], PLAN[arm], thickness=0.001
+                )
+                self._nodes[f"step_{arm}"] = sc.add_line_segments(f"/plans/{arm}/step", zero[:1], STEP, thickness=0.002)
+                gizmo = sc.add_transform_controls(
+                    f"/teleop/{arm}", scale=0.03, disable_rotations=True, visible=False,
+                    translation_limits=teleop.WORKSPACE_M,
+                )  # fmt: skip
+                gizmo.on_drag_end(functools.partial(self._dragged, arm=arm))
+                self._gizmos[arm] = gizmo
+        self._nodes["fragments_true"] = sc.add_line_segments(
+            "/truth/fragments", zero[:1], TRUE_FRAGMENT, thickness=0.0008
+        )
+        self._nodes["cloud"] = sc.add_point_cloud(
+            "/belief/cloud", np.zeros((1, 3), np.float32), CLOUD, point_size=0.0012
+        )
+        self._built = True
+        self.status.content = f"**Trial {trial_id}** starting"
+
+    def _dragged(self, event: Any, *, arm: str) -> None:
+        self.act(event.client_id, "target", arm, tuple(float(v) for v in event.target.position))
+
+    def _pose(self, snap: dict[str, Any]) -> None:
+        modes = []
+        for arm, entry in snap["arms"].items():
+            self._nodes[f"ghost_{arm}"].points = _segments(entry["true"])
+            if arm not in self._arms or "est" not in entry:
+                continue
+            self._nodes[f"arm_{arm}"].points = _segments(entry["est"])
+            mode = entry.get("mode", "auto")
+            modes.append(f"{arm}: {mode}")
+            if mode != self._modes.get(arm):  # the gizmo appears at the jaws when a person takes the arm
+                self._modes[arm] = mode
+                self._gizmos[arm].position = tuple(entry["tip"])
+                self._gizmos[arm].visible = mode == "manual"
+            if "plan" in entry:
+                _set_segments(self._nodes[f"plan_{arm}"], _polyline(entry["plan"]), PLAN[arm])
+            step = entry.get("step")
+            _set_segments(self._nodes[f"step_{arm}"], _polyline(step if step is not None else np.zeros((1, 3))), STEP)
+        outlines = [np.column_stack([f["outline"], np.full(len(f["outline"]), 0.0005)]) for f in snap["fragments_true"]
+                    if f["status"] == "surface"]  # fmt: skip
+        if outlines:
+            segs = np.vstack([_polyline(np.vstack([o, o[:1]])) for o in outlines])
+            _set_segments(self._nodes["fragments_true"], segs, TRUE_FRAGMENT)
+        if "detections" in snap:
+            self._show_detections(snap["detections"])
+        if "cloud" in snap and len(snap["cloud"]):
+            _set_points(self._nodes["cloud"], np.asarray(snap["cloud"], np.float32), CLOUD)
+        if "images" in snap:
+            for key, handle in (("left", self.image_left), ("right", self.image_right)):
+                img = cv2.imdecode(np.frombuffer(snap["images"][key], np.uint8), cv2.IMREAD_COLOR)
+                if img is not None:
+                    handle.image = img[:, :, ::-1]
+        self.status.content = f"**Trial {self._trial}** · t = {snap['t']:.1f} s · " + " · ".join(modes)
+
+    def _show_detections(self, detections: list[dict[str, Any]]) -> None:
+        centroids = [tuple(round(v, 4) for v in d["centroid"]) for d in detections]
+        if centroids == self._detections:
+            return  # unchanged since the last look: nothing to send
+        self._detections = centroids
+        for node in self._detection_nodes:
+            node.remove()
+        self._detection_nodes = []
+        for i, c in enumerate(centroids):
+            node = self.viser.scene.add_icosphere(
+                f"/belief/detections/{i}", radius=0.002, color=(220, 30, 30), position=c
+            )
+            node.on_click(functools.partial(self._select, i, c))
+            self._detection_nodes.append(node)
+
+    def _select(self, i: int, c: tuple[float, ...], _event: Any) -> None:
+        self.selected.content = _describe(i, c)
+
+    def close(self) -> None:
+        self.viser.stop()
+
+
+def _describe(i: int, c: tuple[float, ...]) -> str:
+    return f"Detection {i}: ({c[0] * 1e3:.1f}, {c[1] * 1e3:.1f}, {c[2] * 1e3:.1f}) mm"
