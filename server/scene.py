@@ -166,6 +166,12 @@ class ConsoleScene:
             if snap.get("kind") == "static":
                 self._static(trial_id, snap)
                 return
+            if snap.get("kind") == "end":
+                if trial_id == self._trial:
+                    self.status.content = f"**Trial {trial_id}** ended: {snap.get('status', '?')}"
+                    for gizmo in self._gizmos.values():
+                        gizmo.visible = False
+                return
             if not self._built or trial_id != self._trial:
                 return
             with self.viser.atomic():
@@ -214,7 +220,7 @@ class ConsoleScene:
                     f"/teleop/{arm}", scale=0.03, disable_rotations=True, visible=False,
                     translation_limits=teleop.WORKSPACE_M,
                 )  # fmt: skip
-                gizmo.on_drag_end(functools.partial(self._dragged, arm=arm))
+                gizmo.on_update(functools.partial(self._dragged, arm=arm))
                 self._gizmos[arm] = gizmo
         self._nodes["fragments_true"] = sc.add_line_segments(
             "/truth/fragments", zero[:1], TRUE_FRAGMENT, thickness=0.0008
@@ -226,6 +232,8 @@ class ConsoleScene:
         self.status.content = f"**Trial {trial_id}** starting"
 
     def _dragged(self, event: Any, *, arm: str) -> None:
+        if getattr(event, "phase", "end") != "end":
+            return  # the arm is sent where the person lets go, not along every pixel of the drag
         self.act(event.client_id, "target", arm, tuple(float(v) for v in event.target.position))
 
     def _pose(self, snap: dict[str, Any]) -> None:

@@ -186,17 +186,23 @@ class TrialWorker:
         return self._calib
 
     def _relay(self, tid: int, live: Any, done: threading.Event) -> None:
-        """Hand the trial's snapshots to the console until the trial ends."""
+        """Hand the trial's snapshots to the console until the trial ends, then say it ended."""
         while not done.is_set():
             try:
                 snap = live.get(timeout=0.1)
             except (queue.Empty, EOFError, OSError):
                 continue
-            try:
-                assert self.on_live is not None
-                self.on_live(tid, snap)
-            except Exception as e:  # noqa: BLE001 - a view's error never stops a trial
-                self.say(f"console: {type(e).__name__}: {e}")
+            self._show(tid, snap)
+        with self.factory() as s:
+            row = s.get(Trial, tid)
+            self._show(tid, {"kind": "end", "status": row.status if row is not None else "gone"})
+
+    def _show(self, tid: int, snap: dict[str, Any]) -> None:
+        try:
+            assert self.on_live is not None
+            self.on_live(tid, snap)
+        except Exception as e:  # noqa: BLE001 - a view's error never stops a trial
+            self.say(f"console: {type(e).__name__}: {e}")
 
     def _loop(self) -> None:
         while True:

@@ -1,0 +1,179 @@
+"""The console page in a real browser (Playwright driving Debian's chromium) against a real server.
+
+A surgeon's session: open the dashboard, start a supervised two-arm trial, confirm the
+detections and approve the plans in the page, take an arm, move it, hand it back, see the
+trial finish and its row in the CSV export. Screenshots are kept in ``test-artifacts/browser``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from bench.api import ServerProcess
+
+OP, RE = "operator-token-for-browser", "researcher-token-for-browser"
+CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "browser"
+# The flags the machine's headless chromium needs (no GPU, no calls home on a closed network).
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+if not CHROMIUM.exists() and not os.environ.get("DEBRIDE_REQUIRE_BROWSER"):
+    pytest.skip("Debian's chromium is not installed (.ci/run installs it)", allow_module_level=True)
+
+playwright_sync = pytest.importorskip("playwright.sync_api")
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def calibration_file(calibrated_rig, tmp_path_factory):
+    p = tmp_path_factory.mktemp("calib") / "calibration.json"
+    calibrated_rig.save(p)
+    return p
+
+
+@pytest.fixture
+def server(tmp_path, calibration_file):
+    s = ServerProcess(tmp_path, calibration_file, OP, RE, console=True).start()
+    yield s
+    if s.proc is not None and s.proc.poll() is None:
+        s.stop()
+
+
+@pytest.fixture
+def browser():
+    with playwright_sync.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def _open(browser, server, token):
+    page = browser.new_page(viewport={"width": 1400, "height": 1100}, accept_downloads=True)
+    page.goto(f"http://127.0.0.1:{server.port}/")
+    page.fill("#token", token)
+    page.dispatch_event("#token", "change")
+    return page
+
+
+def _shot(page, name: str) -> None:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+
+
+def _events(server, tid, kind):
+    _, out = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
+    return [e["payload"] for e in out["events"] if e["kind"] == kind]  # type: ignore[index]
+
+
+def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_path):
+    page = _open(browser, server, OP)
+    page.wait_for_selector("#role.operator")
+    _shot(page, "1-dashboard")
+    page.select_option("#start-form select[name=arms]", "2")
+    page.fill("#start-form input[name=fragments]", "2")
+    page.fill("#start-form input[name=seed]", "8")
+    page.select_option("#start-form select[name=supervision]", "confirm-plans")
+    page.select_option("#start-form select[name=pace]", "4")
+    page.click("#start-form button[type=submit]")
+    page.wait_for_selector("#trial-table tbody tr[data-id='1']")
+    tid = 1
+
+    decided = {"detections": 0, "plan": 0}
+    took = moved = handed_back = False
+    t0 = time.time()
+    while time.time() - t0 < 300:
+        row = page.query_selector(f"#trial-table tbody tr[data-id='{tid}'] td:nth-child(3)")
+        status = row.inner_text() if row else ""
+        if status in ("done", "failed", "cancelled"):
+            break
+        button = page.query_selector(
+            "#pending button[data-action=confirm-detections], #pending button[data-action=approve-plan]"
+        )
+        if button is not None:
+            kind = "detections" if button.get_attribute("data-action") == "confirm-detections" else "plan"
+            if sum(decided.values()) == 0:
+                _shot(page, "2-detections-to-confirm")
+            button.click()
+            page.wait_for_function("document.querySelector('#message').textContent.includes('done')")
+            decided[kind] += 1
+        elif status == "running" and decided["plan"] >= 2 and not took:
+            page.click(".arm[data-arm=right] button[data-act=manual]")
+            page.wait_for_selector(".arm[data-arm=right] .mode.manual")
+            took = True
+        elif took and not moved:
+            box = page.query_selector("#map").bounding_box()
+            page.mouse.click(box["x"] + box["width"] * 0.8, box["y"] + box["height"] * 0.25)  # right, towards the back
+            page.wait_for_function("document.querySelector('#message').textContent.includes('going to')")
+            moved = True
+            _shot(page, "3-right-arm-manual")
+        elif (
+            moved
+            and not handed_back
+            and _events(server, tid, "StepExecuted")
+            and any(s["stage"] == "manual" for s in _events(server, tid, "StepExecuted"))
+        ):
+            page.click(".arm[data-arm=right] button[data-act=auto]")
+            page.wait_for_selector(".arm[data-arm=right] .mode:not(.manual)")
+            handed_back = True
+        time.sleep(0.1)
+    _shot(page, "4-finished")
+    _, trial = server.call("GET", f"/api/trials/{tid}", token=RE)
+    assert trial["status"] == "done", trial  # type: ignore[index]
+    assert trial["metrics"]["fragments_removed"] == 2  # type: ignore[index]
+    assert decided["detections"] >= 1 and decided["plan"] >= 2 and took and moved and handed_back
+    # What the page did is what the trial recorded: the person's approvals, and the arm handed over and back.
+    reviews = _events(server, tid, "PlanReviewed")
+    assert sum(r["by"] == "operator (api)" for r in reviews) == decided["plan"]
+    assert {r["by"] for r in reviews} <= {"operator (api)", "corridor"}
+    assert [(m["arm"], m["mode"]) for m in _events(server, tid, "ModeChanged")] == [
+        ("right", "manual"),
+        ("right", "auto"),
+    ]
+    # Table I in the page, then the trial's row in the CSV export.
+    page.check(f"#trial-table tbody tr[data-id='{tid}'] input[type=checkbox]")
+    page.click("#report-btn")
+    page.wait_for_selector("#table1")
+    page.wait_for_selector("#breakdown rect")
+    _shot(page, "5-table1")
+    with page.expect_download() as download:
+        page.click("button[data-export=trials]")
+    path = tmp_path / "trials.csv"
+    download.value.save_as(path)
+    lines = path.read_text().strip().splitlines()
+    assert len(lines) == 2 and lines[1].startswith(f"{tid},")
+
+
+def test_a_page_action_without_the_operator_token_moves_nothing(server, browser):
+    status, created = server.call("POST", "/api/trials", {"arms": 2, "fragments": 2, "seed": 3, "pace": 1})
+    tid = created["id"]  # type: ignore[index]
+    server.wait_for(tid, ("running",))
+    page = _open(browser, server, RE)
+    page.wait_for_selector("#role.researcher")
+    page.click(".arm[data-arm=left] button[data-act=manual]")
+    page.wait_for_function("document.querySelector('#message').textContent.includes('refused')")
+    assert "403" in page.inner_text("#message")
+    page.click("#estop")
+    page.wait_for_function("document.querySelector('#message').textContent.includes('e-stop refused')")
+    page.fill("#token", "")
+    page.dispatch_event("#token", "change")
+    page.click(".arm[data-arm=left] button[data-act=manual]")
+    page.wait_for_function("document.querySelector('#message').textContent.includes('401')")
+    _shot(page, "6-refused-without-operator-token")
+    server.call("POST", f"/api/trials/{tid}/cancel")
+    server.wait_for(tid, ("cancelled", "done"))
+    assert _events(server, tid, "ModeChanged") == []  # no arm changed hands
+    _, estop = server.call("GET", "/api/estop", token=RE)
+    assert estop["engaged"] is False  # type: ignore[index]

@@ -1,0 +1,122 @@
+"""The 3D console: the share URL is unreachable, a GUI action without the operator token moves
+nothing, and a snapshot is drawn as it was sent."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import msgspec
+import numpy as np
+import pytest
+import viser
+from websockets.sync.client import connect
+
+from autonomy.ports import ArmMode
+from server.api.auth import Tokens
+from server.scene import ConsoleScene, GuardedViser
+
+TOKENS = Tokens("op-token", "re-token")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_the_viser_port_refuses_the_share_url_request(monkeypatch):
+    import viser._viser as vmod
+
+    opened = []
+    monkeypatch.setattr(vmod, "ViserTunnel", lambda *a, **k: opened.append(a))  # would dial the public server
+    server = GuardedViser("127.0.0.1", _free_port())
+    try:
+        url = f"ws://127.0.0.1:{server.get_port()}"
+        with connect(url, subprotocols=[f"viser-v{viser.__version__}"]) as ws:  # as the browser client does
+            ws.send(msgspec.msgpack.encode({"type": "ShareUrlRequest"}))
+            t0 = time.time()
+            while server.share_refusals == 0 and time.time() - t0 < 10:
+                time.sleep(0.05)
+        assert server.share_refusals == 1 and opened == []
+        assert server.request_share_url() is None and opened == []  # nor from our side
+    finally:
+        server.stop()
+
+
+class FakeSupervisor:
+    def __init__(self) -> None:
+        self.modes = {"left": ArmMode(), "right": ArmMode()}
+        self.set: list[tuple[str, ArmMode]] = []
+
+    def arm_mode(self, arm: str) -> ArmMode:
+        return self.modes[arm]
+
+    def set_mode(self, arm: str, mode: ArmMode) -> None:
+        self.modes[arm] = mode
+        self.set.append((arm, mode))
+
+
+class FakeWorker:
+    """The worker as teleop sees it: a running trial's supervisor, its config and calibration."""
+
+    def __init__(self) -> None:
+        self.supervisor = FakeSupervisor()
+        self.config = None
+
+    def calibration(self):  # noqa: ANN201
+        from autonomy.config import RigConfig
+        from autonomy.scene import nominal_mount
+
+        class C:
+            T_world_rcm = {a: nominal_mount(RigConfig(), a) for a in ("left", "right")}
+
+        return C()
+
+
+@pytest.fixture
+def scene():
+    worker = FakeWorker()
+    s = ConsoleScene("127.0.0.1", _free_port(), TOKENS, worker)
+    try:
+        yield s, worker
+    finally:
+        s.close()
+
+
+def test_a_console_action_without_the_operator_token_moves_nothing(scene):
+    s, worker = scene
+    assert "operator token" in s.act(7, "mode", "left", "manual")  # no token entered
+    s.set_client_token(7, "re-token")
+    assert "researcher role may not" in s.act(7, "mode", "left", "manual")
+    assert "researcher role may not" in s.act(7, "target", "left", (0.0, 0.0, 0.03))
+    s.set_client_token(7, "guess")
+    assert "operator token" in s.act(7, "jaws", "left", True)
+    assert worker.supervisor.set == [] and len(s.refused) == 4  # nothing reached the arm
+    s.set_client_token(7, "op-token")
+    assert s.act(7, "mode", "left", "manual") == "left arm: manual"
+    assert "going to" in s.act(7, "target", "left", (0.01, 0.02, 0.03))
+    assert "outside the workspace" in s.act(7, "target", "left", (0.5, 0.0, 0.03))  # teleop's own checks
+    modes = [m for _, m in worker.supervisor.set]
+    assert [m.mode for m in modes] == ["manual", "manual"] and all(m.by == "operator" for m in modes)
+    assert s.act(8, "mode", "right", "manual").startswith("enter the operator token")  # tokens are per client
+
+
+@pytest.mark.slow
+def test_a_snapshot_is_drawn_as_it_was_sent(scene, calibrated_rig):
+    from autonomy.trial import TrialSpec, run_trial
+
+    s, _ = scene
+    last: dict = {}
+
+    def live(snap: dict) -> None:
+        s.update(1, snap)
+        last.update(snap)
+
+    run_trial(TrialSpec(2, 1, 2, "fast", ()), calibrated_rig, live=live)
+    assert s.applied >= 5
+    for arm in ("left", "right"):
+        np.testing.assert_allclose(s._nodes[f"arm_{arm}"].points, np.asarray(last["arms"][arm]["est"]), atol=1e-6)
+        np.testing.assert_allclose(s._nodes[f"ghost_{arm}"].points, np.asarray(last["arms"][arm]["true"]), atol=1e-6)
+    s.update(2, {"kind": "pose", "t": 0.0, "arms": {}})  # a snapshot of another trial before its scene: ignored
+    assert s.applied >= 5
