@@ -89,7 +89,7 @@ class LiveFeed:
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.world, self.executor, self.publish = world, executor, publish
-        self.min_gap_s = 1.0 / rate_hz
+        self.min_gap_s = 0.8 / rate_hz  # ticks come every 1/rate s give or take: do not drop every other one
         self.clock = clock
         self._last_wall = -np.inf
         self._frame_t: float | None = None

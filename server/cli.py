@@ -8,7 +8,7 @@ debride experiment --arms 1,2 --trials N --seed S --profile P[,P] --out DIR [--s
 debride serve [--host H] [--port P] [--viser-port V] [--db PATH]
 debride db upgrade [--db PATH]
 debride export trials|fragments|failures|events|table1 [--db PATH] [--trials IDS] [--profile P] [--arms N] ...
-debride bench world|perception|estimation|planning|api [...]
+debride bench world|perception|estimation|planning|api|scene [...]
 """
 
 from __future__ import annotations
@@ -86,28 +86,14 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+BENCHMARKS = ("world", "perception", "estimation", "planning", "api", "scene")  # each bench/<name>.py has main(argv)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
-    if args.what == "world":
-        from bench.world import main as bench_world
+    import importlib
 
-        return bench_world(args.rest)
-    if args.what == "perception":
-        from bench.perception import main as bench_perception
-
-        return bench_perception(args.rest)
-    if args.what == "estimation":
-        from bench.estimation import main as bench_estimation
-
-        return bench_estimation(args.rest)
-    if args.what == "planning":
-        from bench.planning import main as bench_planning
-
-        return bench_planning(args.rest)
-    if args.what == "api":
-        from bench.api import main as bench_api
-
-        return bench_api(args.rest)
-    raise AssertionError(args.what)
+    main_of = importlib.import_module(f"bench.{args.what}").main
+    return int(main_of(args.rest))
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
@@ -476,7 +462,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--out", help="file to write (default: standard output)")
     x.set_defaults(func=cmd_export)
     b = sub.add_parser("bench", help="run a benchmark", add_help=True)
-    b.add_argument("what", choices=("world", "perception", "estimation", "planning", "api"), help="which benchmark")
+    b.add_argument("what", choices=BENCHMARKS, help="which benchmark")
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see debride bench world --help)")
     b.set_defaults(func=cmd_bench)
     return p

@@ -14,21 +14,10 @@ from pathlib import Path
 import pytest
 
 from bench.api import ServerProcess
+from bench.browser import CHROMIUM, launch
 
 OP, RE = "operator-token-for-browser", "researcher-token-for-browser"
-CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "browser"
-# The flags the machine's headless chromium needs (no GPU, no calls home on a closed network).
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 
 if not CHROMIUM.exists() and not os.environ.get("DEBRIDE_REQUIRE_BROWSER"):
     pytest.skip("Debian's chromium is not installed (.ci/run installs it)", allow_module_level=True)
@@ -55,7 +44,7 @@ def server(tmp_path, calibration_file):
 @pytest.fixture
 def browser():
     with playwright_sync.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        b = launch(p)
         yield b
         b.close()
 

@@ -286,3 +286,46 @@ def test_every_path_that_runs_is_reviewed_and_a_reused_one_is_not_counted_as_a_p
     # Approach and descent, lift and carry (and home after it) were each planned once.
     assert summary.accounts["left"].plans < steps
     assert summary.accounts["left"].plans == 2
+
+
+@pytest.mark.slow
+def test_a_person_driving_every_arm_is_a_timed_trial_that_ends_when_the_surface_is_clear(calibrated_rig, make_world):
+    """The paper's human baseline: both arms by hand (here a scripted person who sees the truth)."""
+    from conftest import rect
+
+    from autonomy.execution.arm_task import drop_pose, grasp_poses
+    from autonomy.perception.fragments import narrow_axis
+    from autonomy.scene import Fragment
+
+    frag = Fragment(0, rect(0.010, 0.006), 0.004, 0.02, 0.01, 0.3)
+    world = make_world([frag], seed=21)
+    cfg = replace(profile("fast").execution, compute_charge="fixed")
+    T_rcm = calibrated_rig.T_world_rcm["left"]
+    seed_q = world.truth.joints("left")
+    (above, _), (down, _), lifted = grasp_poses(
+        "left", T_rcm, frag.x, frag.y, narrow_axis(np.asarray(frag.outline))[0] + frag.yaw, frag.height, cfg, seed_q
+    )
+    drop = drop_pose("left", T_rcm, world.scene.receptacle, np.pi / 2, cfg, seed_q)[0]
+    script = [(above, False), (down, False), (down, True), (lifted, True), (drop, True), (drop, False)]
+
+    class Person(AutoSupervisor):
+        """Goes to each pose of the script in turn, once the true jaws are there."""
+
+        step = 0
+
+        def arm_mode(self, arm):
+            if arm == "right":
+                return ArmMode("manual", None, None, "person")
+            target, closed = script[min(self.step, len(script) - 1)]
+            dp = np.linalg.norm(world.truth.T_world_gripper("left")[:3, 3] - target[:3, 3])
+            if dp < 0.0025 and not world.arms["left"].is_moving() and self.step < len(script) - 1:
+                self.step += 1
+                target, closed = script[self.step]
+            return ArmMode("manual", target, closed, "person")
+
+    sink = ListSink()
+    ex = executor_for(world, calibrated_rig, arms=ARMS, supervisor=Person(), sink=sink, cfg=cfg)
+    summary = ex.run(120.0)
+    assert summary.reason == "clear"  # ended by itself, not by the time limit
+    assert [fs.status for fs in world.truth.fragments()] == ["receptacle"]
+    assert 0 < summary.t_end < 120.0 and world.truth.contacts() == []

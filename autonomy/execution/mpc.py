@@ -287,7 +287,11 @@ class MPCExecutor:
                 self._jaws(arm, Jaws("manual", mode.closed))
             if mode.target is not None:
                 tol = float(np.deg2rad(self.cfg.tol_deg))
-                intents[arm] = Move("manual", mode.target, self.cfg.grasp_tol_m, tol, None, speed_mps=mode.speed_mps)
+                dp, dr = pose_error(self.est[arm].estimate(self.drivers[arm].joints()), mode.target)
+                if dp > self.cfg.grasp_tol_m or dr > tol:  # there already (as far as the robot can tell): stay
+                    intents[arm] = Move(
+                        "manual", mode.target, self.cfg.grasp_tol_m, tol, None, speed_mps=mode.speed_mps
+                    )
         reviewed = False
         # The token's holder goes first, so that an arm waiting for it can take it in the same look.
         order = sorted(self.machines.items(), key=lambda kv: kv[1].token.holder != kv[0])
@@ -312,12 +316,24 @@ class MPCExecutor:
         t_end = self.clock.now()
         self._account(ready, intents, acted, steps, t0, t_sensed, t_plan0, t_planned, t_end)
         busy = any(drv.is_moving() for drv in self.drivers.values())
-        done = (
+        # A person driving every arm (the human baseline) is done when the arms are still (a
+        # manual arm at its target asks no step), nothing is left on the surface and no jaws
+        # hold anything; otherwise autonomy is done when every task is.
+        by_hand = (
+            bool(self.machines)
+            and set(self.machines) <= set(manual)
+            and not busy
+            and not steps
+            and not surface
+            and all(self.jaws_open[a] for a in manual)
+        )
+        autonomous = (
             not manual
             and not busy
             and all(m.finished for m in self.machines.values())
             and not any(isinstance(it, Move) for it in intents.values())
         )
+        done = by_hand or autonomous
         return bool(acted) or busy, done
 
     # ---- sensing ---------------------------------------------------------------------------
