@@ -53,6 +53,7 @@ class Trial(Base):
     profile: Mapped[str] = mapped_column(String(32))
     supervision: Mapped[str] = mapped_column(String(24), default="auto")
     pace: Mapped[float | None]  # sim time held to this multiple of real time; None: as fast as it runs
+    manual_arms: Mapped[list[str]] = mapped_column(JSON, default=list, server_default="[]")  # by hand from the start
     overrides: Mapped[list[str]] = mapped_column(JSON, default=list)
     config: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     code_version: Mapped[str] = mapped_column(String(64), default="")

@@ -66,11 +66,17 @@ def code_version() -> str:
 
 
 def create_trial(
-    session: Session, spec: TrialSpec, config: Config, supervision: str = "auto", pace: float | None = None
+    session: Session,
+    spec: TrialSpec,
+    config: Config,
+    supervision: str = "auto",
+    pace: float | None = None,
+    manual_arms: list[str] | None = None,
 ) -> Trial:
     """A queued trial row with its request, configuration, code version and true scene."""
     trial = Trial(
         pace=pace,
+        manual_arms=list(manual_arms or []),
         arms=spec.arms,
         fragments=spec.fragments,
         seed=spec.seed,

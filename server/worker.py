@@ -21,6 +21,7 @@ from typing import Any
 from sqlalchemy.orm import Session, sessionmaker
 
 from autonomy.events import Event, FragmentReleased
+from autonomy.ports import ArmMode
 from autonomy.trial import TrialSpec
 from server.models import Trial
 from server.store import fail_trial, mark_stopping, run_and_store
@@ -221,6 +222,7 @@ class TrialWorker:
             if t is None or t.status != "queued":
                 return
             spec = TrialSpec(t.arms, t.fragments, t.seed, t.profile, tuple(t.overrides))
+            by_hand = list(t.manual_arms or [])
         stop, ask, answer, modes = _SPAWN.Event(), _SPAWN.Queue(), _SPAWN.Queue(), _SPAWN.Queue()
         try:
             self._calibration(spec.config())  # made here once if missing (and used for manual targets)
@@ -229,6 +231,8 @@ class TrialWorker:
                 fail_trial(s, tid, f"calibration: {type(e).__name__}: {e}")
             return
         sup = ServerSideSupervisor(ask, answer, modes)
+        for arm in by_hand:  # queued before the trial's first look, so it starts by hand
+            sup.set_mode(arm, ArmMode("manual", None, None, "operator"))
         calib = None if self.calibration_path is None else str(self.calibration_path)
         live = _SPAWN.Queue(maxsize=LIVE_QUEUE) if self.on_live is not None else None
         proc = _SPAWN.Process(

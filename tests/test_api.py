@@ -112,6 +112,10 @@ def test_bad_input_is_refused_with_a_reason(server):
         ("POST", "/api/trials", {"profile": "slow"}, 422),
         ("POST", "/api/trials", {"overrides": ["execution.max_step_m=fast"]}, 422),
         ("POST", "/api/trials", {"surprise": 1}, 422),
+        ("POST", "/api/trials", {"manual_arms": ["left", "left"]}, 422),
+        ("POST", "/api/trials", {"arms": 1, "manual_arms": ["right"]}, 422),
+        ("POST", "/api/trials", {"pace": 0}, 422),
+        ("POST", "/api/trials", {"supervision": "sometimes"}, 422),
         ("GET", "/api/trials/987", None, 404),
         ("GET", "/api/trials/abc", None, 422),
         ("GET", "/api/trials/987/events", None, 404),
@@ -305,3 +309,17 @@ def test_a_running_trial_stops_on_cancel_and_on_the_estop(server):
     assert server.call("POST", "/api/trials", long)[0] == 409  # latched
     server.call("POST", "/api/estop/reset")
     assert server.call("GET", f"/api/trials/{b}", token=RE)[1]["status"] == "cancelled"  # type: ignore[index]
+
+
+def test_a_trial_by_hand_starts_with_both_arms_manual_and_ends_when_the_surface_is_clear(server):
+    body = {"arms": 2, "fragments": 0, "seed": 2, "manual_arms": ["left", "right"]}
+    _, created = server.call("POST", "/api/trials", body)
+    trial = server.wait_for(created["id"], ("done", "failed"))  # type: ignore[index]
+    assert trial["status"] == "done" and trial["manual_arms"] == ["left", "right"]
+    assert trial["metrics"]["stop_reason"] == "clear"  # type: ignore[index]
+    _, events = server.call("GET", f"/api/trials/{trial['id']}/events?limit=10000", token=RE)
+    modes = [e["payload"] for e in events["events"] if e["kind"] == "ModeChanged"]  # type: ignore[index]
+    assert {(m["arm"], m["mode"], m["by"]) for m in modes} == {
+        ("left", "manual", "operator"),
+        ("right", "manual", "operator"),
+    }

@@ -61,11 +61,12 @@ def test_a_fresh_database_and_an_upgraded_one_end_identical_and_match_the_models
                        " VALUES (1, 'left', 'grasp_failure', -1, '', 'truth', '2026-01-01')"))  # fmt: skip
         s.commit()
     upgrade(old)
-    assert current_revision(old) == current_revision(fresh) == "0003"
+    assert current_revision(old) == current_revision(fresh) == "0004"
     assert _schema(tmp_path / "old.sqlite") == _schema(tmp_path / "fresh.sqlite")
     with sessions(old)() as s:
         assert s.scalar(select(Trial.seed)) == 7  # nothing lost on the way
         assert s.scalar(select(Trial.supervision)) == "auto" and s.scalar(select(Trial.pace)) is None
+        assert s.scalar(select(Trial.manual_arms)) == []
         assert s.execute(text("SELECT by FROM failures")).scalar() == ""
     with fresh.connect() as c:
         assert compare_metadata(MigrationContext.configure(c), Base.metadata) == []

@@ -229,6 +229,7 @@ $("#start-form").addEventListener("submit", async (ev) => {
     profile: f.get("profile"), supervision: f.get("supervision"),
   };
   if (f.get("pace")) body.pace = parseFloat(f.get("pace"));
+  if (f.get("manual")) body.manual_arms = f.get("manual").split(",");
   const out = await act("start", () => api("POST", "/api/trials", body));
   if (out) { say(`trial ${out.id} queued`, true); refresh(); }
 });
@@ -267,12 +268,27 @@ async function refresh() {
       ? `${running.arms} arm(s), ${running.fragments} fragments, ${running.profile}, ${running.supervision}`
       : "No trial running.";
     $("#live-progress").value = running ? running.progress : 0;
+    if (running && running.id !== prev) startedBy(running);
     if (running) showPending((await api("GET", `/api/trials/${running.id}/pending`)).pending);
     else if (prev !== null) { showPending([]); state.manualArm = null; resetModes(); }
     showEstop(await api("GET", "/api/estop"));
   } catch (e) {
     say(e.message);
   }
+}
+
+function startedBy(trial) {
+  // A trial may start with arms by hand: show them so, the first one driven by map clicks.
+  resetModes();
+  state.manualArm = null;
+  for (const arm of trial.manual_arms || []) {
+    state.modes[arm] = "manual";
+    const m = $(`.arm[data-arm=${arm}] .mode`);
+    m.textContent = "manual";
+    m.className = "mode manual";
+    state.manualArm = state.manualArm || arm;
+  }
+  drawMap();
 }
 
 function resetModes() {

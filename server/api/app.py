@@ -131,7 +131,7 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
             raise HTTPException(409, "the e-stop is engaged: reset it before starting a trial")
         spec = TrialSpec(body.arms, body.fragments, body.seed, body.profile, tuple(body.overrides))
         with request.app.state.factory() as s:
-            trial = create_trial(s, spec, spec.config(), body.supervision, body.pace)
+            trial = create_trial(s, spec, spec.config(), body.supervision, body.pace, list(body.manual_arms))
             tid = trial.id
         worker.submit(tid)
         return TrialCreated(id=tid)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from autonomy.trial import FailureMode
 
@@ -27,6 +27,24 @@ class TrialRequest(BaseModel):
     pace: float | None = Field(
         None, gt=0, le=20, description="hold sim time to this multiple of real time (1: real time); none: full speed"
     )
+    manual_arms: list[Literal["left", "right"]] = Field(
+        default_factory=list,
+        description="arms a person drives from the start (both: a human teleoperation trial, the paper's baseline)",
+    )
+
+    @field_validator("manual_arms")
+    @classmethod
+    def _distinct(cls, v: list[str]) -> list[str]:
+        if len(set(v)) != len(v):
+            raise ValueError("each arm at most once")
+        return v
+
+    @model_validator(mode="after")
+    def _arms_in_the_trial(self) -> TrialRequest:
+        if self.arms == 1 and "right" in self.manual_arms:
+            raise ValueError("a one-arm trial has only the left arm to drive")
+        return self
+
     overrides: list[str] = Field(default_factory=list, description="config overrides, e.g. execution.max_step_m=0.05")
 
     @field_validator("overrides")
@@ -56,6 +74,7 @@ class TrialOut(BaseModel):
     profile: str
     supervision: str
     pace: float | None = None
+    manual_arms: list[str] = []
     overrides: list[str]
     code_version: str
     progress: float = Field(description="fragments removed / fragments")
