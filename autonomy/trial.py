@@ -60,7 +60,8 @@ FAILURE_MODES: tuple[str, ...] = get_args(FailureMode)  # the paper's nine, in i
 MATCH_M = 0.008  # a detection within this of a true fragment (or inside its outline) is that fragment
 OCCLUDED_M = 0.025  # a fragment this close (x-y) to a jaw may be hidden by it: not a false negative
 DEFAULT_CALIBRATION = Path("out") / "calibration.json"
-LIVE_PERIOD_S = 1 / 30  # a paced or watched trial is looked at every this many wall seconds
+LIVE_RATE_HZ = 40.0  # a paced or watched trial is looked at this often (wall): above the console's 30 Hz
+# target, since ticks that come in a burst (after a planner call, say) are dropped but one
 
 Progress = Callable[[str], None]
 
@@ -411,7 +412,7 @@ def run_trial(
     if pace is not None:
         watchers.append(Pacer(pace))
     if live is not None:
-        feed = LiveFeed(world, executor, live)
+        feed = LiveFeed(world, executor, live, LIVE_RATE_HZ)
         live(feed.static())
         watchers.append(feed)
     if watchers:
@@ -420,7 +421,7 @@ def run_trial(
             for w in watchers:
                 w(t)
 
-        world.watch(look, LIVE_PERIOD_S * (pace or 1.0))
+        world.watch(look, (pace or 1.0) / LIVE_RATE_HZ)
     t_start = world.t
     summary = executor.run(t_start + cfg.execution.time_limit_s, stop)
     world.watch(None)

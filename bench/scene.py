@@ -50,12 +50,15 @@ def run(seed: int = 0, seconds: float = 10.0, calibration: Path | None = None) -
                 page.on("websocket", lambda ws: ws.on("framereceived", lambda _f: messages.append(time.perf_counter())))
                 page.goto(f"http://127.0.0.1:{server.viser_port}/")
                 page.wait_for_timeout(3000)  # connected, the initial scene received
-                say(f"[3/3] measuring for {seconds:.0f} s")
+                say(f"[3/3] measuring for {seconds:.0f} s, then {seconds / 2:.0f} s at a quarter of the pixels")
                 _, before = server.call("GET", "/api/console", token="researcher")
                 t0 = time.perf_counter()
                 stamps = page.evaluate(COUNT_FRAMES, seconds)
                 t1 = time.perf_counter()
                 _, after = server.call("GET", "/api/console", token="researcher")
+                page.set_viewport_size({"width": 640, "height": 400})  # is the browser bound by its pixels?
+                page.wait_for_timeout(500)
+                small = page.evaluate(COUNT_FRAMES, seconds / 2)
                 browser.close()  # type: ignore[attr-defined]
             _, trial = server.call("GET", f"/api/trials/{tid}", token="researcher")
             server.call("POST", f"/api/trials/{tid}/cancel")
@@ -71,6 +74,7 @@ def run(seed: int = 0, seconds: float = 10.0, calibration: Path | None = None) -
         "browser_messages_hz": received / (t1 - t0),
         "browser_fps": (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0) if len(stamps) > 1 else 0.0,
         "browser_frame_p95_ms": sorted(gaps)[int(0.95 * (len(gaps) - 1))] if gaps else float("nan"),
+        "browser_fps_640x400": (len(small) - 1) / ((small[-1] - small[0]) / 1000.0) if len(small) > 1 else 0.0,
         "trial_status_during": trial["status"],  # type: ignore[index]
     }
 
@@ -80,9 +84,11 @@ def report(r: dict[str, object]) -> str:
         [
             "Console while a two-arm trial runs at real-time pace (server, trial and browser on the same 2 cores;"
             " software WebGL)",
-            f"  scene updates drawn (server):   {r['scene_updates_hz']:6.1f} Hz   (target >= 30)",
-            f"  websocket messages to browser: {r['browser_messages_hz']:6.1f} per s",
-            f"  browser frames drawn:          {r['browser_fps']:6.1f} fps, p95 frame {r['browser_frame_p95_ms']:.0f} ms",
+            f"  scene updates drawn (server):   {r['scene_updates_hz']:5.1f} Hz (target >= 30)",
+            f"  websocket messages to browser:  {r['browser_messages_hz']:5.1f} per s",
+            f"  browser frames drawn, 1280x800: {r['browser_fps']:5.1f} fps, p95 frame {r['browser_frame_p95_ms']:.0f} ms",
+            f"  browser frames drawn, 640x400:  {r['browser_fps_640x400']:5.1f} fps"
+            f" ({r['browser_fps_640x400'] / max(r['browser_fps'], 1e-9):.1f}x: bound by drawing pixels in software)",
             f"  over {r['seconds']:.1f} s; the trial was {r['trial_status_during']} throughout",
         ]
     )
