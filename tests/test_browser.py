@@ -11,6 +11,7 @@ import os
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bench.api import ServerProcess
@@ -81,7 +82,7 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
     tid = 1
 
     decided = {"detections": 0, "plan": 0}
-    took = moved = handed_back = False
+    took = moved = handed_back = edited = False
     t0 = time.time()
     while time.time() - t0 < 300:
         row = page.query_selector(f"#trial-table tbody tr[data-id='{tid}'] td:nth-child(3)")
@@ -95,6 +96,16 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
             kind = "detections" if button.get_attribute("data-action") == "confirm-detections" else "plan"
             if sum(decided.values()) == 0:
                 _shot(page, "2-detections-to-confirm")
+                # The surgeon rejects detection 0 with a click and adds one by clicking the surface beside it.
+                _, pending = server.call("GET", f"/api/trials/{tid}/pending", token=RE)
+                shown = pending["pending"][0]["content"]["positions"]  # type: ignore[index]
+                circle = page.query_selector("#map circle.detection[data-index='0']")
+                c = circle.bounding_box()
+                circle.click()
+                page.mouse.click(c["x"] + c["width"] / 2 + 14, c["y"] + c["height"] / 2)
+                page.wait_for_selector("#map path.added")
+                _shot(page, "2b-detections-edited")
+                edited = True
             button.click()
             page.wait_for_function("document.querySelector('#message').textContent.includes('done')")
             decided[kind] += 1
@@ -123,7 +134,15 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
     assert trial["status"] == "done", trial  # type: ignore[index]
     assert trial["metrics"]["fragments_removed"] == 2  # type: ignore[index]
     assert decided["detections"] >= 1 and decided["plan"] >= 2 and took and moved and handed_back
-    # What the page did is what the trial recorded: the person's approvals, and the arm handed over and back.
+    # What the page did is what the trial recorded: the edit (one dropped, one added 14 px = a few
+    # mm beside it), the person's approvals, and the arm handed over and back.
+    assert edited
+    first = _events(server, tid, "DetectionsReviewed")[0]
+    assert first["action"] == "edit" and first["by"] == "operator (api)" and len(first["positions"]) == len(shown)
+    kept = [p for p in first["positions"] if p not in shown]
+    assert len(kept) == 1 and shown[0] not in first["positions"]  # detection 0 out, one new one in...
+    gap = np.hypot(kept[0][0] - shown[0][0], kept[0][1] - shown[0][1])
+    assert 0.002 < gap < 0.012  # ...where the surgeon clicked, beside it
     reviews = _events(server, tid, "PlanReviewed")
     assert sum(r["by"] == "operator (api)" for r in reviews) == decided["plan"]
     assert {r["by"] for r in reviews} <= {"operator (api)", "corridor"}
