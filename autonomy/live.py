@@ -131,6 +131,8 @@ class LiveFeed:
                 est = ex.est[arm]
                 opening = GRASP_OPEN if ex.jaws_open[arm] else drv.grasp()
                 geometry = ArmGeometry(arm, est.T_world_rcm, opening)
+                # The sim's encoders read by a second reader (own noise), so that the view changes
+                # nothing; a real robot's encoders are read without drawing anything.
                 q_enc = drv.peek_joints() if hasattr(drv, "peek_joints") else drv.joints()
                 entry["est"] = _capsules(geometry, est.joint_estimate(q_enc))
                 entry["mode"] = ex.modes.get(arm, "auto")
@@ -142,8 +144,8 @@ class LiveFeed:
                         cached = (id(path), _tips(geometry, path))
                         self._plans[arm] = cached
                     entry["plan"] = cached[1]
-                step = ex._sweeping.get(arm)
-                if step is not None and ex.drivers[arm].is_moving():
+                step = ex.under_way(arm)
+                if step is not None:
                     entry["step"] = _tips(geometry, step)
             arms[arm] = entry
         out: dict[str, Any] = {"kind": "pose", "t": float(t_sim), "arms": arms}

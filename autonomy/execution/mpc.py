@@ -233,6 +233,10 @@ class MPCExecutor:
         self.last_frame: StereoFrame | None = None
         self.running_plans: dict[ArmSide, Array] = {}  # each arm's last plan that ran (estimated true joints)
 
+    def under_way(self, arm: ArmSide) -> Array | None:
+        """The step the arm is moving along now (estimated true joints), or None when it is still."""
+        return self._sweeping.get(arm) if self.drivers[arm].is_moving() else None
+
     # ---- one cycle -------------------------------------------------------------------------
     def run(self, time_limit_s: float | None = None, stop: object = None) -> ExecutionSummary:
         """Cycle until every arm's task is idle with nothing left to fetch, or the time limit.
