@@ -114,6 +114,8 @@ class ConsoleScene:
         self.image_right = gui.add_image(blank, label="right camera", format="jpeg")
 
     def _client_connected(self, client: Any) -> None:
+        stop = client.gui.add_button("E-STOP", color="red", hint="stop the running trial; latched until reset")
+        stop.on_click(lambda e: self.act(e.client_id, "estop", "", True))
         box = client.gui.add_text("Operator token", "", hint="needed to move an arm from here")
         box.on_update(lambda e: self._tokens.__setitem__(e.client_id, e.target.value.strip()))
         for arm in ("left", "right"):
@@ -142,7 +144,10 @@ class ConsoleScene:
             self._notify(client_id, "Refused", why)
             return why
         try:
-            if what == "mode":
+            if what == "estop":
+                self.worker.engage_estop(role)
+                message = f"e-stop engaged by {role}"
+            elif what == "mode":
                 message = teleop.set_mode(self.worker, arm, value, role)
             elif what == "jaws":
                 message = teleop.set_jaws(self.worker, arm, bool(value), role)

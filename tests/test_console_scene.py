@@ -63,6 +63,10 @@ class FakeWorker:
     def __init__(self) -> None:
         self.supervisor = FakeSupervisor()
         self.config = None
+        self.estops: list[str] = []
+
+    def engage_estop(self, by: str) -> None:
+        self.estops.append(by)
 
     def calibration(self):  # noqa: ANN201
         from autonomy.config import RigConfig
@@ -92,7 +96,8 @@ def test_a_console_action_without_the_operator_token_moves_nothing(scene):
     assert "researcher role may not" in s.act(7, "target", "left", (0.0, 0.0, 0.03))
     s.set_client_token(7, "guess")
     assert "operator token" in s.act(7, "jaws", "left", True)
-    assert worker.supervisor.set == [] and len(s.refused) == 4  # nothing reached the arm
+    assert "operator token" in s.act(7, "estop", "", True)
+    assert worker.supervisor.set == [] and worker.estops == [] and len(s.refused) == 5  # nothing reached the arm
     s.set_client_token(7, "op-token")
     assert s.act(7, "mode", "left", "manual") == "left arm: manual"
     assert "going to" in s.act(7, "target", "left", (0.01, 0.02, 0.03))
@@ -100,6 +105,7 @@ def test_a_console_action_without_the_operator_token_moves_nothing(scene):
     modes = [m for _, m in worker.supervisor.set]
     assert [m.mode for m in modes] == ["manual", "manual"] and all(m.by == "operator" for m in modes)
     assert s.act(8, "mode", "right", "manual").startswith("enter the operator token")  # tokens are per client
+    assert s.act(7, "estop", "", True) == "e-stop engaged by operator" and worker.estops == ["operator"]
 
 
 @pytest.mark.slow
