@@ -100,6 +100,7 @@ class ConsoleScene:
         self._detection_nodes: list[Any] = []
         self._nodes: dict[str, Any] = {}
         self._gizmos: dict[str, Any] = {}
+        self._tips: dict[str, tuple[float, float, float]] = {}  # each arm's estimated jaws, last drawn
         self._build_gui()
         self.viser.on_client_connect(self._client_connected)
         self.viser.on_client_disconnect(self._client_left)
@@ -151,8 +152,9 @@ class ConsoleScene:
                 message = teleop.set_mode(self.worker, arm, value, role)
             elif what == "jaws":
                 message = teleop.set_jaws(self.worker, arm, bool(value), role)
-            else:
-                message = teleop.drive(self.worker, arm, tuple(value), role)
+            else:  # a gizmo's drag: brought back into the workspace and the arm's reach
+                here = self._tips.get(arm)
+                message = teleop.drive(self.worker, arm, tuple(value), role, clamp_from=here)
         except teleop.Refused as e:
             self.refused.append(f"{what} {arm}: {e.detail}")
             self._notify(client_id, "Refused", e.detail)
@@ -248,6 +250,7 @@ class ConsoleScene:
             if arm not in self._arms or "est" not in entry:
                 continue
             self._nodes[f"arm_{arm}"].points = _segments(entry["est"])
+            self._tips[arm] = tuple(entry["tip"])
             mode = entry.get("mode", "auto")
             modes.append(f"{arm}: {mode}")
             if mode != self._modes.get(arm):  # the gizmo appears at the jaws when a person takes the arm

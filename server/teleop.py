@@ -59,11 +59,20 @@ def drive(
     jaw_angle: float = DEFAULT_JAW_ANGLE,
     closed: bool | None = None,
     speed_mps: float | None = None,
+    clamp_from: tuple[float, float, float] | None = None,
 ) -> str:
-    """Send a manual arm's jaws to ``position`` (world, m) with the jaws along ``jaw_angle`` [rad]."""
+    """Send a manual arm's jaws to ``position`` (world, m) with the jaws along ``jaw_angle`` [rad].
+
+    ``clamp_from`` (where the jaws are now): a target outside the workspace or out of reach is
+    brought back along the line from there to the last point the arm can reach (a gizmo's
+    drag), instead of being refused (a scripted request)."""
     _arm(arm)
+    if not all(np.isfinite(v) for v in position):
+        raise Refused(422, f"a target position must be finite, not {position}")
+    if clamp_from is not None:
+        position = tuple(float(np.clip(v, lo, hi)) for v, (lo, hi) in zip(position, WORKSPACE_M))  # type: ignore[assignment]
     for value, (lo, hi), name in zip(position, WORKSPACE_M, "xyz"):
-        if not np.isfinite(value) or not lo <= value <= hi:
+        if not lo <= value <= hi:
             raise Refused(422, f"{name} = {value:.4f} m is outside the workspace [{lo}, {hi}] m")
     sup = _supervisor(worker)
     if sup.arm_mode(arm).mode != "manual":
@@ -71,15 +80,29 @@ def drive(
     limit = worker.config.sim.servo.tip_speed_mps if worker.config is not None else None
     if speed_mps is not None and limit is not None and speed_mps > limit:
         raise Refused(422, f"a tip speed of {speed_mps:.4f} m/s is above this trial's limit of {limit:.4f} m/s")
-    x, y, z = (float(v) for v in position)
     side: ArmSide = "left" if arm == "left" else "right"
-    found = reach_grasp(side, worker.calibration().T_world_rcm[arm], x, y, jaw_angle, z, None, JointLimits())
+    T_rcm = worker.calibration().T_world_rcm[arm]
+
+    def reach(p: Any) -> Any:
+        return reach_grasp(side, T_rcm, float(p[0]), float(p[1]), jaw_angle, float(p[2]), None, JointLimits())
+
+    x, y, z = (float(v) for v in position)
+    found = reach(position)
+    clamped = ""
+    if found is None and clamp_from is not None and reach(clamp_from) is not None:
+        a, b = np.asarray(clamp_from, dtype=float), np.asarray(position, dtype=float)
+        lo, hi = 0.0, 1.0  # reachable at lo, not at hi
+        for _ in range(12):  # to 1/4096 of the drag
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if reach(a + mid * (b - a)) is not None else (lo, mid)
+        x, y, z = (float(v) for v in a + lo * (b - a))
+        found, clamped = reach((x, y, z)), " (as far as its joint limits allow)"
     if found is None:
         raise Refused(422, f"the {arm} arm cannot reach ({x:.4f}, {y:.4f}, {z:.4f}) m within its joint limits")
     current = sup.arm_mode(arm)
     jaws = current.closed if closed is None else closed
     sup.set_mode(arm, ArmMode("manual", found[0], jaws, role, speed_mps))
-    return f"{arm} arm: going to ({x:.4f}, {y:.4f}, {z:.4f}) m"
+    return f"{arm} arm: going to ({x:.4f}, {y:.4f}, {z:.4f}) m{clamped}"
 
 
 def set_jaws(worker: Any, arm: str, closed: bool, role: str) -> str:

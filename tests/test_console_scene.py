@@ -101,7 +101,8 @@ def test_a_console_action_without_the_operator_token_moves_nothing(scene):
     s.set_client_token(7, "op-token")
     assert s.act(7, "mode", "left", "manual") == "left arm: manual"
     assert "going to" in s.act(7, "target", "left", (0.01, 0.02, 0.03))
-    assert "outside the workspace" in s.act(7, "target", "left", (0.5, 0.0, 0.03))  # teleop's own checks
+    assert "outside the workspace" in s.act(7, "target", "left", (0.5, 0.0, 0.03))  # teleop's own checks...
+
     modes = [m for _, m in worker.supervisor.set]
     assert [m.mode for m in modes] == ["manual", "manual"] and all(m.by == "operator" for m in modes)
     assert s.act(8, "mode", "right", "manual").startswith("enter the operator token")  # tokens are per client
@@ -126,3 +127,29 @@ def test_a_snapshot_is_drawn_as_it_was_sent(scene, calibrated_rig):
         np.testing.assert_allclose(s._nodes[f"ghost_{arm}"].points, np.asarray(last["arms"][arm]["true"]), atol=1e-6)
     s.update(2, {"kind": "pose", "t": 0.0, "arms": {}})  # a snapshot of another trial before its scene: ignored
     assert s.applied >= 5
+
+
+def test_a_drag_out_of_reach_is_brought_back_along_the_line_and_a_request_is_refused():
+    from autonomy.kinematics import JointLimits, reach_grasp
+    from server import teleop
+
+    worker = FakeWorker()
+    worker.supervisor.modes["right"] = ArmMode("manual", None, None, "operator")
+    here, far = (0.05, 0.045, 0.03), (-0.08, 0.08, 0.10)  # the right arm cannot reach the far corner
+    with pytest.raises(teleop.Refused, match="cannot reach"):
+        teleop.drive(worker, "right", far, "operator")
+    out = teleop.drive(worker, "right", (0.2, 0.045, 0.03), "operator", clamp_from=here)
+    assert "going to (0.0800, 0.0450, 0.0300)" in out  # into the workspace's edge
+    out = teleop.drive(worker, "right", far, "operator", clamp_from=here)
+    assert "as far as its joint limits allow" in out
+    x, y, z = (float(v) for v in out.split("(")[1].split(")")[0].split(","))
+    a, b, p = np.array(here), np.array(far), np.array([x, y, z])
+    s = float(np.dot(p - a, b - a) / np.dot(b - a, b - a))
+    assert 0 < s < 1 and np.linalg.norm(a + s * (b - a) - p) < 1e-3  # on the line of the drag
+    T_rcm = worker.calibration().T_world_rcm["right"]
+
+    def reachable(q):
+        return reach_grasp("right", T_rcm, q[0], q[1], np.pi / 2, q[2], None, JointLimits()) is not None
+
+    assert reachable(p) and not reachable(a + min(s + 0.01, 1.0) * (b - a))  # as far as it goes, no further
+    assert worker.supervisor.modes["right"].target is not None

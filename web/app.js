@@ -139,7 +139,7 @@ $("#map").addEventListener("click", (ev) => {
     drawMap();
   } else if (state.manualArm) {
     const z = parseFloat($("#target-z").value);
-    act(`${state.manualArm} arm`, () => api("POST", `/api/arms/${state.manualArm}/target`, { position: [x, y, z] }));
+    act("target", () => api("POST", `/api/arms/${state.manualArm}/target`, { position: [x, y, z] }));
   }
 });
 
@@ -164,7 +164,8 @@ function showPending(items) {
     div.append(button("Confirm detections", "confirm-detections", () => decideDetections(first)));
     div.append(button("Reject", "reject-detections", () => decide(first, { action: "reject" })));
   } else {
-    div.innerHTML = `<p><b>A plan</b> for the ${first.arm} arm (t = ${first.t.toFixed(1)} s), to (${first.content.target.map((v) => (v * 1000).toFixed(0)).join(", ")}) mm</p>`;
+    const mm = (p) => `(${p.map((v) => (v * 1000).toFixed(0)).join(", ")})`;
+    div.innerHTML = `<p><b>A plan</b> for the ${first.arm} arm (t = ${first.t.toFixed(1)} s): jaws from ${mm(first.content.start)} to ${mm(first.content.target)} mm</p>`;
     div.append(button("Approve plan", "approve-plan", () => decide(first, { action: "approve" })));
     div.append(button("Reject plan", "reject-plan", () => decide(first, { action: "reject", note: "rejected in the console" })));
   }
@@ -195,7 +196,7 @@ $$(".arm button").forEach((b) => b.addEventListener("click", async () => {
   const arm = b.closest(".arm").dataset.arm;
   const what = b.dataset.act;
   if (what === "manual" || what === "auto") {
-    const out = await act(`${arm} arm`, () => api("POST", `/api/arms/${arm}/mode`, { mode: what }));
+    const out = await act("mode", () => api("POST", `/api/arms/${arm}/mode`, { mode: what }));
     if (out) {
       state.modes[arm] = what;
       state.manualArm = what === "manual" ? arm : (state.manualArm === arm ? null : state.manualArm);
@@ -205,9 +206,8 @@ $$(".arm button").forEach((b) => b.addEventListener("click", async () => {
       drawMap();
     }
   } else {
-    // Jaws: a target where the arm was last sent, with the jaws changed.
     const body = { closed: what === "close" };
-    await act(`${arm} jaws`, () => api("POST", `/api/arms/${arm}/jaws`, body));
+    await act("jaws", () => api("POST", `/api/arms/${arm}/jaws`, body));
   }
 }));
 
