@@ -40,7 +40,7 @@ class GuardedViser(viser.ViserServer):
         self.gui.configure_theme(show_share_button=False, control_width="medium", show_logo=False)
         self.scene.set_up_direction("+z")
         cam = self.initial_camera  # from the front and above, as the stereo cameras look [m]
-        cam.position, cam.look_at, cam.up = (0.0, -0.26, 0.22), (0.0, -0.01, 0.0), (0.0, 0.0, 1.0)
+        cam.position, cam.look_at, cam.up = (0.0, -0.19, 0.16), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)
         cam.near, cam.far = 0.01, 10.0
 
     def request_share_url(self, verbose: bool = True) -> str | None:
@@ -230,7 +230,7 @@ class ConsoleScene:
                 gizmo.on_update(functools.partial(self._dragged, arm=arm))
                 self._gizmos[arm] = gizmo
         self._nodes["fragments_true"] = sc.add_line_segments(
-            "/truth/fragments", zero[:1], TRUE_FRAGMENT, thickness=0.0008
+            "/truth/fragments", zero[:1], TRUE_FRAGMENT, thickness=0.0015
         )
         self._nodes["cloud"] = sc.add_point_cloud(
             "/belief/cloud", np.zeros((1, 3), np.float32), CLOUD, point_size=0.0012
@@ -287,7 +287,7 @@ class ConsoleScene:
         self._detection_nodes = []
         for i, c in enumerate(centroids):
             node = self.viser.scene.add_icosphere(
-                f"/belief/detections/{i}", radius=0.002, color=(220, 30, 30), position=c
+                f"/belief/detections/{i}", radius=0.003, color=(220, 30, 30), position=c
             )
             node.on_click(functools.partial(self._select, i, c))
             self._detection_nodes.append(node)
