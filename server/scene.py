@@ -61,14 +61,9 @@ def _polyline(points: np.ndarray) -> np.ndarray:
     return np.stack([p[:-1], p[1:]], axis=1)
 
 
-def _set_segments(node: Any, segments: np.ndarray, colour: tuple[int, int, int]) -> None:
-    """New segments for a one-colour node (its colours follow the segment count)."""
-    if node.points.shape != segments.shape:
-        node.colors = np.broadcast_to(np.array(colour, np.uint8), segments.shape).copy()
-    node.points = segments
-
-
 def _set_points(node: Any, points: np.ndarray, colour: tuple[int, int, int]) -> None:
+    """New points (or segments) for a one-colour node: viser keeps a colour per point, so the
+    colours are sent again only when the count changes."""
     if node.points.shape != points.shape:
         node.colors = np.broadcast_to(np.array(colour, np.uint8), points.shape).copy()
     node.points = points
@@ -258,14 +253,14 @@ class ConsoleScene:
                 self._gizmos[arm].position = tuple(entry["tip"])
                 self._gizmos[arm].visible = mode == "manual"
             if "plan" in entry:
-                _set_segments(self._nodes[f"plan_{arm}"], _polyline(entry["plan"]), PLAN[arm])
+                _set_points(self._nodes[f"plan_{arm}"], _polyline(entry["plan"]), PLAN[arm])
             step = entry.get("step")
-            _set_segments(self._nodes[f"step_{arm}"], _polyline(step if step is not None else np.zeros((1, 3))), STEP)
+            _set_points(self._nodes[f"step_{arm}"], _polyline(step if step is not None else np.zeros((1, 3))), STEP)
         outlines = [np.column_stack([f["outline"], np.full(len(f["outline"]), 0.0005)]) for f in snap["fragments_true"]
                     if f["status"] == "surface"]  # fmt: skip
         if outlines:
             segs = np.vstack([_polyline(np.vstack([o, o[:1]])) for o in outlines])
-            _set_segments(self._nodes["fragments_true"], segs, TRUE_FRAGMENT)
+            _set_points(self._nodes["fragments_true"], segs, TRUE_FRAGMENT)
         if "detections" in snap:
             self._show_detections(snap["detections"])
         if "cloud" in snap and len(snap["cloud"]):
