@@ -105,6 +105,7 @@ class TrialWorker:
         self.db = str(db)
         self.calibration_path = calibration
         self.say = say
+        self.activity = ""  # what the robot is busy with before a trial can start (shown in the console)
         self._queue: queue.Queue[int | None] = queue.Queue()
         self._calib: Any = None
         self._lock = threading.Lock()
@@ -183,7 +184,14 @@ class TrialWorker:
         if self._calib is None:
             from autonomy.trial import load_or_calibrate
 
-            self._calib = load_or_calibrate(self.calibration_path, config, self.say)
+            def progress(message: str) -> None:
+                self.activity = f"calibrating the rig (once, before the first trial): {message}"
+                self.say(message)
+
+            try:
+                self._calib = load_or_calibrate(self.calibration_path, config, progress)
+            finally:
+                self.activity = ""
         return self._calib
 
     def _relay(self, tid: int, live: Any, done: threading.Event) -> None:

@@ -264,9 +264,11 @@ async function refresh() {
     const prev = state.running;
     state.running = running ? running.id : null;
     $("#live-id").textContent = running ? `#${running.id}` : "";
+    const queued = trials.some((t) => t.status === "queued");
+    const activity = !running && queued ? (await api("GET", "/api/console")).activity : "";
     $("#live-status").textContent = running
       ? `${running.arms} arm(s), ${running.fragments} fragments, ${running.profile}, ${running.supervision}`
-      : "No trial running.";
+      : activity || (queued ? "A trial is queued." : "No trial running.");
     $("#live-progress").value = running ? running.progress : 0;
     if (running && running.id !== prev) startedBy(running);
     if (running) showPending((await api("GET", `/api/trials/${running.id}/pending`)).pending);

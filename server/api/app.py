@@ -386,9 +386,12 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
         """Where the 3D console is (its port on this host), and how fast it is drawing."""
         scene = request.app.state.scene
         workspace = [list(r) for r in teleop.WORKSPACE_M]
+        activity = request.app.state.worker.activity
         if scene is None:
-            return ConsoleInfo(port=None, frames=0, rate_hz=0.0, workspace=workspace)
-        return ConsoleInfo(port=scene.port, frames=scene.applied, rate_hz=scene.rate_hz(), workspace=workspace)
+            return ConsoleInfo(port=None, frames=0, rate_hz=0.0, workspace=workspace, activity=activity)
+        return ConsoleInfo(
+            port=scene.port, frames=scene.applied, rate_hz=scene.rate_hz(), workspace=workspace, activity=activity
+        )
 
     web = Path(__file__).resolve().parents[2] / "web"
     if web.is_dir():  # the page: static files, no build step

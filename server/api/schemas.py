@@ -219,6 +219,7 @@ class ConsoleInfo(BaseModel):
     frames: int
     rate_hz: float
     workspace: list[list[float]] = Field(description="x, y, z ranges [m] a manual target may take")
+    activity: str = Field("", description="what the robot is busy with before the next trial can start")
 
 
 class JawsBody(BaseModel):
