@@ -33,6 +33,11 @@ async function api(method, path, body) {
   return data;
 }
 
+// Text from the server goes into HTML only escaped.
+function esc(v) {
+  return String(v).replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
+}
+
 function say(text, ok = false) {
   const m = $("#message");
   m.textContent = text;
@@ -160,12 +165,12 @@ function showPending(items) {
   div.className = "item";
   div.dataset.kind = first.kind;
   if (first.kind === "detections") {
-    div.innerHTML = `<p><b>${first.content.positions.length} detections</b> for the ${first.arm} arm (t = ${first.t.toFixed(1)} s)</p>`;
+    div.innerHTML = `<p><b>${first.content.positions.length} detections</b> for the ${esc(first.arm)} arm (t = ${first.t.toFixed(1)} s)</p>`;
     div.append(button("Confirm detections", "confirm-detections", () => decideDetections(first)));
     div.append(button("Reject", "reject-detections", () => decide(first, { action: "reject" })));
   } else {
     const mm = (p) => `(${p.map((v) => (v * 1000).toFixed(0)).join(", ")})`;
-    div.innerHTML = `<p><b>A plan</b> for the ${first.arm} arm (t = ${first.t.toFixed(1)} s): jaws from ${mm(first.content.start)} to ${mm(first.content.target)} mm</p>`;
+    div.innerHTML = `<p><b>A plan</b> for the ${esc(first.arm)} arm (t = ${first.t.toFixed(1)} s): jaws from ${mm(first.content.start)} to ${mm(first.content.target)} mm</p>`;
     div.append(button("Approve plan", "approve-plan", () => decide(first, { action: "approve" })));
     div.append(button("Reject plan", "reject-plan", () => decide(first, { action: "reject", note: "rejected in the console" })));
   }
@@ -245,8 +250,8 @@ function showTrials(trials) {
     const tr = document.createElement("tr");
     tr.dataset.id = t.id;
     tr.innerHTML = `<td><input type="checkbox" ${state.selected.has(t.id) ? "checked" : ""}></td><td>${t.id}</td>
-      <td class="status-${t.status}">${t.status}</td><td>${t.profile}</td><td class="num">${t.arms}</td>
-      <td class="num">${t.fragments}</td><td>${t.supervision}</td><td class="num">${fmt(100 * t.progress, 0)}%</td>
+      <td class="status-${esc(t.status)}">${esc(t.status)}</td><td>${esc(t.profile)}</td><td class="num">${t.arms}</td>
+      <td class="num">${t.fragments}</td><td>${esc(t.supervision)}</td><td class="num">${fmt(100 * t.progress, 0)}%</td>
       <td class="num">${m.fragments_removed ?? "-"}</td><td class="num">${fmt(m.per_fragment_s)}</td><td class="num">${m.collisions ?? "-"}</td>`;
     tr.querySelector("input").addEventListener("change", (ev) => {
       if (ev.target.checked) state.selected.add(t.id); else state.selected.delete(t.id);
@@ -322,9 +327,9 @@ function showReport(groups) {
   ];
   const table = document.createElement("table");
   table.id = "table1";
-  table.innerHTML = `<thead><tr><th></th>${names.map((n) => `<th>${n}</th>`).join("")}</tr></thead>`;
+  table.innerHTML = `<thead><tr><th></th>${names.map((n) => `<th>${esc(n)}</th>`).join("")}</tr></thead>`;
   const body = document.createElement("tbody");
-  for (const [label, f] of rows) body.innerHTML += `<tr><td>${label}</td>${names.map((n) => `<td class="num">${f(groups[n])}</td>`).join("")}</tr>`;
+  for (const [label, f] of rows) body.innerHTML += `<tr><td>${label}</td>${names.map((n) => `<td class="num">${esc(f(groups[n]))}</td>`).join("")}</tr>`;
   table.append(body);
   box.append(table);
   box.append(breakdownChart(groups));
