@@ -323,3 +323,13 @@ def test_a_trial_by_hand_starts_with_both_arms_manual_and_ends_when_the_surface_
         ("left", "manual", "operator"),
         ("right", "manual", "operator"),
     }
+
+
+def test_a_paced_trial_keeps_to_its_multiple_of_real_time(server):
+    _, paced = server.call("POST", "/api/trials", {"arms": 1, "fragments": 1, "seed": 4, "pace": 4})
+    b = server.wait_for(paced["id"], ("done", "failed"))  # type: ignore[index]
+    m = b["metrics"]
+    assert b["status"] == "done" and b["pace"] == 4.0
+    # Held back to a quarter of its sim time at least: a lower bound (a slow machine only makes
+    # it longer; unpaced, this trial takes a fraction of it).
+    assert m["wall_seconds"] >= 0.95 * m["sim_seconds"] / 4
