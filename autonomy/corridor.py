@@ -11,15 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from autonomy.geometry import Array
-from autonomy.kinematics import ArmSide, fk
 
 CORRIDOR_M = 0.005  # how far a replan's jaw tips may stray from an approved plan's [m]
-
-
-def tip_path(path: Array, arm: ArmSide, T_world_rcm: Array) -> Array:
-    """Jaw tip positions (N, 3) in the world [m] along a joint path (N, 6)."""
-    P = np.atleast_2d(np.asarray(path, dtype=float))
-    return np.array([(T_world_rcm @ fk(q, arm))[:3, 3] for q in P])
 
 
 def distance_to_polyline(points: Array, polyline: Array) -> Array:

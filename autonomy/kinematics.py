@@ -315,6 +315,11 @@ def finger_angles(grasp: float) -> tuple[float, float]:
     return (-0.5 * grasp, 0.5 * grasp)
 
 
+def tip_positions(path: Array, arm: ArmSide, T_world_rcm: Array) -> Array:
+    """World positions (N, 3) of the tip at each waypoint of a joint path (N, 6) [m]."""
+    return np.array([(T_world_rcm @ fk(q, arm))[:3, 3] for q in np.atleast_2d(path)])
+
+
 def capsules(T_world_rcm: Array, q: Array, arm: ArmSide, grasp: float) -> list[Capsule]:
     """Link capsules in the world frame: shaft, wrist link and the two jaw fingers."""
     Fs = frames(q, arm)

@@ -18,8 +18,7 @@ import cv2
 import numpy as np
 
 from autonomy.geometry import Array
-from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide
-from autonomy.planning.arm_model import ArmGeometry
+from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, capsules, tip_positions
 
 RESYNC_S = 0.25  # behind the wall clock by more than this (a person took their time): start again from now
 IMAGE_WIDTH = 320  # camera images in a snapshot [px], JPEG
@@ -57,16 +56,9 @@ class Pacer:
             self._anchor = (t_sim, now)
 
 
-def _capsules(geometry: ArmGeometry, q: Array) -> Array:
+def _segments(T_world_rcm: Array, q: Array, arm: ArmSide, opening: float) -> Array:
     """The arm's shaft, wrist and two jaws as segments (4, 2, 3) in the world [m]."""
-    a, b = geometry.capsules(geometry.world_frames(q[None]))
-    return np.stack([a[0], b[0]], axis=1)
-
-
-def _tips(geometry: ArmGeometry, path: Array) -> Array:
-    """Jaw tip positions (N, 3) along a joint path (N, 6) [m]."""
-    T, _ = geometry.gripper(geometry.world_frames(np.atleast_2d(path)))
-    return np.asarray(T[:, :3, 3])
+    return np.array([[c.a, c.b] for c in capsules(T_world_rcm, q, arm, opening)])
 
 
 def _jpeg(image: np.ndarray) -> bytes:
@@ -123,30 +115,29 @@ class LiveFeed:
         ex, truth = self.executor, self.world.truth
         arms: dict[str, Any] = {}
         for arm in ARMS:
-            opening_true = truth.grasp(arm)
-            ghost = ArmGeometry(arm, truth.T_world_rcm(arm), opening_true)
-            entry: dict[str, Any] = {"true": _capsules(ghost, truth.joints(arm))}
+            entry: dict[str, Any] = {
+                "true": _segments(truth.T_world_rcm(arm), truth.joints(arm), arm, truth.grasp(arm))
+            }
             if arm in ex.drivers:
                 drv = ex.drivers[arm]
                 est = ex.est[arm]
                 opening = GRASP_OPEN if ex.jaws_open[arm] else drv.grasp()
-                geometry = ArmGeometry(arm, est.T_world_rcm, opening)
                 # The sim's encoders read by a second reader (own noise), so that the view changes
                 # nothing; a real robot's encoders are read without drawing anything.
                 q_enc = drv.peek_joints() if hasattr(drv, "peek_joints") else drv.joints()
-                entry["est"] = _capsules(geometry, est.joint_estimate(q_enc))
+                entry["est"] = _segments(est.T_world_rcm, est.joint_estimate(q_enc), arm, opening)
                 entry["mode"] = ex.modes.get(arm, "auto")
                 entry["tip"] = entry["est"][1, 1].tolist()
                 path = ex.running_plans.get(arm)
                 if path is not None:
                     cached = self._plans.get(arm)
                     if cached is None or cached[0] != id(path):
-                        cached = (id(path), _tips(geometry, path))
+                        cached = (id(path), tip_positions(path, arm, est.T_world_rcm))
                         self._plans[arm] = cached
                     entry["plan"] = cached[1]
                 step = ex.under_way(arm)
                 if step is not None:
-                    entry["step"] = _tips(geometry, step)
+                    entry["step"] = tip_positions(step, arm, est.T_world_rcm)
             arms[arm] = entry
         out: dict[str, Any] = {"kind": "pose", "t": float(t_sim), "arms": arms}
         out["fragments_true"] = [

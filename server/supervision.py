@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from autonomy.corridor import Corridors, tip_path
-from autonomy.kinematics import ArmSide
+from autonomy.corridor import Corridors
+from autonomy.kinematics import ArmSide, tip_positions
 from autonomy.ports import ArmMode, DetectionDecision, DetectionReview, PlanDecision, PlanReview
 
 POLL_S = 0.05
@@ -105,7 +105,7 @@ class TrialSideSupervisor:
             return PlanDecision("approve", "auto")
         tips = None
         if review.arm in self.T_world_rcm:
-            tips = tip_path(review.path, review.arm, np.asarray(self.T_world_rcm[review.arm]))
+            tips = tip_positions(review.path, review.arm, np.asarray(self.T_world_rcm[review.arm]))
             if self.supervision == "confirm-plans" and self.corridors.covers(review.arm, tips):
                 return PlanDecision("approve", "corridor", "inside an approved plan's corridor")
         content = {

@@ -232,8 +232,9 @@ class TrialWorker:
             spec = TrialSpec(t.arms, t.fragments, t.seed, t.profile, tuple(t.overrides))
             by_hand = list(t.manual_arms or [])
         stop, ask, answer, modes = _SPAWN.Event(), _SPAWN.Queue(), _SPAWN.Queue(), _SPAWN.Queue()
+        config = spec.config()
         try:
-            self._calibration(spec.config())  # made here once if missing (and used for manual targets)
+            self._calibration(config)  # made here once if missing (and used for manual targets)
         except Exception as e:  # noqa: BLE001 - stored with the trial
             with self.factory() as s:
                 fail_trial(s, tid, f"calibration: {type(e).__name__}: {e}")
@@ -254,7 +255,7 @@ class TrialWorker:
             threading.Thread(target=self._relay, args=(tid, live, done), name="live-relay", daemon=True).start()
         with self._lock:
             self.running, self.supervisor, self._stop = tid, sup, stop
-            self.config = spec.config()  # the running trial's limits, for checking manual targets
+            self.config = config  # the running trial's limits, for checking manual targets
         try:
             proc.start()
             while proc.is_alive():

@@ -49,3 +49,11 @@ def calibrated_rig():
     calib = calibrate_sim_rig(world)
     calibrate_error_models(world, calib, poses=30, frames=1)
     return calib
+
+
+@pytest.fixture(scope="session")
+def calibration_file(calibrated_rig, tmp_path_factory):
+    """The calibrated rig saved to a file, for servers started in a subprocess."""
+    p = tmp_path_factory.mktemp("calib") / "calibration.json"
+    calibrated_rig.save(p)
+    return p

@@ -25,13 +25,6 @@ def supervise(server, tid, answer, timeout=240.0):
     raise TimeoutError(f"trial {tid} did not end")
 
 
-@pytest.fixture(scope="module")
-def calibration_file(calibrated_rig, tmp_path_factory):
-    p = tmp_path_factory.mktemp("calib") / "calibration.json"
-    calibrated_rig.save(p)
-    return p
-
-
 @pytest.fixture
 def server(tmp_path, calibration_file):
     s = ServerProcess(tmp_path, calibration_file, OP, RE).start()

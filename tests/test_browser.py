@@ -27,13 +27,6 @@ playwright_sync = pytest.importorskip("playwright.sync_api")
 pytestmark = pytest.mark.slow
 
 
-@pytest.fixture(scope="module")
-def calibration_file(calibrated_rig, tmp_path_factory):
-    p = tmp_path_factory.mktemp("calib") / "calibration.json"
-    calibrated_rig.save(p)
-    return p
-
-
 @pytest.fixture
 def server(tmp_path, calibration_file):
     s = ServerProcess(tmp_path, calibration_file, OP, RE, console=True).start()

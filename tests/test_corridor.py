@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from autonomy.config import RigConfig
-from autonomy.corridor import Corridors, distance_to_polyline, tip_path
-from autonomy.kinematics import fk, reach_grasp
+from autonomy.corridor import Corridors, distance_to_polyline
+from autonomy.kinematics import fk, reach_grasp, tip_positions
 from autonomy.ports import DetectionReview, PlanReview
 from autonomy.scene import nominal_mount
 from server.supervision import TrialSideSupervisor
@@ -33,9 +33,9 @@ def _path(x: float, y: float, z0: float = 0.06, z1: float = 0.02) -> np.ndarray:
     return np.array([reach_grasp("left", T_RCM["left"], x, y, np.pi / 2, z)[1] for z in np.linspace(z0, z1, 8)])
 
 
-def test_tip_path_is_forward_kinematics_of_each_waypoint():
+def test_tip_positions_are_forward_kinematics_of_each_waypoint():
     P = _path(0.01, 0.02)
-    tips = tip_path(P, "left", T_RCM["left"])
+    tips = tip_positions(P, "left", T_RCM["left"])
     np.testing.assert_allclose(tips[3], (T_RCM["left"] @ fk(P[3], "left"))[:3, 3])
     T_end = reach_grasp("left", T_RCM["left"], 0.01, 0.02, np.pi / 2, 0.02)[0]
     np.testing.assert_allclose(tips[-1], T_end[:3, 3], atol=1e-9)

@@ -166,9 +166,8 @@ def test_export_refuses_bad_input_with_a_message(tmp_path, capsys):
     assert capsys.readouterr().out.startswith("trial_id,created_at,status")
 
 
-def test_debride_trial_with_db_stores_the_trial_for_export(calibrated_rig, tmp_path, capsys):
-    calib = tmp_path / "calibration.json"
-    calibrated_rig.save(calib)
+def test_debride_trial_with_db_stores_the_trial_for_export(calibration_file, tmp_path, capsys):
+    calib = calibration_file
     db = tmp_path / "cli.sqlite"
     args = ["--arms", "1", "--fragments", "0", "--seed", "1", "--profile", "fast", "--calibration", str(calib)]
     assert main(["trial", *args, "--db", str(db)]) == 0

@@ -42,7 +42,7 @@ from autonomy.events import (
 from autonomy.execution.arm_task import ArmTaskMachine, Beliefs, Check, Intent, Jaws, Move, Wait, fragment_box
 from autonomy.execution.coordination import PlannerBarrier
 from autonomy.geometry import Array, pose_error
-from autonomy.kinematics import GRASP_OPEN, ArmSide, JointLimits, fk
+from autonomy.kinematics import GRASP_OPEN, ArmSide, JointLimits, fk, tip_positions
 from autonomy.perception.fragments import FragmentDetection
 from autonomy.perception.markers import pickup_check
 from autonomy.perception.pipeline import Detections, Perception
@@ -101,11 +101,6 @@ class Estimator(Protocol):
     def joint_estimate(self, q_encoder: Array) -> Array: ...
     def command_for(self, q_true: Array, q_seed: Array | None = None, iterations: int = 5) -> Array: ...
     def sigma_m(self, q_encoder: Array, t: float) -> float: ...
-
-
-def tip_positions(path: Array, arm: ArmSide, T_world_rcm: Array) -> Array:
-    """World positions (N, 3) of the tip at each waypoint of a joint path [m]."""
-    return np.array([(T_world_rcm @ fk(q, arm))[:3, 3] for q in path])
 
 
 def tip_travel(path: Array, arm: ArmSide, T_world_rcm: Array) -> Array:
