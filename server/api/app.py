@@ -386,11 +386,9 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
         """Where the 3D console is (its port on this host), and how fast it is drawing."""
         scene = request.app.state.scene
         workspace = [list(r) for r in teleop.WORKSPACE_M]
-        activity = request.app.state.worker.activity
-        if scene is None:
-            return ConsoleInfo(port=None, frames=0, rate_hz=0.0, workspace=workspace, activity=activity)
+        port, frames, rate = (None, 0, 0.0) if scene is None else (scene.port, scene.applied, scene.rate_hz())
         return ConsoleInfo(
-            port=scene.port, frames=scene.applied, rate_hz=scene.rate_hz(), workspace=workspace, activity=activity
+            port=port, frames=frames, rate_hz=rate, workspace=workspace, activity=request.app.state.worker.activity
         )
 
     web = Path(__file__).resolve().parents[2] / "web"
