@@ -13,11 +13,46 @@ Poses are T_world_gripper (4x4, metres); joints follow ``autonomy.kinematics``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
 from autonomy.geometry import Array, interp, invert
 from autonomy.kinematics import ArmSide, JointLimits, fk, ik_nearest, jacobian
+
+
+class Estimator(Protocol):
+    """What execution needs of a pose estimator (ours or the paper's), for one arm.
+
+    Poses are T_world_gripper [m]; joints are (6,) vectors, encoder (``q_encoder``) or estimated
+    true (``q_true``); ``t`` is trial time [s]."""
+
+    arm: ArmSide
+    T_world_rcm: Array
+
+    def track(self, q_encoder: Array) -> None:
+        """Follow the encoders between detections (no detection this look)."""
+        ...
+
+    def observe(self, T_detected: Array, q_encoder: Array, t: float) -> None:
+        """Take a detected gripper pose, seen with the arm still at ``q_encoder``."""
+        ...
+
+    def estimate(self, q_encoder: Array) -> Array:
+        """The believed true T_world_gripper at ``q_encoder``."""
+        ...
+
+    def joint_estimate(self, q_encoder: Array) -> Array:
+        """The believed true joints at ``q_encoder``."""
+        ...
+
+    def command_for(self, q_true: Array, q_seed: Array | None = None, iterations: int = 5) -> Array:
+        """The encoder command that should bring the arm to true joints ``q_true``."""
+        ...
+
+    def sigma_m(self, q_encoder: Array, t: float) -> float:
+        """Predicted tip error at ``q_encoder`` [m] (inf when the estimator cannot tell)."""
+        ...
 
 
 class AdjustmentEstimator:

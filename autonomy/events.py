@@ -90,6 +90,25 @@ class NullSink:
         return None
 
 
+class EventBus:
+    """Hands every event to each of its listeners in turn (None listeners are left out).
+
+    The brain is given the bus, not the listeners: a listener that reads the sim's truth (the
+    failure labeller) hears every event but is never within the brain's reach through it."""
+
+    def __init__(self, *listeners: EventSink | None) -> None:
+        emits = tuple(s.emit for s in listeners if s is not None)
+
+        def emit(event: Event) -> None:
+            for fn in emits:
+                fn(event)
+
+        self._emit = emit
+
+    def emit(self, event: Event) -> None:
+        self._emit(event)
+
+
 @dataclass(frozen=True)
 class PlanComputed(Event):
     """A plan for one arm's next move: how long it took to compute [s] and its clearance [m]."""

@@ -8,6 +8,7 @@ the Supervisor port joins these with the execution layer.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -87,10 +88,14 @@ class ArmDriver(Protocol):
 
 @runtime_checkable
 class ArmGroup(Protocol):
-    """The arms driven together: each follows its joint path (all with the same number of
-    waypoints), every arm reaching each waypoint at the same instant, from rest."""
+    """The robot's arms: each one's driver by name, and the arms driven together."""
 
-    def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None: ...
+    arms: Mapping[ArmSide, ArmDriver]
+
+    def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None:
+        """Each arm follows its joint path (all with the same number of waypoints), every arm
+        reaching each waypoint at the same instant, from rest."""
+        ...
 
 
 @runtime_checkable

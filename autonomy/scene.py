@@ -1,4 +1,7 @@
-"""The worksurface, the receptacle, foam fragments and the arm mounts; a seeded scene generator.
+"""The worksurface, the receptacle, foam fragments and the arm mounts as designed.
+
+The generators of true scenes and as-built mounts live in the sim (``autonomy.sim.scene_gen``):
+the brain knows only the design.
 
 World frame: on the worksurface, +z up, x to the surgeon's right, y away from the front. The
 receptacle sits at the front (negative y); fragments lie in the area behind it. Fragments are
@@ -13,7 +16,7 @@ import numpy as np
 
 from autonomy.config import RigConfig, SceneConfig
 from autonomy.geometry import Array, exp_so3, invert, make, rot_z
-from autonomy.kinematics import ARMS, ArmSide
+from autonomy.kinematics import ArmSide
 
 
 @dataclass(frozen=True)
@@ -111,17 +114,6 @@ def nominal_mount(rig: RigConfig, arm: ArmSide) -> Array:
     return make(Mx @ R @ S, Mx @ p)
 
 
-def true_mounts(rig: RigConfig) -> dict[ArmSide, Array]:
-    """T_world_rcm as built: the nominal mount perturbed by a few mm and degrees (seeded by the rig)."""
-    rng = np.random.default_rng([rig.seed, 7])
-    out = {}
-    for arm in ARMS:
-        dp = rng.normal(0.0, rig.mount_error_m, 3)
-        dw = np.deg2rad(rng.normal(0.0, rig.mount_error_deg, 3))
-        out[arm] = nominal_mount(rig, arm) @ make(exp_so3(dw), dp)
-    return out
-
-
 # The removable bracket's checkerboard (squares, square size) and the board that marks the world.
 BRACKET_BOARD_SQUARES = (8, 6)
 BRACKET_BOARD_SQUARE_M = 0.005
@@ -147,22 +139,6 @@ def world_board_pose() -> Array:
     w = WORLD_BOARD_SQUARES[0] * WORLD_BOARD_SQUARE_M
     h = WORLD_BOARD_SQUARES[1] * WORLD_BOARD_SQUARE_M
     return make(np.eye(3), (-w / 2, 0.0325 - h / 2, 0.0))
-
-
-def _outline(rng: np.random.Generator, size: float) -> Array:
-    """An irregular, star-shaped outline about 'size' across, centred on its area centroid."""
-    n = 16
-    ang = np.linspace(0, 2 * np.pi, n, endpoint=False) + rng.uniform(-0.15, 0.15, n)
-    aspect = rng.uniform(0.55, 1.0)
-    r = np.ones(n)
-    for k, amp in ((2, 0.10), (3, 0.08), (5, 0.05)):
-        r += amp * rng.normal() * np.cos(k * ang + rng.uniform(0, 2 * np.pi))
-    r = np.clip(r, 0.6, 1.4)
-    pts = np.column_stack([np.cos(ang) * r, aspect * np.sin(ang) * r])
-    pts -= polygon_centroid(pts)
-    proj = [pts @ np.array([np.cos(a), np.sin(a)]) for a in np.linspace(0, np.pi, 36, endpoint=False)]
-    span = max(p.max() - p.min() for p in proj)
-    return pts * (size / span)
 
 
 def polygon_centroid(pts: Array) -> Array:
@@ -212,88 +188,8 @@ def polygon_distance(a: Array, b: Array) -> float:
     return best
 
 
-def generate_scene(cfg: SceneConfig, seed: int) -> Scene:
-    """Seeded layout of ``cfg.fragments`` fragments without overlap (or touching, when packed)."""
-    if cfg.fragments < 0:
-        raise ValueError("fragments must be >= 0")
-    if cfg.layout not in ("random", "packed", "edge"):
-        raise ValueError(f"unknown layout {cfg.layout!r}: choose random, packed or edge")
-    rng = np.random.default_rng([seed, 1])
-    x0, x1, y0, y1 = cfg.fragment_area_m
-    footprint = (0.5 * sum(cfg.size_range_m) + cfg.min_gap_m) ** 2
-    capacity = int(0.6 * (x1 - x0) * (y1 - y0) / footprint)
-    if cfg.fragments > capacity:
-        raise ValueError(
-            f"{cfg.fragments} fragments do not fit the fragment area (about {capacity} at most); use fewer"
-        )
-    placed: list[Fragment] = []
-    worlds: list[Array] = []
-    attempts = 0
-    while len(placed) < cfg.fragments:
-        attempts += 1
-        if attempts > 3000 * max(cfg.fragments, 1):
-            raise ValueError(f"could not place {cfg.fragments} fragments in the fragment area; use fewer")
-        size = rng.uniform(*cfg.size_range_m)
-        outline = _outline(rng, size)
-        height = rng.uniform(*cfg.height_range_m)
-        yaw = rng.uniform(-np.pi, np.pi)
-        margin = size / 2
-        touching = cfg.layout == "packed" and placed and len(placed) % 2 == 1
-        if touching:
-            # Place against the previous fragment, touching it: the lumping case.
-            prev = placed[-1]
-            direction = rng.uniform(0, 2 * np.pi)
-            u = np.array([np.cos(direction), np.sin(direction)])
-            frag = None
-            lo, hi = 0.0, 0.05
-            for _ in range(30):
-                mid = 0.5 * (lo + hi)
-                cand = Fragment(len(placed), outline, height, prev.x + u[0] * mid, prev.y + u[1] * mid, yaw)
-                if polygon_distance(cand.outline_world(), worlds[-1]) > 0.0:
-                    hi = mid
-                    frag = cand
-                else:
-                    lo = mid
-            if frag is None:
-                continue
-            gap = polygon_distance(frag.outline_world(), worlds[-1])
-            if gap > 0.0005:
-                continue
-        else:
-            if cfg.layout == "edge" and len(placed) % 2 == 0:
-                side = rng.integers(4)
-                xs = [
-                    x0 + margin,
-                    x1 - margin,
-                    rng.uniform(x0 + margin, x1 - margin),
-                    rng.uniform(x0 + margin, x1 - margin),
-                ][side]
-                ys = [
-                    rng.uniform(y0 + margin, y1 - margin),
-                    rng.uniform(y0 + margin, y1 - margin),
-                    y0 + margin,
-                    y1 - margin,
-                ][side]
-                x, y = float(xs), float(ys)
-            else:
-                x = rng.uniform(x0 + margin, x1 - margin)
-                y = rng.uniform(y0 + margin, y1 - margin)
-            frag = Fragment(len(placed), outline, height, x, y, yaw)
-        wo = frag.outline_world()
-        if wo[:, 0].min() < x0 or wo[:, 0].max() > x1 or wo[:, 1].min() < y0 or wo[:, 1].max() > y1:
-            continue
-        ok = True
-        for k, other in enumerate(worlds):
-            if touching and k == len(worlds) - 1:
-                continue
-            if polygon_distance(wo, other) < cfg.min_gap_m:
-                ok = False
-                break
-        if not ok:
-            continue
-        placed.append(frag)
-        worlds.append(wo)
-    rec = Receptacle(
+def nominal_receptacle(cfg: SceneConfig) -> Receptacle:
+    """The receptacle as designed (its place and size are known to the robot)."""
+    return Receptacle(
         cfg.receptacle_centre_m, cfg.receptacle_size_m, cfg.receptacle_wall_height_m, cfg.receptacle_wall_thickness_m
     )
-    return Scene(seed, tuple(placed), rec, cfg.fragment_area_m, cfg.worksurface_m)

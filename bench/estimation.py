@@ -20,10 +20,10 @@ import numpy as np
 from autonomy.config import PerceptionConfig, SimConfig
 from autonomy.estimation import AdjustmentEstimator, CalibratedEstimator, JointErrorModel
 from autonomy.geometry import invert, make, pose_error
+from autonomy.harness.rig_calibration import ERROR_POSES, calibrate_error_models, calibrate_sim_rig, park_arms
 from autonomy.kinematics import ARMS, fk, ik, random_grasp
 from autonomy.perception.colour import ColourImage
 from autonomy.perception.markers import detect_gripper
-from autonomy.rig_calibration import ERROR_POSES, calibrate_error_models, calibrate_sim_rig, park_arms
 from autonomy.sim.world import SimWorld
 from bench.common import finish, parser, say
 

@@ -20,10 +20,10 @@ from scipy.optimize import linear_sum_assignment
 
 from autonomy.config import PerceptionConfig, SimConfig
 from autonomy.geometry import Array, pose_error
+from autonomy.harness.rig_calibration import calibrate_sim_rig, park_arms
 from autonomy.kinematics import ARMS
 from autonomy.perception.markers import pickup_check
 from autonomy.perception.pipeline import Perception
-from autonomy.rig_calibration import calibrate_sim_rig, park_arms
 from autonomy.scene import polygon_distance
 from autonomy.sim.oracle import drive_true, true_grasp_pose
 from autonomy.sim.world import SimWorld

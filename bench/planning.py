@@ -31,8 +31,9 @@ from autonomy.planning.arm_model import ArmGeometry
 from autonomy.planning.collision import Box, receptacle_walls
 from autonomy.planning.planner import plan
 from autonomy.planning.problem import ArmTask
-from autonomy.scene import Scene, generate_scene, nominal_mount
+from autonomy.scene import Scene, nominal_mount
 from autonomy.sim.contact import _fcl_capsule
+from autonomy.sim.scene_gen import generate_scene
 from bench.common import finish, parser, say
 
 KINDS = ("adjacent", "crossing", "edge", "surface")

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from autonomy.config import SimConfig
-from autonomy.rig_calibration import ERROR_POSES
+from autonomy.harness.rig_calibration import ERROR_POSES
 
 
 def _scene_config(args: argparse.Namespace) -> SimConfig:
@@ -37,7 +37,7 @@ def _add_scene_args(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_scene(args: argparse.Namespace) -> int:
-    from autonomy.scene import generate_scene
+    from autonomy.sim.scene_gen import generate_scene
 
     scene = generate_scene(_scene_config(args).scene, args.seed)
     if args.json:
@@ -99,9 +99,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """Calibrate the simulated rig, print the figures, save the calibration file."""
     from autonomy.geometry import pose_error
+    from autonomy.harness.rig_calibration import calibrate_error_models, calibrate_sim_rig
     from autonomy.kinematics import ARMS
     from autonomy.perception.calibration import CalibrationError
-    from autonomy.rig_calibration import calibrate_error_models, calibrate_sim_rig
     from autonomy.sim.world import SimWorld
 
     base = SimConfig()
@@ -152,8 +152,9 @@ def _say(msg: str) -> None:
 
 def cmd_trial(args: argparse.Namespace) -> int:
     """One trial on the simulated robot; with --json the last line is its metrics."""
+    from autonomy.harness.rig_calibration import load_or_calibrate
+    from autonomy.harness.trial import TrialSpec, run_trial
     from autonomy.perception.calibration import CalibrationError
-    from autonomy.trial import TrialSpec, load_or_calibrate, run_trial
 
     spec = TrialSpec(args.arms, args.fragments, args.seed, args.profile, tuple(args.set or ()))
     config = spec.config()
@@ -251,7 +252,7 @@ def _when(text: str | None, name: str) -> object:
 
 def cmd_export(args: argparse.Namespace) -> int:
     """Tidy CSV of stored trials (or Table I as JSON), offline, from the database file."""
-    from autonomy.report import table1
+    from autonomy.harness.report import table1
     from server.db import make_engine, sessions, upgrade
     from server.export import TrialFilter, export
 
@@ -295,8 +296,8 @@ def _run_one(job: tuple) -> object:  # type: ignore[type-arg]
     """One trial of an experiment; a trial that crashes comes back as (spec, error) so that the others are kept."""
     import traceback
 
+    from autonomy.harness.trial import TrialSpec, run_trial
     from autonomy.perception.calibration import StereoCalibration
-    from autonomy.trial import TrialSpec, run_trial
 
     spec_args, calib_path = job
     spec = TrialSpec(*spec_args)
@@ -310,9 +311,10 @@ def _run_one(job: tuple) -> object:  # type: ignore[type-arg]
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     """Many trials: Table I beside the paper's, tidy CSVs and a chart of the time breakdown."""
+    from autonomy.harness.report import breakdown_chart, format_table1, table1, write_csvs
+    from autonomy.harness.rig_calibration import DEFAULT_CALIBRATION, load_or_calibrate
+    from autonomy.harness.trial import TrialSpec
     from autonomy.perception.calibration import CalibrationError
-    from autonomy.report import breakdown_chart, format_table1, table1, write_csvs
-    from autonomy.trial import DEFAULT_CALIBRATION, TrialSpec, load_or_calibrate
 
     try:
         arms = [int(a) for a in args.arms.split(",")]

@@ -21,8 +21,8 @@ from typing import Any
 from sqlalchemy import Select, select
 from sqlalchemy.orm import Session
 
-from autonomy.report import SHARES, TRIAL_COLUMNS
-from autonomy.trial import FAILURE_MODES
+from autonomy.harness.labelling import FAILURE_MODES
+from autonomy.harness.report import SHARES, TRIAL_COLUMNS
 from server.models import AttemptRow, EventRow, FailureRow, Trial
 
 TABLES = ("trials", "fragments", "failures", "events")

@@ -163,7 +163,7 @@ class ConsoleScene:
 
     # ---- scene -------------------------------------------------------------------------------------
     def update(self, trial_id: int, snap: dict[str, Any]) -> None:
-        """Draw one snapshot of the running trial (``autonomy.live.LiveFeed``)."""
+        """Draw one snapshot of the running trial (``autonomy.harness.live.LiveFeed``)."""
         with self._lock:
             if snap.get("kind") == "static":
                 self._static(trial_id, snap)

@@ -19,8 +19,8 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from autonomy.config import Config
 from autonomy.events import Event
-from autonomy.scene import generate_scene
-from autonomy.trial import TrialResult, TrialSpec
+from autonomy.harness.trial import TrialResult, TrialSpec
+from autonomy.sim.scene_gen import generate_scene
 from server.models import AttemptRow, ContactRow, EventRow, FailureRow, SceneFragment, Trial, utcnow
 
 
@@ -192,7 +192,7 @@ def run_and_store(
     ``trial_id``: a queued trial row to run; by default a new row is made. Returns the id and
     the result; an exception is stored as the trial's error (status ``failed``) and re-raised.
     """
-    from autonomy.trial import run_trial
+    from autonomy.harness.trial import run_trial
 
     cfg = config or spec.config()
     with factory() as s:

@@ -21,8 +21,8 @@ from typing import Any
 from sqlalchemy.orm import Session, sessionmaker
 
 from autonomy.events import Event, FragmentReleased
+from autonomy.harness.trial import TrialSpec
 from autonomy.ports import ArmMode
-from autonomy.trial import TrialSpec
 from server.models import Trial
 from server.store import fail_trial, mark_stopping, run_and_store
 from server.supervision import ServerSideSupervisor, TrialSideSupervisor
@@ -41,7 +41,7 @@ def trial_process(
     import queue as queues
     import time
 
-    from autonomy.trial import load_or_calibrate
+    from autonomy.harness.rig_calibration import load_or_calibrate
     from server.db import make_engine, sessions
 
     parent = os.getppid()
@@ -182,7 +182,7 @@ class TrialWorker:
 
     def _calibration(self, config: Any) -> Any:
         if self._calib is None:
-            from autonomy.trial import load_or_calibrate
+            from autonomy.harness.rig_calibration import load_or_calibrate
 
             def progress(message: str) -> None:
                 self.activity = f"calibrating the rig (once, before the first trial): {message}"

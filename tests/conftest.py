@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from autonomy.config import SimConfig
-from autonomy.scene import Fragment, Scene, generate_scene
+from autonomy.scene import Fragment, Scene
+from autonomy.sim.scene_gen import generate_scene
 from autonomy.sim.world import SimWorld
 
 
@@ -30,7 +31,7 @@ def calibration():
     """The default rig, calibrated once for the whole test session (about a second)."""
     from dataclasses import replace
 
-    from autonomy.rig_calibration import calibrate_sim_rig
+    from autonomy.harness.rig_calibration import calibrate_sim_rig
 
     base = SimConfig()
     return calibrate_sim_rig(SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=0))
@@ -42,7 +43,7 @@ def calibrated_rig():
     enough for execution tests, made once per session."""
     from dataclasses import replace
 
-    from autonomy.rig_calibration import calibrate_error_models, calibrate_sim_rig
+    from autonomy.harness.rig_calibration import calibrate_error_models, calibrate_sim_rig
 
     base = SimConfig()
     world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=0)

@@ -8,7 +8,8 @@ from autonomy.events import AttemptEnded, ListSink, StageEntered
 from autonomy.execution.arm_task import ArmTaskMachine, Beliefs, Check, Jaws, Move, Wait
 from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
 from autonomy.perception.fragments import FragmentDetection
-from autonomy.scene import generate_scene, nominal_mount
+from autonomy.scene import nominal_mount
+from autonomy.sim.scene_gen import generate_scene
 from autonomy.sim.world import home_joints
 
 CFG = ExecutionConfig()

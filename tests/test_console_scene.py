@@ -111,7 +111,7 @@ def test_a_console_action_without_the_operator_token_moves_nothing(scene):
 
 @pytest.mark.slow
 def test_a_snapshot_is_drawn_as_it_was_sent(scene, calibrated_rig):
-    from autonomy.trial import TrialSpec, run_trial
+    from autonomy.harness.trial import TrialSpec, run_trial
 
     s, _ = scene
     last: dict = {}

@@ -7,8 +7,8 @@ from autonomy.config import CableConfig, RigConfig
 from autonomy.estimation import AdjustmentEstimator, CalibratedEstimator, fit_joint_error_model
 from autonomy.geometry import exp_so3, invert, make, pose_error
 from autonomy.kinematics import fk, random_grasp, reach_grasp
-from autonomy.scene import true_mounts
 from autonomy.sim.cables import CableErrorModel
+from autonomy.sim.scene_gen import true_mounts
 
 
 def pose(rng, scale=0.05):
@@ -172,8 +172,8 @@ def test_calibrate_learns_models_through_the_cameras_and_they_survive_the_file(t
 
     from autonomy.config import SimConfig
     from autonomy.estimation import JointErrorModel
+    from autonomy.harness.rig_calibration import calibrate_error_models, calibrate_sim_rig
     from autonomy.perception.calibration import StereoCalibration
-    from autonomy.rig_calibration import calibrate_error_models, calibrate_sim_rig
     from autonomy.sim.world import SimWorld
 
     base = SimConfig()

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from autonomy.live import RESYNC_S, Pacer
+from autonomy.harness.live import RESYNC_S, Pacer
 
 
 class FakeWall:
@@ -67,7 +67,7 @@ def test_the_world_calls_its_watcher_as_time_passes_even_when_nothing_moves():
 
 @pytest.mark.slow
 def test_a_watched_trial_shows_belief_beside_truth_and_runs_exactly_as_an_unwatched_one(calibrated_rig):
-    from autonomy.trial import TrialSpec, run_trial
+    from autonomy.harness.trial import TrialSpec, run_trial
 
     spec = TrialSpec(2, 2, 3, "fast", ("execution.compute_charge=fixed",))
     plain = run_trial(spec, calibrated_rig)

@@ -10,10 +10,10 @@ from autonomy.events import ListSink, PlanComputed, PlanReviewed
 from autonomy.execution.arm_task import ArmTaskMachine
 from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
 from autonomy.execution.mpc import REUSE_TOL_M, MPCExecutor, step_length, tip_travel, truncate
+from autonomy.harness.trial import make_estimator, park
 from autonomy.kinematics import ARMS, fk, reach_grasp
 from autonomy.perception.pipeline import Perception
 from autonomy.ports import ArmMode, AutoSupervisor, PlanDecision
-from autonomy.trial import make_estimator, park
 
 
 def test_truncate_cuts_at_the_travel_limit():
@@ -73,7 +73,7 @@ def executor_for(world, calib, arms=("left",), supervisor=None, sink=None, cfg=N
         if a not in arms:
             park(world, a)
     return MPCExecutor(
-        dict(world.arms),
+        world.arm_group(),
         world.camera,
         world.clock,
         Perception(calib, None, world.scene.receptacle),
@@ -84,7 +84,6 @@ def executor_for(world, calib, arms=("left",), supervisor=None, sink=None, cfg=N
         PlanningConfig(),
         supervisor or AutoSupervisor(),
         sink,
-        group=world,
     )
 
 
@@ -293,7 +292,7 @@ def test_a_person_driving_every_arm_is_a_timed_trial_that_ends_when_the_surface_
     """The paper's human baseline: both arms by hand (here a scripted person who sees the truth)."""
     from conftest import rect
 
-    from autonomy.execution.arm_task import drop_pose, grasp_poses
+    from autonomy.execution.poses import drop_pose, grasp_poses
     from autonomy.perception.fragments import narrow_axis
     from autonomy.scene import Fragment
 

@@ -8,10 +8,10 @@ from conftest import rect
 
 from autonomy.config import PerceptionConfig, SimConfig
 from autonomy.geometry import make, pose_error, rot_z
+from autonomy.harness.rig_calibration import park_arms
 from autonomy.kinematics import ARMS
 from autonomy.perception.markers import pickup_check
 from autonomy.perception.pipeline import Perception
-from autonomy.rig_calibration import park_arms
 from autonomy.scene import Fragment
 from autonomy.sim.oracle import drive_true, true_grasp_pose
 from autonomy.sim.world import SimWorld

@@ -14,8 +14,9 @@ from autonomy.planning.collision import segment_box, segment_segment
 from autonomy.planning.planner import goal_joints, plan, straight_line
 from autonomy.planning.problem import ArmTask, Problem
 from autonomy.planning.sco import _QP, QP_EPS, QP_MAX_ITER
-from autonomy.scene import generate_scene, nominal_mount
+from autonomy.scene import nominal_mount
 from autonomy.sim.contact import _fcl_capsule
+from autonomy.sim.scene_gen import generate_scene
 from autonomy.sim.world import home_joints
 from bench.planning import CAMERA, KINDS, goals_apart, independent_check, make_problem, obstacles
 

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from autonomy.config import SceneConfig
-from autonomy.scene import generate_scene, polygon_area, polygon_centroid, polygon_distance
+from autonomy.scene import polygon_area, polygon_centroid, polygon_distance
+from autonomy.sim.scene_gen import generate_scene
 
 
 def test_same_seed_same_scene():

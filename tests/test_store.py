@@ -12,7 +12,7 @@ from alembic.migration import MigrationContext
 from sqlalchemy import func, select, text
 
 from autonomy.events import ListSink, Looked
-from autonomy.trial import TrialSpec, run_trial
+from autonomy.harness.trial import TrialSpec, run_trial
 from server.cli import main
 from server.db import BUSY_TIMEOUT_MS, current_revision, make_engine, sessions, upgrade
 from server.export import TrialFilter, export
@@ -133,7 +133,7 @@ def test_a_stored_trial_exports_what_it_measured(calibrated_rig, tmp_path):
 
 
 def test_a_trial_that_crashes_is_stored_as_failed_with_its_error(calibrated_rig, tmp_path, monkeypatch):
-    import autonomy.trial
+    import autonomy.harness.trial
 
     engine = make_engine(tmp_path / "f.sqlite")
     upgrade(engine)
@@ -142,7 +142,7 @@ def test_a_trial_that_crashes_is_stored_as_failed_with_its_error(calibrated_rig,
     def broken(*_a, **_k):
         raise RuntimeError("the servo is stuck")
 
-    monkeypatch.setattr(autonomy.trial, "run_trial", broken)
+    monkeypatch.setattr(autonomy.harness.trial, "run_trial", broken)
     with pytest.raises(RuntimeError):
         run_and_store(factory, TrialSpec(arms=1, fragments=1, seed=1, profile="fast"), calibrated_rig)
     with factory() as s:

@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from autonomy.events import DetectionsReviewed, FragmentAllocated, JawsCommanded, PickupChecked
-from autonomy.report import aggregate, format_table1, table1
-from autonomy.trial import FAILURE_MODES, TrialSpec, TruthLabeller, motion_lower_bound, park, run_trial
+from autonomy.harness.labelling import FAILURE_MODES, TruthLabeller
+from autonomy.harness.lower_bound import motion_lower_bound
+from autonomy.harness.report import aggregate, format_table1, table1
+from autonomy.harness.trial import TrialSpec, park, run_trial
 
 METRIC_KEYS = {
     "seed", "profile", "arms", "fragments_total", "fragments_removed", "sim_seconds", "per_fragment_s",
@@ -111,10 +113,10 @@ def test_table1_averages_as_the_paper_does():
 def test_a_fragment_a_tool_hides_from_a_camera_is_no_false_negative(make_world):
     from conftest import rect
 
+    from autonomy.harness.labelling import OCCLUDED_M
     from autonomy.kinematics import capsules, reach_grasp
     from autonomy.planning.collision import segment_segment
     from autonomy.scene import Fragment
-    from autonomy.trial import OCCLUDED_M
 
     frag = Fragment(0, rect(0.01, 0.008), 0.004, 0.03, 0.03, 0.3)
     world = make_world([frag])

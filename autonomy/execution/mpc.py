@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import Protocol
 
 import numpy as np
 
 from autonomy.config import ExecutionConfig, PlanningConfig
+from autonomy.estimation import Estimator
 from autonomy.events import (
     ArmWaited,
     DetectionsReviewed,
@@ -87,20 +87,6 @@ LIMIT_MARGIN = (
     0.05,
     0.05,
 )  # kept inside the limits for the correction's change along a plan (rad; insertion m)
-
-
-class Estimator(Protocol):
-    """What the executor needs of a pose estimator (ours or the paper's)."""
-
-    arm: ArmSide
-    T_world_rcm: Array
-
-    def track(self, q_encoder: Array) -> None: ...
-    def observe(self, T_detected: Array, q_encoder: Array, t: float) -> None: ...
-    def estimate(self, q_encoder: Array) -> Array: ...
-    def joint_estimate(self, q_encoder: Array) -> Array: ...
-    def command_for(self, q_true: Array, q_seed: Array | None = None, iterations: int = 5) -> Array: ...
-    def sigma_m(self, q_encoder: Array, t: float) -> float: ...
 
 
 def tip_travel(path: Array, arm: ArmSide, T_world_rcm: Array) -> Array:
@@ -183,7 +169,7 @@ class MPCExecutor:
 
     def __init__(
         self,
-        drivers: dict[ArmSide, ArmDriver],
+        arms: ArmGroup,
         camera: StereoCamera,
         clock: Clock,
         perception: Perception,
@@ -195,12 +181,10 @@ class MPCExecutor:
         supervisor: Supervisor | None = None,
         sink: EventSink | None = None,
         camera_position: Array | None = None,
-        group: ArmGroup | None = None,
     ) -> None:
-        if len(drivers) > 1 and group is None:
-            raise ValueError("two arms need an ArmGroup, to follow the plans made for both in step")
+        drivers: dict[ArmSide, ArmDriver] = dict(arms.arms)
         self.drivers, self.camera, self.clock = drivers, camera, clock
-        self.group = group
+        self.group = arms
         self.perception, self.est, self.machines = perception, estimators, machines
         self.receptacle = receptacle
         self.walls = receptacle_walls(receptacle)

@@ -15,8 +15,9 @@ import numpy as np
 from autonomy.config import CableConfig, RigConfig
 from autonomy.geometry import invert, make, pose_error
 from autonomy.kinematics import ARMS, ArmSide, JointLimits, fk, ik, random_grasp
-from autonomy.scene import nominal_mount, true_mounts
+from autonomy.scene import nominal_mount
 from autonomy.sim.cables import CableErrorModel
+from autonomy.sim.scene_gen import true_mounts
 
 TRAVEL_CM = (2.5, 5.0, 10.0, 15.0)
 

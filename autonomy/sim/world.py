@@ -23,14 +23,13 @@ from autonomy.scene import (
     Fragment,
     Scene,
     bracket_pose,
-    generate_scene,
     nominal_mount,
-    true_mounts,
 )
 from autonomy.sim.cables import CableErrorModel
 from autonomy.sim.contact import ContactChecker
 from autonomy.sim.grasp import fragment_samples, grip_quality
 from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, RenderView, StereoRig, make_rig
+from autonomy.sim.scene_gen import generate_scene, true_mounts
 from autonomy.trajectory import JointTrajectory, corner_speed, time_parameterize, unit_direction
 
 HOME_LEFT = (-0.045, 0.035, 0.05)  # m, where each arm starts: jaw tips above the workspace
@@ -171,6 +170,18 @@ class SimCamera:
         left, right = w.render()
         w.advance(w.config.camera.latency_s)
         return StereoFrame(left, right, float(t_exp))
+
+
+class SimArmGroup:
+    """ArmGroup: the arms of a sim world as the brain sees them (drivers and moving them
+    together), with no way to reach the world's truth."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self.arms: dict[ArmSide, SimArm] = dict(world.arms)
+        self._follow_together = world.follow_together
+
+    def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None:
+        self._follow_together(paths, tip_speed_mps)
 
 
 class SimClock:
@@ -341,8 +352,12 @@ class SimWorld:
         )
         st.traj_t0 = self.t
 
+    def arm_group(self) -> SimArmGroup:
+        """The arms as a narrow ArmGroup port, for the brain."""
+        return SimArmGroup(self)
+
     def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None:
-        """ArmGroup: the arms follow their paths (same number of waypoints) in step, reaching
+        """The arms follow their paths (same number of waypoints) in step, reaching
         each waypoint at the same instant, as a centralized plan assumes. The arms must be still."""
         cap = self.tip_speed_cap(tip_speed_mps)
         arms = list(paths)

@@ -24,9 +24,9 @@ from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import select
 
+from autonomy.harness.report import table1
+from autonomy.harness.trial import TrialSpec
 from autonomy.ports import DetectionDecision, PlanDecision
-from autonomy.report import table1
-from autonomy.trial import TrialSpec
 from server import teleop
 from server.api.auth import OPERATE, READ, Tokens, load_or_create_tokens
 from server.api.schemas import (

@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from autonomy.trial import FailureMode
+from autonomy.harness.labelling import FailureMode
 
 
 class TrialRequest(BaseModel):

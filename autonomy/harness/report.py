@@ -17,7 +17,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from autonomy.trial import FAILURE_MODES, TrialResult
+from autonomy.harness.labelling import FAILURE_MODES
+from autonomy.harness.trial import TrialResult
 
 # Kehoe et al. 2014, Table I: local teleoperation (5 trials), autonomous one arm and two arms (10 each).
 PAPER_TABLE1: dict[str, dict[str, Any]] = {

@@ -12,10 +12,13 @@ and the trial runner do; perception itself never sees the sim.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
 from autonomy.camera import nominal_pair_poses
+from autonomy.config import Config
 from autonomy.geometry import exp_so3, invert, make
 from autonomy.kinematics import ARMS, ArmSide, random_grasp, reach_grasp
 from autonomy.perception.calibration import (
@@ -204,3 +207,28 @@ def calibrate_error_models(
         out[f"{arm}_sim_s"] = world.t - s0
     park_arms(world)
     return out
+
+
+DEFAULT_CALIBRATION = Path("out") / "calibration.json"
+
+
+def load_or_calibrate(
+    path: Path | str | None, config: Config, progress: Progress | None = None, poses: int | None = None
+) -> StereoCalibration:
+    """The rig's calibration from ``path``, or made now on an empty copy of the rig and saved there."""
+    say = progress or (lambda _m: None)
+    p = Path(path) if path is not None else DEFAULT_CALIBRATION
+    serial = f"sim-stereo-{config.sim.rig.seed}"
+    size = (config.sim.camera.width, config.sim.camera.height)
+    if p.exists():
+        calib = StereoCalibration.load(p, serial, size)
+        if all(arm in calib.models for arm in ARMS):
+            return calib
+        say(f"{p} has no kinematic error models: calibrating again")
+    say(f"calibrating the rig (once; saved to {p}) ...")
+    world = SimWorld(replace(config.sim, scene=replace(config.sim.scene, fragments=0)), seed=0)
+    calib = calibrate_sim_rig(world, progress=say)
+    calibrate_error_models(world, calib, ERROR_POSES if poses is None else poses, progress=say)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    calib.save(p)
+    return calib

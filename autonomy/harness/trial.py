@@ -1,0 +1,257 @@
+"""One trial on the simulated Raven II: wiring, time accounting, metrics.
+
+A trial is a seeded scene, a calibration of the rig (made once and cached, as a technician
+would before a day of trials), and execution until the surface is clear or the time limit.
+The brain is wired to the world through narrow ports (an arm group, a camera, a clock) and
+emits its events on a bus; the :class:`~autonomy.harness.labelling.TruthLabeller` is one of
+the bus's listeners, so the brain never holds anything that can read the truth.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from autonomy.config import Config, ExecutionConfig, profile, with_overrides
+from autonomy.estimation import CalibratedEstimator, Estimator, JointErrorModel, PaperEstimator
+from autonomy.events import Event, EventBus, EventSink, ListSink, Looked
+from autonomy.execution.arm_task import ArmTaskMachine, Attempt
+from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
+from autonomy.execution.mpc import ExecutionSummary, MPCExecutor
+from autonomy.harness.labelling import FAILURE_MODES, Failure, TruthLabeller
+from autonomy.harness.live import LiveFeed, Pacer
+from autonomy.harness.lower_bound import motion_lower_bound
+from autonomy.kinematics import ARMS, ArmSide, reach_grasp
+from autonomy.perception.calibration import CalibrationError, StereoCalibration
+from autonomy.perception.pipeline import Perception
+from autonomy.ports import Supervisor
+from autonomy.sim.world import SimWorld
+
+LIVE_RATE_HZ = 40.0  # a paced or watched trial is looked at this often (wall): above the console's 30 Hz
+# target, since ticks that come in a burst (after a planner call, say) are dropped but one
+
+__all__ = ["FAILURE_MODES", "Failure", "TrialResult", "TrialSpec", "make_estimator", "park", "run_trial"]
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """What a researcher asks for: arms (1: the left arm alone), fragments, seed, profile, overrides."""
+
+    arms: int = 2
+    fragments: int = 6
+    seed: int = 0
+    profile: str = "paper"
+    overrides: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.arms not in (1, 2):
+            raise ValueError(f"arms must be 1 or 2, got {self.arms}")
+        if not 0 <= self.fragments <= 12:
+            raise ValueError(f"fragments must be between 0 and 12, got {self.fragments}")
+
+    def config(self) -> Config:
+        base = with_overrides(profile(self.profile), list(self.overrides))
+        return replace(base, sim=replace(base.sim, scene=replace(base.sim.scene, fragments=self.fragments)))
+
+
+@dataclass
+class TrialResult:
+    """Everything a trial measured; ``metrics()`` is the stable JSON of ``debride trial --json``."""
+
+    spec: TrialSpec
+    config: Config
+    summary: ExecutionSummary
+    sim_seconds: float
+    fragments_removed: int
+    failures: list[Failure]
+    collisions: int
+    contacts: list[dict[str, Any]]
+    min_clearance_m: float
+    motion_lower_bound_s: float
+    attempts: list[Attempt]
+    wall_seconds: float
+    events: list[Event] = field(default_factory=list)
+
+    def breakdown(self) -> dict[str, float]:
+        """Shares of trial time per working arm, averaged over the arms (sums to 1)."""
+        kinds = ("perception", "planning", "movement", "waiting")
+        accs = list(self.summary.accounts.values())
+        total = sum(sum(getattr(a, k) for k in kinds) for a in accs)
+        if total <= 0:
+            return {k: 0.0 for k in kinds}
+        return {k: sum(getattr(a, k) for a in accs) / total for k in kinds}
+
+    def compute_share(self) -> float:
+        """Measured perception and planning compute as a share of trial time (camera time excluded)."""
+        looks = [e for e in self.events if isinstance(e, Looked)]
+        compute = sum(e.compute_s for e in looks) + sum(self.summary.plan_compute_s)
+        return compute / self.sim_seconds if self.sim_seconds > 0 else 0.0
+
+    def metrics(self) -> dict[str, Any]:
+        counts = {m: 0 for m in FAILURE_MODES}
+        for f in self.failures:
+            counts[f.mode] += 1
+        plans = sum(a.plans for a in self.summary.accounts.values())
+        n = self.spec.fragments
+        per_fragment = self.sim_seconds / self.fragments_removed if self.fragments_removed else None
+        return {
+            "seed": self.spec.seed,
+            "profile": self.spec.profile,
+            "arms": self.spec.arms,
+            "overrides": list(self.spec.overrides),
+            "fragments_total": n,
+            "fragments_removed": self.fragments_removed,
+            "sim_seconds": round(self.sim_seconds, 4),
+            "per_fragment_s": None if per_fragment is None else round(per_fragment, 4),
+            "breakdown": {k: round(v, 5) for k, v in self.breakdown().items()},
+            "compute_share": round(self.compute_share(), 5),
+            "replans_per_fragment": round(plans / max(self.fragments_removed, 1), 3) if n else 0.0,
+            "failures": counts,
+            "collisions": self.collisions,
+            "min_clearance_m": None if not np.isfinite(self.min_clearance_m) else round(self.min_clearance_m, 6),
+            "motion_lower_bound_s": round(self.motion_lower_bound_s, 4),
+            "lower_bound_ratio": (
+                round(self.sim_seconds / self.motion_lower_bound_s, 4) if self.motion_lower_bound_s > 0 else None
+            ),
+            "stop_reason": self.summary.reason,
+            "cycles": self.summary.cycles,
+            "looks": self.summary.looks,
+            "wall_seconds": round(self.wall_seconds, 2),
+        }
+
+
+# ---- one trial ----------------------------------------------------------------------------------
+def make_estimator(arm: ArmSide, calib: StereoCalibration, cfg: ExecutionConfig) -> Estimator:
+    """The profile's estimator for one arm: the paper's adjustment matrices, or our calibrated filter."""
+    if cfg.estimator == "adjustment":
+        return PaperEstimator(arm, calib.T_world_rcm[arm], cfg.adjustment_alpha)
+    if arm not in calib.models:
+        raise CalibrationError(f"the calibration has no kinematic error model for the {arm} arm: recalibrate")
+    return CalibratedEstimator(JointErrorModel.from_dict(calib.models[arm]), calib.T_world_rcm[arm])  # type: ignore[arg-type]
+
+
+def park(world: SimWorld, arm: ArmSide, tip: tuple[float, float, float] = (0.085, 0.07, 0.07)) -> None:
+    """Move an arm that sits the trial out to the back corner of its side."""
+    x, y, z = tip
+    drv = world.arms[arm]
+    found = reach_grasp(arm, drv.T_world_rcm, x if arm == "right" else -x, y, np.pi / 2, z, drv.joints())
+    if found is None:
+        raise RuntimeError(f"the {arm} arm cannot reach its parking pose")
+    drv.move(found[1])
+    world.clock.wait_until_still()
+
+
+def _brain(
+    world: SimWorld,
+    calib: StereoCalibration,
+    cfg: Config,
+    active: tuple[ArmSide, ...],
+    bus: EventSink,
+    supervisor: Supervisor | None,
+) -> MPCExecutor:
+    """The robot's brain for one trial, wired to the world's ports only (never to its truth)."""
+    estimators = {arm: make_estimator(arm, calib, cfg.execution) for arm in ARMS}
+    perception = Perception(calib, cfg.perception, world.scene.receptacle)
+    allocator = FragmentAllocator(bus, attempts_per_spot=cfg.execution.attempts_per_spot)
+    token = ReceptacleToken(bus)
+    machines = {
+        arm: ArmTaskMachine(arm, calib.T_world_rcm[arm], world.scene.receptacle, allocator, token, cfg.execution, bus)
+        for arm in active
+    }
+    return MPCExecutor(
+        world.arm_group(),
+        world.camera,
+        world.clock,
+        perception,
+        estimators,
+        machines,
+        world.scene.receptacle,
+        cfg.execution,
+        cfg.planning,
+        supervisor,
+        bus,
+    )
+
+
+def _watch(
+    world: SimWorld,
+    executor: MPCExecutor,
+    pace: float | None,
+    live: Callable[[dict[str, Any]], None] | None,
+) -> None:
+    """Hold the trial to ``pace`` x the wall clock and feed ``live`` snapshots, as sim time passes."""
+    watchers: list[Callable[[float], None]] = []
+    if pace is not None:
+        watchers.append(Pacer(pace))
+    if live is not None:
+        feed = LiveFeed(world, executor, live, LIVE_RATE_HZ)
+        live(feed.static())
+        watchers.append(feed)
+    if not watchers:
+        return
+
+    def look(t: float) -> None:
+        for w in watchers:
+            w(t)
+
+    world.watch(look, (pace or 1.0) / LIVE_RATE_HZ)
+
+
+def run_trial(
+    spec: TrialSpec,
+    calib: StereoCalibration,
+    sink: EventSink | None = None,
+    supervisor: Supervisor | None = None,
+    stop: object = None,
+    config: Config | None = None,
+    pace: float | None = None,
+    live: Callable[[dict[str, Any]], None] | None = None,
+) -> TrialResult:
+    """Run one trial; events go to ``sink`` (after truth labelling) as they happen.
+
+    ``pace``: hold sim time to this multiple of real time (a console trial a person follows);
+    None runs as fast as the computer allows. ``live``: called with snapshots of belief and
+    truth (:class:`autonomy.harness.live.LiveFeed`), the first being the static scene.
+    """
+    wall0 = time.perf_counter()
+    cfg = config or spec.config()
+    world = SimWorld(cfg.sim, seed=spec.seed)
+    active: tuple[ArmSide, ...] = ("left",) if spec.arms == 1 else ARMS
+    for arm in ARMS:
+        if arm not in active:
+            park(world, arm)
+    record = ListSink()
+    labeller = TruthLabeller(world)
+    bus = EventBus(labeller, record, sink)
+    executor = _brain(world, calib, cfg, active, bus, supervisor)
+    bound = motion_lower_bound(world, active, cfg.execution)
+    _watch(world, executor, pace, live)
+    t_start = world.t
+    summary = executor.run(t_start + cfg.execution.time_limit_s, stop)
+    world.watch(None)
+    failures = labeller.finish()
+    truth = world.truth
+    contacts = [
+        {"t_start": c.t_start, "t_end": c.t_end, "a": c.a, "b": c.b, "kind": c.kind, "depth_m": c.depth}
+        for c in truth.contacts()
+    ]
+    attempts = sorted((a for m in executor.machines.values() for a in m.attempts), key=lambda a: a.t_start)
+    return TrialResult(
+        spec,
+        cfg,
+        summary,
+        summary.t_end - t_start,
+        int(sum(fs.status == "receptacle" for fs in truth.fragments())),
+        failures,
+        len(contacts),
+        contacts,
+        float(min(truth.min_clearance().values())),
+        bound,
+        attempts,
+        time.perf_counter() - wall0,
+        record.events,
+    )

@@ -1,0 +1,129 @@
+"""The generators of truth: seeded scenes of foam fragments, and the arm mounts as built.
+
+These live in the sim because they produce what the robot must find out for itself: where the
+fragments are, and how the arms were really mounted (a few mm and degrees off the design).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from autonomy.config import RigConfig, SceneConfig
+from autonomy.geometry import Array, exp_so3, make
+from autonomy.kinematics import ARMS, ArmSide
+from autonomy.scene import Fragment, Scene, nominal_mount, nominal_receptacle, polygon_centroid, polygon_distance
+
+LAYOUTS = ("random", "packed", "edge")
+
+
+def true_mounts(rig: RigConfig) -> dict[ArmSide, Array]:
+    """T_world_rcm as built: the nominal mount perturbed by a few mm and degrees (seeded by the rig)."""
+    rng = np.random.default_rng([rig.seed, 7])
+    out = {}
+    for arm in ARMS:
+        dp = rng.normal(0.0, rig.mount_error_m, 3)
+        dw = np.deg2rad(rng.normal(0.0, rig.mount_error_deg, 3))
+        out[arm] = nominal_mount(rig, arm) @ make(exp_so3(dw), dp)
+    return out
+
+
+def _outline(rng: np.random.Generator, size: float) -> Array:
+    """An irregular, star-shaped outline about 'size' across, centred on its area centroid."""
+    n = 16
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False) + rng.uniform(-0.15, 0.15, n)
+    aspect = rng.uniform(0.55, 1.0)
+    r = np.ones(n)
+    for k, amp in ((2, 0.10), (3, 0.08), (5, 0.05)):
+        r += amp * rng.normal() * np.cos(k * ang + rng.uniform(0, 2 * np.pi))
+    r = np.clip(r, 0.6, 1.4)
+    pts = np.column_stack([np.cos(ang) * r, aspect * np.sin(ang) * r])
+    pts -= polygon_centroid(pts)
+    proj = [pts @ np.array([np.cos(a), np.sin(a)]) for a in np.linspace(0, np.pi, 36, endpoint=False)]
+    span = max(p.max() - p.min() for p in proj)
+    return pts * (size / span)
+
+
+def _touching(
+    rng: np.random.Generator, prev: Fragment, prev_world: Array, index: int, outline: Array, height: float, yaw: float
+) -> Fragment | None:
+    """A fragment placed against ``prev``, touching it (the lumping case), or None when the
+    bisection found no touching place within half a millimetre."""
+    direction = rng.uniform(0, 2 * np.pi)
+    u = np.array([np.cos(direction), np.sin(direction)])
+    frag = None
+    lo, hi = 0.0, 0.05
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        cand = Fragment(index, outline, height, prev.x + u[0] * mid, prev.y + u[1] * mid, yaw)
+        if polygon_distance(cand.outline_world(), prev_world) > 0.0:
+            hi = mid
+            frag = cand
+        else:
+            lo = mid
+    if frag is None or polygon_distance(frag.outline_world(), prev_world) > 0.0005:
+        return None
+    return frag
+
+
+def _free_place(rng: np.random.Generator, cfg: SceneConfig, index: int, margin: float) -> tuple[float, float]:
+    """Where a fragment not placed against another goes: anywhere in the fragment area, or for
+    every other fragment of the ``edge`` layout, along one of its four edges."""
+    x0, x1, y0, y1 = cfg.fragment_area_m
+    if cfg.layout == "edge" and index % 2 == 0:
+        side = rng.integers(4)
+        xs = [x0 + margin, x1 - margin, rng.uniform(x0 + margin, x1 - margin), rng.uniform(x0 + margin, x1 - margin)]
+        ys = [rng.uniform(y0 + margin, y1 - margin), rng.uniform(y0 + margin, y1 - margin), y0 + margin, y1 - margin]
+        return float(xs[side]), float(ys[side])
+    return rng.uniform(x0 + margin, x1 - margin), rng.uniform(y0 + margin, y1 - margin)
+
+
+def _fits(cfg: SceneConfig, outline_world: Array, placed: list[Array], touching: bool) -> bool:
+    """Inside the fragment area and ``min_gap_m`` from every fragment placed (but the one it
+    was placed against, when ``touching``)."""
+    x0, x1, y0, y1 = cfg.fragment_area_m
+    wo = outline_world
+    if wo[:, 0].min() < x0 or wo[:, 0].max() > x1 or wo[:, 1].min() < y0 or wo[:, 1].max() > y1:
+        return False
+    others = placed[:-1] if touching else placed
+    return all(polygon_distance(wo, other) >= cfg.min_gap_m for other in others)
+
+
+def generate_scene(cfg: SceneConfig, seed: int) -> Scene:
+    """Seeded layout of ``cfg.fragments`` fragments without overlap (or touching, when packed)."""
+    if cfg.fragments < 0:
+        raise ValueError("fragments must be >= 0")
+    if cfg.layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {cfg.layout!r}: choose random, packed or edge")
+    rng = np.random.default_rng([seed, 1])
+    x0, x1, y0, y1 = cfg.fragment_area_m
+    footprint = (0.5 * sum(cfg.size_range_m) + cfg.min_gap_m) ** 2
+    capacity = int(0.6 * (x1 - x0) * (y1 - y0) / footprint)
+    if cfg.fragments > capacity:
+        raise ValueError(
+            f"{cfg.fragments} fragments do not fit the fragment area (about {capacity} at most); use fewer"
+        )
+    placed: list[Fragment] = []
+    worlds: list[Array] = []
+    attempts = 0
+    while len(placed) < cfg.fragments:
+        attempts += 1
+        if attempts > 3000 * max(cfg.fragments, 1):
+            raise ValueError(f"could not place {cfg.fragments} fragments in the fragment area; use fewer")
+        size = rng.uniform(*cfg.size_range_m)
+        outline = _outline(rng, size)
+        height = rng.uniform(*cfg.height_range_m)
+        yaw = rng.uniform(-np.pi, np.pi)
+        touching = bool(cfg.layout == "packed" and placed and len(placed) % 2 == 1)
+        if touching:
+            frag = _touching(rng, placed[-1], worlds[-1], len(placed), outline, height, yaw)
+            if frag is None:
+                continue
+        else:
+            x, y = _free_place(rng, cfg, len(placed), size / 2)
+            frag = Fragment(len(placed), outline, height, x, y, yaw)
+        wo = frag.outline_world()
+        if not _fits(cfg, wo, worlds, touching):
+            continue
+        placed.append(frag)
+        worlds.append(wo)
+    return Scene(seed, tuple(placed), nominal_receptacle(cfg), cfg.fragment_area_m, cfg.worksurface_m)
