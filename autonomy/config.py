@@ -250,8 +250,30 @@ class ExecutionConfig:
     fixed_perception_s: float = 0.01
     fixed_planning_s: float = 0.02
     time_limit_s: float = 1800.0
+    # The loop's finer settings (ours; the paper does not say).
+    same_fragment_m: float = 0.008  # detections this close to an arm's fragment are that fragment
+    under_jaws_m: float = 0.012  # detections this close (x-y) to low jaws are not trusted (half hidden)
+    under_jaws_z_m: float = 0.03  # jaws lower than this hide what lies under them from one camera
+    receptacle_margin_m: float = 0.004  # detections over the receptacle grown by this are already removed
+    hold_back_m: float = 0.01  # an arm waiting for the token keeps its tip this far outside the receptacle
+    reuse_tol_m: float = 0.001  # a path planned before runs when the arm is this near its start
+    reuse_tol_deg: float = 2.0  # ... and turned this little from it
+    detour_factor: float = 2.0  # a plan by the surface whose tip travels more than this times the distance
+    detour_slack_m: float = 0.005  # ... plus this much winds, and is not run
+    limit_margin: Vec6 = (0.02, 0.02, 0.002, 0.05, 0.05, 0.05)  # kept inside the limits along a plan (rad; m)
+    extra_margin_max: Vec6 = (0.1, 0.1, 0.01, 0.3, 0.3, 0.3)  # at most this much more after an overshoot
+    plan_failures_before_giving_up: int = 3  # failed plans in a row before an arm gives its move up
+    stall_cycles: int = 40  # cycles in a row with nothing done before a trial ends as stalled
+    still_poll_s: float = 0.01  # granularity of waiting for an arm that runs longer than its timing [s]
+    review_poll_s: float = 0.1  # sim time let pass while every arm that could act waits for a person [s]
+    stuck_after_s: float = 120.0  # an arm still moving this long after its step should have ended is stuck [s]
 
     def __post_init__(self) -> None:
+        for name in ("still_poll_s", "review_poll_s", "stuck_after_s", "same_fragment_m", "reuse_tol_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"execution.{name} must be positive, got {getattr(self, name)}")
+        if self.plan_failures_before_giving_up < 1 or self.stall_cycles < 1:
+            raise ValueError("execution.plan_failures_before_giving_up and stall_cycles must be at least 1")
         if self.estimator not in ("adjustment", "calibrated"):
             raise ValueError(f"execution.estimator must be 'adjustment' or 'calibrated', not {self.estimator!r}")
         if self.step_policy not in ("fixed", "uncertainty"):

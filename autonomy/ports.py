@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Generic, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
@@ -18,7 +18,11 @@ from autonomy.events import EventSink
 from autonomy.geometry import Array
 from autonomy.kinematics import ArmSide
 
+D = TypeVar("D")
+D_co = TypeVar("D_co", covariant=True)
+
 __all__ = [
+    "Answered",
     "ArmDriver",
     "ArmGroup",
     "ArmMode",
@@ -29,6 +33,7 @@ __all__ = [
     "EventSink",
     "PlanDecision",
     "PlanReview",
+    "Question",
     "StereoCamera",
     "StereoFrame",
     "Supervisor",
@@ -195,26 +200,60 @@ class ArmMode:
             raise ValueError(f"a tip-speed cap is positive, not {self.speed_mps!r} m/s")
 
 
+class Question(Protocol[D_co]):
+    """A question put to a person, answered in their own time: the executor looks at it each
+    cycle (the arm it is about stands still meanwhile; the rest of the robot goes on)."""
+
+    def decision(self) -> D_co | None:
+        """The person's answer, or None while they have not given one (never blocks)."""
+        ...
+
+    def withdraw(self) -> None:
+        """The question no longer stands (the trial stopped, the arm was taken by hand)."""
+        ...
+
+
+@dataclass(frozen=True)
+class Answered(Generic[D]):
+    """A question answered as it was asked (a script, a corridor, auto supervision)."""
+
+    answer: D
+
+    def decision(self) -> D:
+        return self.answer
+
+    def withdraw(self) -> None:
+        return None
+
+
 @runtime_checkable
 class Supervisor(Protocol):
     """Asked about every set of detections and every plan before it runs, and which arms a
-    person drives: a script approves everything, the console asks a surgeon."""
+    person drives: a script approves everything, the console asks a surgeon. A question holds
+    only the arm it is about, until it is answered."""
 
-    def review_detections(self, review: DetectionReview) -> DetectionDecision: ...
+    def ask_detections(self, review: DetectionReview) -> Question[DetectionDecision]: ...
 
-    def review_plan(self, review: PlanReview) -> PlanDecision: ...
+    def ask_plan(self, review: PlanReview) -> Question[PlanDecision]: ...
 
     def arm_mode(self, arm: ArmSide) -> ArmMode: ...
 
 
 class AutoSupervisor:
-    """Approves everything and leaves both arms to autonomy (scripted trials)."""
+    """Approves everything at once and leaves both arms to autonomy (scripted trials). A
+    scripted supervisor overrides ``review_detections`` or ``review_plan`` and answers at once."""
 
     def review_detections(self, review: DetectionReview) -> DetectionDecision:
         return DetectionDecision("approve", "auto")
 
     def review_plan(self, review: PlanReview) -> PlanDecision:
         return PlanDecision("approve", "auto")
+
+    def ask_detections(self, review: DetectionReview) -> Question[DetectionDecision]:
+        return Answered(self.review_detections(review))
+
+    def ask_plan(self, review: PlanReview) -> Question[PlanDecision]:
+        return Answered(self.review_plan(review))
 
     def arm_mode(self, arm: ArmSide) -> ArmMode:
         return ArmMode()

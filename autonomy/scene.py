@@ -58,10 +58,12 @@ class Receptacle:
     wall_height: float
     wall_thickness: float
 
-    def contains_xy(self, x: float, y: float) -> bool:
-        """True when (x, y) lies over the inside of the box (within the walls)."""
-        hx, hy = self.size[0] / 2, self.size[1] / 2
-        return abs(x - self.centre[0]) < hx and abs(y - self.centre[1]) < hy
+    def contains(self, point: Array, margin: float = 0.0) -> Array:
+        """Whether world point(s) (..., >= 2) lie over the inside of the box grown by ``margin``
+        on every side [m], seen from above (a bool, or a bool array for several points)."""
+        p = np.asarray(point, dtype=float)
+        hx, hy = self.size[0] / 2 + margin, self.size[1] / 2 + margin
+        return (np.abs(p[..., 0] - self.centre[0]) < hx) & (np.abs(p[..., 1] - self.centre[1]) < hy)  # type: ignore[no-any-return]
 
     def walls(self) -> list[tuple[Array, Array]]:
         """The four walls as (centre xyz, full size xyz) boxes in the world [m]."""

@@ -1,10 +1,10 @@
 """A person supervising a trial over HTTP, with the trial in its own process.
 
-The trial's process asks (:class:`TrialSideSupervisor` is its ``Supervisor``) and blocks until
-the answer comes; the server's process lists what is pending and answers
-(:class:`ServerSideSupervisor`). They talk through three queues of plain data: questions up,
-answers down, arm modes down. A trial that is stopped (cancel, e-stop) withdraws what it
-asked and takes it as rejected, so that nothing runs unapproved.
+The trial's process asks (:class:`TrialSideSupervisor` is its ``Supervisor``) and goes on:
+the arm a question is about waits for the answer, the rest of the robot does not. The
+server's process lists what is pending and answers (:class:`ServerSideSupervisor`). They
+talk through three queues of plain data: questions up, answers down, arm modes down. A trial
+that is stopped (cancel, e-stop) withdraws what it still asks, so nothing runs unapproved.
 """
 
 from __future__ import annotations
@@ -12,14 +12,16 @@ from __future__ import annotations
 import itertools
 import queue
 import threading
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from autonomy.corridor import Corridors
+from autonomy.execution.corridor import Corridors
 from autonomy.kinematics import ArmSide, tip_positions
-from autonomy.ports import ArmMode, DetectionDecision, DetectionReview, PlanDecision, PlanReview
+from autonomy.ports import Answered, ArmMode, DetectionDecision, DetectionReview, PlanDecision, PlanReview
 
 POLL_S = 0.05
 
@@ -53,8 +55,28 @@ SUPERVISION = ("auto", "confirm-detections", "confirm-plans", "supervised")
 corridor passes); ``supervised`` about detections and every plan, replans included."""
 
 
+class _RemoteQuestion:
+    """A question sent to the server, answered when a person answers it (never blocks)."""
+
+    def __init__(self, owner: TrialSideSupervisor, pid: int, read: Callable[[dict[str, Any]], Any]) -> None:
+        self._owner, self._pid, self._read = owner, pid, read
+        self._decision: Any = None
+
+    def decision(self) -> Any:
+        if self._decision is None:
+            msg = self._owner._answer(self._pid)
+            if msg is not None:
+                self._decision = self._read(msg)
+        return self._decision
+
+    def withdraw(self) -> None:
+        if self._decision is None:
+            self._owner.ask.put({"withdraw": self._pid})
+
+
 class TrialSideSupervisor:
-    """The trial's Supervisor: asks the server what the supervision mode says a person decides.
+    """The trial's Supervisor: puts to the server what the supervision mode says a person
+    decides, and takes the answers as they come.
 
     ``T_world_rcm``: each arm's mount, to see a plan's jaw tips (for the approved corridors)."""
 
@@ -74,64 +96,83 @@ class TrialSideSupervisor:
         self.T_world_rcm = T_world_rcm or {}
         self.corridors = Corridors()
         self._ids = itertools.count(1)
+        self._answers: dict[int, dict[str, Any]] = {}
         self._modes: dict[str, ArmMode] = {"left": ArmMode(), "right": ArmMode()}
+        self._queued: dict[str, deque[ArmMode]] = {"left": deque(), "right": deque()}
 
-    def _question(self, kind: str, arm: ArmSide, t: float, content: dict[str, Any]) -> dict[str, Any] | None:
+    def _put(self, kind: str, arm: ArmSide, t: float, content: dict[str, Any]) -> int:
         pid = next(self._ids)
         self.ask.put({"id": pid, "kind": kind, "arm": arm, "t": float(t), "content": content})
+        return pid
+
+    def _answer(self, pid: int) -> dict[str, Any] | None:
+        """The server's answer to question ``pid``, if it has come."""
         while True:
             try:
-                msg = self.answer.get(timeout=POLL_S)
+                msg = self.answer.get_nowait()
             except queue.Empty:
-                if self.stop.is_set():
-                    self.ask.put({"withdraw": pid})
-                    return None
-                continue
-            if msg.get("id") == pid:
-                return msg  # type: ignore[no-any-return]
+                break
+            self._answers[int(msg["id"])] = msg
+        return self._answers.pop(pid, None)
 
-    def review_detections(self, review: DetectionReview) -> DetectionDecision:
+    def ask_detections(self, review: DetectionReview) -> Any:
         if self.supervision == "auto":
-            return DetectionDecision("approve", "auto")
-        msg = self._question("detections", review.arm, review.t, {"positions": [list(p) for p in review.positions]})
-        if msg is None:
-            return DetectionDecision("reject", "stop")
-        drop = tuple(int(i) for i in msg.get("drop", ()))
-        add = tuple((float(x), float(y)) for x, y in msg.get("add", ()))
-        return DetectionDecision(msg["action"], msg["by"], drop, add, msg.get("note", ""))
+            return Answered(DetectionDecision("approve", "auto"))
+        pid = self._put("detections", review.arm, review.t, {"positions": [list(p) for p in review.positions]})
 
-    def review_plan(self, review: PlanReview) -> PlanDecision:
+        def read(msg: dict[str, Any]) -> DetectionDecision:
+            drop = tuple(int(i) for i in msg.get("drop", ()))
+            add = tuple((float(x), float(y)) for x, y in msg.get("add", ()))
+            return DetectionDecision(msg["action"], msg["by"], drop, add, msg.get("note", ""))
+
+        return _RemoteQuestion(self, pid, read)
+
+    def ask_plan(self, review: PlanReview) -> Any:
         if self.supervision in ("auto", "confirm-detections"):
-            return PlanDecision("approve", "auto")
+            return Answered(PlanDecision("approve", "auto"))
         tips = None
         if review.arm in self.T_world_rcm:
             tips = tip_positions(review.path, review.arm, np.asarray(self.T_world_rcm[review.arm]))
             if self.supervision == "confirm-plans" and self.corridors.covers(review.arm, tips):
-                return PlanDecision("approve", "corridor", "inside an approved plan's corridor")
+                return Answered(PlanDecision("approve", "corridor", "inside an approved plan's corridor"))
         content = {
             "path": np.asarray(review.path).tolist(),
             "tips": None if tips is None else tips.tolist(),
             "start": np.asarray(review.T_start)[:3, 3].tolist(),
             "target": np.asarray(review.T_target)[:3, 3].tolist(),
         }
-        msg = self._question("plan", review.arm, review.t, content)
-        if msg is None:
-            return PlanDecision("reject", "stop", "trial stopped")
-        if tips is not None:
-            if msg["action"] == "approve":
-                self.corridors.approve(review.arm, tips)
-            else:
-                self.corridors.clear(review.arm)
-        return PlanDecision(msg["action"], msg["by"], msg.get("note", ""))
+        pid = self._put("plan", review.arm, review.t, content)
+
+        def read(msg: dict[str, Any]) -> PlanDecision:
+            if tips is not None:
+                if msg["action"] == "approve":
+                    self.corridors.approve(review.arm, tips)
+                else:
+                    self.corridors.clear(review.arm)
+            return PlanDecision(msg["action"], msg["by"], msg.get("note", ""))
+
+        return _RemoteQuestion(self, pid, read)
 
     def arm_mode(self, arm: ArmSide) -> ArmMode:
-        while True:  # the newest word of the server on each arm
+        """The server's word on the arm: every change of mode is handed out at least once, in
+        order (a person who takes an arm and hands it back between two looks is still seen);
+        new targets within one mode replace each other."""
+        while True:
             try:
                 m = self.modes.get_nowait()
             except queue.Empty:
                 break
             target = None if m["target"] is None else np.asarray(m["target"], dtype=float)
-            self._modes[m["arm"]] = ArmMode(m["mode"], target, m["closed"], m["by"], m["speed"])
+            self._queued[m["arm"]].append(ArmMode(m["mode"], target, m["closed"], m["by"], m["speed"]))
+        pending = self._queued[arm]
+        while pending:
+            nxt = pending.popleft()
+            changed = nxt.mode != self._modes[arm].mode
+            self._modes[arm] = nxt
+            if changed:
+                while pending and pending[0].mode == nxt.mode:  # newer word within the same mode
+                    self._modes[arm] = pending.popleft()
+                break
         return self._modes[arm]
 
 

@@ -70,7 +70,7 @@ def test_the_whole_task_in_order_and_the_token_goes_back_after_release():
     m.pickup_checked(True, 4.0)
     it = m.intent(at(m._poses.lift, 4.0, frags))
     assert isinstance(it, Move) and it.stage == "carry" and token.holder == "left"
-    assert REC.contains_xy(it.target[0, 3], it.target[1, 3])
+    assert REC.contains(it.target[:2, 3])
     it = m.intent(at(it.target, 6.0, frags))
     assert isinstance(it, Jaws) and not it.closed and it.stage == "release"
     assert token.holder == "left"  # still over the receptacle as the jaws open

@@ -81,7 +81,7 @@ def test_a_place_is_given_up_after_repeated_failures():
 
 def test_the_planner_barrier_charges_the_early_arm_its_wait():
     from autonomy.events import ArmWaited
-    from autonomy.execution.coordination import PlannerBarrier
+    from autonomy.execution.accounting import PlannerBarrier
 
     sink = ListSink()
     barrier = PlannerBarrier(sink)

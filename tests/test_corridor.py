@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from autonomy.config import RigConfig
-from autonomy.corridor import Corridors, distance_to_polyline
+from autonomy.execution.corridor import Corridors, distance_to_polyline
 from autonomy.kinematics import fk, reach_grasp, tip_positions
 from autonomy.ports import DetectionReview, PlanReview
 from autonomy.scene import nominal_mount
@@ -61,6 +61,17 @@ class Person:
         return TrialSideSupervisor(mode, self.stop, self.ask, self.answer, self.modes, T_RCM)
 
 
+def answer(question, timeout_s: float = 10.0):
+    """The decision on a question, once the person in the other thread has given it."""
+    import time
+
+    t0 = time.monotonic()
+    while (d := question.decision()) is None:
+        assert time.monotonic() - t0 < timeout_s, "no answer came"
+        time.sleep(0.005)
+    return d
+
+
 def _plan(path: np.ndarray) -> PlanReview:
     return PlanReview("left", path, np.eye(4), np.eye(4), 0.0)
 
@@ -75,9 +86,9 @@ def test_each_supervision_mode_asks_what_it_says():
     ):
         person = Person()
         sup = person.supervisor(mode)
-        assert sup.review_detections(det).action == "approve"
+        assert answer(sup.ask_detections(det)).action == "approve"
         for _ in range(2):  # the same plan twice: confirm-plans asks once, supervised twice
-            assert sup.review_plan(_plan(_path(0.0, 0.0))).action == "approve"
+            assert answer(sup.ask_plan(_plan(_path(0.0, 0.0)))).action == "approve"
         assert person.asked == want, mode
     with pytest.raises(ValueError, match="supervision is one of"):
         Person().supervisor("sometimes")
@@ -86,16 +97,16 @@ def test_each_supervision_mode_asks_what_it_says():
 def test_a_replan_inside_an_approved_corridor_passes_and_one_outside_asks_again():
     person = Person()
     sup = person.supervisor("confirm-plans")
-    assert sup.review_plan(_plan(_path(0.0, 0.0))).by == "surgeon"
-    inside = sup.review_plan(_plan(_path(0.003, 0.0, 0.05)))  # 3 mm aside, from lower down: the MPC's replan
+    assert answer(sup.ask_plan(_plan(_path(0.0, 0.0)))).by == "surgeon"
+    inside = answer(sup.ask_plan(_plan(_path(0.003, 0.0, 0.05))))  # 3 mm aside, from lower down: the MPC's replan
     assert (inside.action, inside.by) == ("approve", "corridor")
-    outside = sup.review_plan(_plan(_path(0.008, 0.0)))  # 8 mm aside: leaves the 5 mm corridor
+    outside = answer(sup.ask_plan(_plan(_path(0.008, 0.0))))  # 8 mm aside: leaves the 5 mm corridor
     assert outside.by == "surgeon" and person.asked == ["plan", "plan"]
     person.action = "reject"
-    assert sup.review_plan(_plan(_path(0.02, 0.0))).action == "reject"
+    assert answer(sup.ask_plan(_plan(_path(0.02, 0.0)))).action == "reject"
     person.action = "approve"
     sup.corridors.clear()
-    assert sup.review_plan(_plan(_path(0.0, 0.0))).by == "surgeon"  # nothing approved stands any more
+    assert answer(sup.ask_plan(_plan(_path(0.0, 0.0)))).by == "surgeon"  # nothing approved stands any more
 
 
 def test_a_corridor_radius_is_positive():

@@ -9,7 +9,8 @@ from autonomy.config import ExecutionConfig, PlanningConfig, SimConfig, profile
 from autonomy.events import ListSink, PlanComputed, PlanReviewed
 from autonomy.execution.arm_task import ArmTaskMachine
 from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
-from autonomy.execution.mpc import REUSE_TOL_M, MPCExecutor, step_length, tip_travel, truncate
+from autonomy.execution.mpc import MPCExecutor
+from autonomy.execution.steps import step_length, tip_travel, truncate
 from autonomy.harness.trial import make_estimator, park
 from autonomy.kinematics import ARMS, fk, reach_grasp
 from autonomy.perception.pipeline import Perception
@@ -220,44 +221,6 @@ def test_with_overlap_an_arm_steps_while_the_other_moves_and_every_second_is_acc
         assert acc.perception + acc.planning + acc.movement + acc.waiting == pytest.approx(world.t - t0, abs=1e-6)
         # Movement is the arm's own motion: the sum of its steps' and jaw actions' times, no more.
         assert acc.movement >= sum(e - s for s, e in spans[arm]) - 1e-6
-
-
-@pytest.mark.slow
-def test_a_path_planned_ahead_runs_only_from_where_it_begins(calibrated_rig, make_world):
-    from conftest import rect
-
-    from autonomy.execution.arm_task import Move
-    from autonomy.scene import Fragment
-
-    world = make_world([Fragment(0, rect(0.010, 0.007), 0.004, -0.035, 0.03, 0.4)], seed=17)
-    ex = executor_for(world, calibrated_rig)
-    ex.cycle()  # look, so that the estimator is up to date
-    q_enc = {a: d.joints() for a, d in ex.drivers.items()}
-    q_true = {a: ex.est[a].joint_estimate(q) for a, q in q_enc.items()}
-    q0 = q_true["left"]
-    T_goal = ex.est["left"].T_world_rcm @ fk(q0 + np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0]), "left")
-    move = Move("home", T_goal, 0.002, 0.05, None)
-    path = np.linspace(q0, q0 + np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0]), 5)
-    surface = ex._surface_fragments(ex.last)
-    obstacles = ex._obstacles(surface)
-
-    ex._next["left"] = {"home": (T_goal, path)}
-    got = ex._reusable("left", move, q_true, q_enc, surface, obstacles)
-    assert got is not None and np.allclose(got[1:], path[1:])
-    # A path that begins twice the tolerance from where the arm is (along the shaft) is dropped.
-    shifted = path + np.array([0.0, 0.0, 2 * REUSE_TOL_M, 0.0, 0.0, 0.0])
-    ex._next["left"] = {"home": (T_goal, shifted)}
-    assert ex._reusable("left", move, q_true, q_enc, surface, obstacles) is None
-    assert "home" not in ex._next["left"]
-    # So is one planned for another target.
-    ex._next["left"] = {"home": (T_goal + _shift(0.01), path)}
-    assert ex._reusable("left", move, q_true, q_enc, surface, obstacles) is None
-
-
-def _shift(dz):
-    out = np.zeros((4, 4))
-    out[2, 3] = dz
-    return out
 
 
 @pytest.mark.slow

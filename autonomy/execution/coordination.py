@@ -1,14 +1,12 @@
-"""Coordination of the two arms (paper, Section V-C): the shared fragment allocator, the
-receptacle token and the centralized planner's barrier.
+"""Coordination of the two arms (paper, Section V-C): the shared fragment allocator and the
+receptacle token (the centralized planner's barrier is in ``autonomy.execution.accounting``).
 
 The allocator is greedy, as in the paper: the left arm is given the left-most fragment no arm
 holds, the right arm the right-most, one fragment per arm at a time, so that the arms work
 their own sides and cross as little as possible. Only one arm at a time may move to the
 receptacle: it must hold the token, and an arm that waits for it has the wait recorded.
-The planner waits until every working arm has asked for a plan and plans them together; an
-arm that finished its step early waits, and the barrier records how long. All three are plain
-objects driven by the executor (no threads), with a lock so that a console callback may query
-them safely.
+Both are plain objects driven by the executor (no threads), with a lock so that a console
+callback may query them safely.
 """
 
 from __future__ import annotations
@@ -18,7 +16,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from autonomy.events import (
-    ArmWaited,
     EventSink,
     FragmentAllocated,
     FragmentReleased,
@@ -149,44 +146,3 @@ class ReceptacleToken:
                 raise ValueError(f"the {arm} arm does not hold the receptacle token (holder: {self._holder})")
             self._holder = None
         self._sink.emit(TokenReleased(t, arm))
-
-
-class PlannerBarrier:
-    """The centralized planner's rendezvous: it plans once every working arm has asked.
-
-    ``arrive(arm, t)`` records when an arm finished its step and asked for a plan;
-    ``release(t)`` (when the planner runs) charges each arrived arm the time it stood waiting
-    for the others, records it, and empties the barrier for the next round.
-    """
-
-    def __init__(self, sink: EventSink | None = None) -> None:
-        self._sink = sink or NullSink()
-        self._arrived: dict[ArmSide, float] = {}
-        self.waited_s: dict[ArmSide, float] = {arm: 0.0 for arm in ARMS}
-        self._lock = threading.Lock()
-
-    def arrive(self, arm: ArmSide, t: float) -> None:
-        if arm not in ARMS:
-            raise ValueError(f"unknown arm {arm!r}: choose 'left' or 'right'")
-        with self._lock:
-            if arm in self._arrived:
-                raise ValueError(f"the {arm} arm already waits at the planner")
-            self._arrived[arm] = t
-
-    def waiting(self) -> list[ArmSide]:
-        with self._lock:
-            return list(self._arrived)
-
-    def release(self, t: float) -> dict[ArmSide, float]:
-        """Plan now: the wait of each arm that had arrived [s]."""
-        with self._lock:
-            arrived, self._arrived = self._arrived, {}
-            if any(t < a - 1e-9 for a in arrived.values()):
-                raise ValueError("the planner cannot run before an arm has asked")
-            waits = {arm: t - a for arm, a in arrived.items()}
-            for arm, w in waits.items():
-                self.waited_s[arm] += w
-        for arm, w in waits.items():
-            if w > 0:
-                self._sink.emit(ArmWaited(t, arm, w, "planner barrier"))
-        return waits

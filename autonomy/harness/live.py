@@ -100,7 +100,7 @@ class LiveFeed:
                 "wall_height": r.wall_height,
                 "wall_thickness": r.wall_thickness,
             },
-            "arms": list(self.executor.drivers),
+            "arms": list(self.executor.slots),
         }
 
     def __call__(self, t_sim: float) -> None:
@@ -118,17 +118,17 @@ class LiveFeed:
             entry: dict[str, Any] = {
                 "true": _segments(truth.T_world_rcm(arm), truth.joints(arm), arm, truth.grasp(arm))
             }
-            if arm in ex.drivers:
-                drv = ex.drivers[arm]
-                est = ex.est[arm]
-                opening = GRASP_OPEN if ex.jaws_open[arm] else drv.grasp()
+            if arm in ex.slots:
+                slot = ex.slots[arm]
+                drv, est = slot.driver, slot.est
+                opening = GRASP_OPEN if slot.jaws_open else drv.grasp()
                 # The sim's encoders read by a second reader (own noise), so that the view changes
                 # nothing; a real robot's encoders are read without drawing anything.
                 q_enc = drv.peek_joints() if hasattr(drv, "peek_joints") else drv.joints()
                 entry["est"] = _segments(est.T_world_rcm, est.joint_estimate(q_enc), arm, opening)
-                entry["mode"] = ex.modes.get(arm, "auto")
+                entry["mode"] = slot.mode
                 entry["tip"] = entry["est"][1, 1].tolist()
-                path = ex.running_plans.get(arm)
+                path = slot.running_plan
                 if path is not None:
                     cached = self._plans.get(arm)
                     if cached is None or cached[0] != id(path):
@@ -149,14 +149,15 @@ class LiveFeed:
             }
             for fs in truth.fragments()
         ]
-        det = ex.last
+        look = ex.last
+        det = None if look is None else look.detections
         if det is not None:
             out["detections"] = [
                 {"centroid": np.asarray(d.centroid).tolist(), "outline": np.asarray(d.outline).tolist()}
                 for d in det.fragments
             ]
             out["cloud"] = _cloud(det)
-        frame = ex.last_frame
+        frame = None if look is None else look.frame
         if frame is not None and frame.t != self._frame_t:
             self._frame_t = frame.t
             out["images"] = {"left": _jpeg(frame.left), "right": _jpeg(frame.right), "t": float(frame.t)}

@@ -268,7 +268,4 @@ def _merge_cut_pieces(
 
 def _in_receptacle(p: Array, rec: Receptacle, cfg: PerceptionConfig) -> bool:
     """Inside the receptacle's walls and below their top: already removed."""
-    m = cfg.receptacle_margin_m
-    hx, hy = rec.size[0] / 2 + m, rec.size[1] / 2 + m
-    inside = abs(p[0] - rec.centre[0]) < hx and abs(p[1] - rec.centre[1]) < hy
-    return bool(inside and p[2] < rec.wall_height - 0.001)
+    return bool(rec.contains(p, cfg.receptacle_margin_m) and p[2] < rec.wall_height - 0.001)

@@ -8,11 +8,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autonomy.config import PerceptionConfig
+from autonomy.geometry import Array
 from autonomy.kinematics import ARMS, ArmSide
 from autonomy.perception.calibration import StereoCalibration
 from autonomy.perception.colour import Box, ColourImage, colour_boxes
 from autonomy.perception.fragments import FragmentDetection, detect_fragments, fragment_regions
-from autonomy.perception.markers import GripperDetection, detect_gripper
+from autonomy.perception.markers import GripperDetection, PickupCheck, detect_gripper, pickup_check
 from autonomy.ports import StereoFrame
 from autonomy.scene import Receptacle
 
@@ -72,6 +73,11 @@ class Perception:
             "total": t3 - t0,
         }
         return Detections(frame.t, tuple(frags), grippers, timings)
+
+    def pickup_check(self, frame: StereoFrame, T_world_gripper: Array, opening: float) -> PickupCheck:
+        """Is a fragment held? Foam between and just past jaws believed at ``T_world_gripper``
+        with ``opening`` [rad], in both views of ``frame``."""
+        return pickup_check(frame.left, frame.right, self.calib, T_world_gripper, opening, self.cfg)
 
     def _right_boxes(self, bboxes: list[tuple[int, int, int, int]], z_range: tuple[float, float]) -> list[Box]:
         """Where in the right image (reduced scale) left regions at world heights z_range can appear."""

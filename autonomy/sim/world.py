@@ -532,7 +532,7 @@ class SimWorld:
         rec = self.scene.receptacle
         x, y = float(c[0]), float(c[1])
         fs.T_world_fragment = make(rot_z(yaw), (x, y, 0.0))
-        fs.status = "receptacle" if rec.contains_xy(x, y) else "surface"
+        fs.status = "receptacle" if rec.contains((x, y)) else "surface"
         fs.carried_by = None
         fs.T_gripper_fragment = None
         fs.lift_from_z = fs.slip_budget_m = fs.cling_m = None

@@ -1,0 +1,108 @@
+"""One stereo look and what it shows: the frame, its detections, the fragments still on the
+surface, and where low jaws hide part of the surface from one camera.
+
+A look waits for the camera (its latency is the clock's), charges the perception compute to
+the clock (measured, or fixed for exact replay), and hands each still arm's estimator its
+detected gripper pose; a moving arm's joints, read after the latency, no longer match its pose
+in the frame, so its estimator only tracks the encoders.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from autonomy.config import ExecutionConfig
+from autonomy.events import EventSink, Looked
+from autonomy.execution.slots import ArmSlot
+from autonomy.geometry import Array
+from autonomy.kinematics import ArmSide
+from autonomy.perception.fragments import FragmentDetection
+from autonomy.perception.pipeline import Detections, Perception
+from autonomy.ports import Clock, StereoCamera, StereoFrame
+from autonomy.scene import Receptacle
+
+
+@dataclass(frozen=True)
+class Look:
+    """What one look shows. ``t``: when its results are in [s]; ``surface``: detections that are
+    fragments still to remove; ``low_jaws``: world (x, y) of each arm's estimated jaws that are
+    low enough to hide what lies under them."""
+
+    frame: StereoFrame
+    detections: Detections
+    t: float
+    surface: tuple[FragmentDetection, ...]
+    low_jaws: dict[ArmSide, Array]
+    under_jaws_m: float
+
+    def under_jaws(self, d: FragmentDetection, arms: list[ArmSide] | None = None) -> bool:
+        """Whether a detection lies under an arm's low jaws, which hide part of it from one
+        camera, so that its stereo match, and so its place, are not to be trusted."""
+        return any(
+            float(np.hypot(*(d.centroid[:2] - p))) < self.under_jaws_m
+            for arm, p in self.low_jaws.items()
+            if arms is None or arm in arms
+        )
+
+    def choices(self) -> tuple[FragmentDetection, ...]:
+        """The fragments an arm may choose from: on the surface and not under low jaws."""
+        return tuple(d for d in self.surface if not self.under_jaws(d))
+
+
+class Looker:
+    """Takes looks: the camera, perception, and the clock they are charged to."""
+
+    def __init__(
+        self,
+        camera: StereoCamera,
+        perception: Perception,
+        clock: Clock,
+        receptacle: Receptacle,
+        cfg: ExecutionConfig,
+        sink: EventSink,
+    ) -> None:
+        self.camera, self.perception, self.clock = camera, perception, clock
+        self.receptacle, self.cfg, self.sink = receptacle, cfg, sink
+        self.looks = 0
+        self.last: Look | None = None
+
+    def look(self, slots: dict[ArmSide, ArmSlot], ready: set[ArmSide]) -> Look:
+        """One stereo frame, perceived; the estimators of the ``ready`` (still) arms observe it."""
+        t0 = self.clock.now()
+        frame = self.camera.capture()
+        t_cam = self.clock.now() - t0
+        det = self.perception.detect(frame)
+        compute = det.timings["total"] if self.cfg.compute_charge == "measured" else self.cfg.fixed_perception_s
+        self.clock.sleep(compute)
+        self.looks += 1
+        now = self.clock.now()
+        seen = []
+        for arm, slot in slots.items():
+            q = slot.driver.joints()
+            g = det.grippers[arm]
+            if g.T_world_gripper is not None and arm in ready:
+                slot.est.observe(g.T_world_gripper, q, now)
+                seen.append(arm)
+            else:
+                slot.est.track(q)
+        self.sink.emit(Looked(now, t_cam, compute, len(det.fragments), tuple(seen)))
+        low = {}
+        for arm, slot in slots.items():
+            p = slot.est.estimate(slot.driver.joints())[:3, 3]
+            if p[2] < self.cfg.under_jaws_z_m:
+                low[arm] = p[:2]
+        self.last = Look(frame, det, now, self._surface(det), low, self.cfg.under_jaws_m)
+        return self.last
+
+    def _surface(self, det: Detections) -> tuple[FragmentDetection, ...]:
+        """Detections that are fragments still to remove: not in the jaws (too high), and not
+        over the receptacle (a stereo mismatch among the fragments already in it can put one
+        above its floor)."""
+        rec, m = self.receptacle, self.cfg.receptacle_margin_m
+        return tuple(
+            d
+            for d in det.fragments
+            if float(d.centroid[2]) <= self.cfg.max_fragment_z_m and not rec.contains(d.centroid, m)
+        )

@@ -1,0 +1,180 @@
+"""The supervisor in the loop: detections and plans put to a person, and arms driven by hand.
+
+A question holds only the arm it is about. Asked, it is answered at once (a script, auto
+supervision, an approved corridor) or later: meanwhile the arm stands still with the question
+kept in its slot, sim time goes on, and the other arm keeps working or following a person's
+targets. Each cycle looks at the held questions; an answer is taken as if given when asked
+(the detections a person approved, less those no longer seen; the plan, kept to run from where
+the arm still stands). No wait here ever blocks, so a stop is seen at the next cycle.
+
+Manual arms: every change of an arm's mode is an event; an arm taken by hand gives its
+fragment and the token back and drops its question; its moves are the person's own targets,
+never put to them again as questions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from autonomy.config import ExecutionConfig
+from autonomy.events import DetectionsReviewed, EventSink, ModeChanged, PlanReviewed
+from autonomy.execution.arm_task import Jaws, Move
+from autonomy.execution.look import Look
+from autonomy.execution.slots import ArmSlot
+from autonomy.geometry import Array, pose_error
+from autonomy.kinematics import ArmSide
+from autonomy.perception.fragments import FragmentDetection
+from autonomy.ports import (
+    ArmMode,
+    DetectionDecision,
+    DetectionReview,
+    PlanDecision,
+    PlanReview,
+    Question,
+    Supervisor,
+)
+
+Fragments = tuple[FragmentDetection, ...]
+
+
+@dataclass(frozen=True)
+class Held:
+    """A question an arm waits on: about the ``fragments`` it was shown, or about a plan (the
+    ``path`` for the ``stage``'s move to ``target``), asked at ``t`` [s]."""
+
+    kind: str  # "detections" or "plan"
+    question: Question[DetectionDecision] | Question[PlanDecision]
+    t: float
+    fragments: Fragments = ()
+    stage: str = ""
+    target: Array | None = None
+    path: Array | None = None
+
+
+def added_fragment(x: float, y: float, size: float = 0.01, height: float = 0.005) -> FragmentDetection:
+    """A fragment a person marked by position: a square of ``size`` at (x, y), jaws along x [m]."""
+    h = size / 2
+    outline = np.array([[x - h, y - h], [x + h, y - h], [x + h, y + h], [x - h, y + h]])
+    c = np.array([x, y, height])
+    return FragmentDetection(c, np.array([x, y, height / 2]), 0.0, outline, (size, size), np.zeros(2), np.zeros(2))
+
+
+def _positions(fragments: Fragments) -> tuple[tuple[float, float, float], ...]:
+    return tuple((float(d.centroid[0]), float(d.centroid[1]), float(d.centroid[2])) for d in fragments)
+
+
+class Review:
+    """Puts questions to the supervisor for the arms, and takes their answers when they come."""
+
+    def __init__(self, supervisor: Supervisor, sink: EventSink, cfg: ExecutionConfig) -> None:
+        self.supervisor, self.sink, self.cfg = supervisor, sink, cfg
+
+    # ---- detections -------------------------------------------------------------------------
+    def detections(self, slot: ArmSlot, fragments: Fragments, t: float) -> Fragments | None:
+        """The detections the arm may choose from, as the supervisor decides; None (and the arm
+        held) while the question waits."""
+        question = self.supervisor.ask_detections(DetectionReview(slot.name, _positions(fragments), t))
+        decision = question.decision()
+        if decision is None:
+            slot.question = Held("detections", question, t, fragments)
+            return None
+        return self._decided(slot.name, fragments, decision, t, None)
+
+    def _decided(
+        self, arm: ArmSide, fragments: Fragments, decision: DetectionDecision, t: float, now: Look | None
+    ) -> Fragments:
+        """The detections after a decision; with ``now`` (a later look), those approved but no
+        longer seen are left out (the other arm may have taken one meanwhile)."""
+        out: Fragments = fragments
+        added: Fragments = ()
+        if decision.action == "reject":
+            out = ()
+        elif decision.action == "edit":
+            bad = [i for i in decision.drop if not 0 <= i < len(fragments)]
+            if bad:
+                raise ValueError(f"detection edit drops unknown indices {bad} of {len(fragments)} detections")
+            out = tuple(d for i, d in enumerate(fragments) if i not in set(decision.drop))
+            added = tuple(added_fragment(x, y) for x, y in decision.add)
+        if now is not None:
+            near = self.cfg.same_fragment_m
+            out = tuple(
+                d for d in out if any(np.hypot(*(d.centroid[:2] - s.centroid[:2])) <= near for s in now.surface)
+            )
+        out = out + added
+        self.sink.emit(DetectionsReviewed(t, arm, _positions(out), decision.action, decision.by))
+        return out
+
+    # ---- plans ------------------------------------------------------------------------------
+    def plan(self, slot: ArmSlot, path: Array, move: Move, T_start: Array, now: float) -> PlanDecision | None:
+        """The supervisor's decision on a plan for the arm's ``move``; None (and the arm held)
+        while the question waits. A manual arm's move is the person's own target: not asked."""
+        if slot.mode == "manual":
+            decision = PlanDecision("approve", slot.mode_by, "the person's own target")
+        else:
+            question = self.supervisor.ask_plan(PlanReview(slot.name, path, T_start, move.target, now))
+            got = question.decision()
+            if got is None:
+                slot.question = Held("plan", question, now, stage=move.stage, target=move.target, path=path)
+                return None
+            decision = got
+        self.sink.emit(PlanReviewed(now, slot.name, decision.action, decision.by))
+        return decision
+
+    # ---- answers that come later ------------------------------------------------------------
+    def answered(self, slot: ArmSlot, look: Look, t: float) -> tuple[Held, Fragments | PlanDecision] | None:
+        """The held question's answer, if it has come (the arm is no longer held): the
+        detections to choose from, or the plan decision (the event is emitted here)."""
+        held = slot.question
+        if not isinstance(held, Held):
+            return None
+        decision = held.question.decision()
+        if decision is None:
+            return None
+        slot.question = None
+        if isinstance(decision, DetectionDecision):
+            return held, self._decided(slot.name, held.fragments, decision, t, look)
+        self.sink.emit(PlanReviewed(t, slot.name, decision.action, decision.by))
+        return held, decision
+
+    def withdraw(self, slot: ArmSlot) -> None:
+        """The arm's question no longer stands."""
+        if isinstance(slot.question, Held):
+            slot.question.question.withdraw()
+        slot.question = None
+
+    # ---- arms by hand -----------------------------------------------------------------------
+    def modes(self, slots: dict[ArmSide, ArmSlot], t: float, jaws: Callable[[ArmSide, Jaws], None]) -> dict:
+        """Each arm's mode now (every change an event); returns the manual arms' modes. An arm
+        taken by hand drops its question and ends its attempt (``jaws`` opens them if need be)."""
+        manual: dict[ArmSide, ArmMode] = {}
+        for arm, slot in slots.items():
+            mode = self.supervisor.arm_mode(arm)
+            if mode.mode != slot.mode:
+                slot.mode, slot.mode_by = mode.mode, mode.by
+                self.sink.emit(ModeChanged(t, arm, mode.mode, mode.by))
+                if mode.mode == "manual":
+                    self.withdraw(slot)
+                    if slot.machine is not None:
+                        opened = slot.machine.hand_over(t)
+                        if opened is not None:
+                            jaws(arm, opened)
+            if mode.mode == "manual":
+                slot.mode_by = mode.by
+                manual[arm] = mode
+        return manual
+
+    def manual_intent(self, slot: ArmSlot, mode: ArmMode, jaws: Callable[[ArmSide, Jaws], None]) -> Move | None:
+        """A still manual arm: its jaws as the person set them, and a move to their target
+        unless it is there already (as far as the robot can tell)."""
+        if mode.closed is not None and mode.closed == slot.jaws_open:
+            jaws(slot.name, Jaws("manual", mode.closed))
+        if mode.target is None:
+            return None
+        tol = float(np.deg2rad(self.cfg.tol_deg))
+        dp, dr = pose_error(slot.est.estimate(slot.driver.joints()), mode.target)
+        if dp > self.cfg.grasp_tol_m or dr > tol:
+            return Move("manual", mode.target, self.cfg.grasp_tol_m, tol, None, speed_mps=mode.speed_mps)
+        return None

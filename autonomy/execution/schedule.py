@@ -1,0 +1,137 @@
+"""When the arms move and look again: two strategies, chosen once per trial.
+
+``Lockstep`` (the paper): every cycle waits until both arms are still; an arm whose step ended
+first waits at the planner barrier, and that wait is recorded; steps planned together run in
+step. ``Overlap`` (ours): a cycle ends as soon as one arm is still, which looks, plans and
+steps while the other moves on, provided the swept volumes of its step and of the other arm's
+keep the arms' margin whatever their timing (``autonomy.planning.separation``); otherwise it
+waits. Only ``Overlap`` keeps the rest of a cut plan and plans the next moves ahead.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from autonomy.config import ExecutionConfig
+from autonomy.execution.accounting import PlannerBarrier
+from autonomy.execution.slots import ArmSlot
+from autonomy.execution.steps import cut_at
+from autonomy.geometry import Array
+from autonomy.kinematics import ArmSide
+from autonomy.planning.separation import swept_clearance
+from autonomy.ports import Clock
+
+
+class Schedule:
+    """What the two strategies share: letting time pass until arms are still, and the test a
+    step must pass to run beside another arm."""
+
+    keeps_paths = False  # keeps the rest of a cut plan, and plans the next moves ahead
+    first_still = False  # a cycle ends when the first moving arm is still (else: when all are)
+
+    def wait(self, slots: dict[ArmSide, ArmSlot], clock: Clock, cfg: ExecutionConfig) -> None:
+        """Let time pass until every arm is still (or the first, with ``first_still``). Each
+        action's timing says when; the drivers confirm it."""
+        t_start = clock.now()
+        moving = [slot for slot in slots.values() if slot.driver.is_moving()]
+        if not moving:
+            return
+        ends = [s.busy_until if s.busy_until is not None else t_start for s in moving]
+        target = min(ends) if self.first_still else max(ends)
+        if target > t_start:
+            clock.sleep(target - t_start)
+        done = any if self.first_still else all
+        while not done([not s.driver.is_moving() for s in moving]):
+            clock.sleep(cfg.still_poll_s)
+            now = clock.now()
+            for s in moving:  # ran longer than its timing said: it ends no earlier than now
+                if s.driver.is_moving():
+                    end = now + s.driver.remaining_s()
+                    s.busy_until = end if s.busy_until is None else max(s.busy_until, end)
+            if now - t_start > cfg.stuck_after_s:
+                raise RuntimeError(f"an arm kept moving for {cfg.stuck_after_s:.0f} s: the servo is stuck")
+
+    def settle(self, slots: dict[ArmSide, ArmSlot], acted: set[ArmSide], t_planned: float, t_end: float) -> None:
+        """After the wait: record what the arms that acted waited for (nothing to do here)."""
+
+    def admit(
+        self,
+        planned: dict[ArmSide, Array],
+        cuts: dict[ArmSide, float],
+        slots: dict[ArmSide, ArmSlot],
+        standing: Callable[[ArmSide], Array],
+        busy: list[ArmSide],
+        reused: set[ArmSide],
+        coplanned: bool,
+        margin: float,
+    ) -> tuple[set[ArmSide], set[ArmSide], bool]:
+        """Which planned steps may run now, and whether in step.
+
+        A step comes ``near`` another arm when their swept volumes may come within ``margin``:
+        the other arm's step under way (``busy``), or, for a ``reused`` path planned before the
+        other arm last moved, the other arm where it stands. Returns (arms held back because
+        near a moving arm, arms whose kept path must give way to a plan made around the other
+        arm, together)."""
+        own = {arm: cut_at(path, cuts[arm]) for arm, path in planned.items()}
+        near: set[ArmSide] = set()
+        drop: set[ArmSide] = set()
+        for arm in planned:
+            for other, slot in slots.items():
+                if other == arm:
+                    continue
+                if other in busy:
+                    swept = slot.sweeping
+                elif arm in reused and other not in planned:
+                    swept = standing(other)[None]
+                else:
+                    continue
+                if swept_clearance(slots[arm].geometry(), own[arm], slot.geometry(), swept) < margin:
+                    near.add(arm)
+                    if other not in busy:  # it stands in the way: plan around it at the next look
+                        drop.add(arm)
+        if near:
+            return near, drop, False
+        together = len(planned) > 1
+        if together:
+            together = self._in_step(own, slots, margin)
+            if together and reused and not coplanned:
+                # Paths not planned together cannot run in step: the reused one waits, and both
+                # arms are planned together at the next look.
+                return set(), set(reused), False
+        return set(), set(), together
+
+    def _in_step(self, own: dict[ArmSide, Array], slots: dict[ArmSide, ArmSlot], margin: float) -> bool:
+        """Whether two arms' steps must run in step (the paper: always)."""
+        return True
+
+
+class Lockstep(Schedule):
+    """The paper's schedule: both arms still at every look; early arms wait at the barrier."""
+
+    def __init__(self, barrier: PlannerBarrier) -> None:
+        self.barrier = barrier
+
+    def settle(self, slots: dict[ArmSide, ArmSlot], acted: set[ArmSide], t_planned: float, t_end: float) -> None:
+        """Each arm that acted arrived at the barrier when its action ended; all go on now."""
+        for arm in [a for a in slots if a in acted]:
+            end = slots[arm].busy_until
+            self.barrier.arrive(arm, min(end if end is not None else t_planned, t_end))
+        if acted:
+            self.barrier.release(t_end)
+
+
+class Overlap(Schedule):
+    """Ours: an arm looks, plans and steps again as soon as it is still, when that is safe."""
+
+    keeps_paths = True
+    first_still = True
+
+    def _in_step(self, own: dict[ArmSide, Array], slots: dict[ArmSide, ArmSlot], margin: float) -> bool:
+        """Steps whose swept volumes keep the margin run apart, each at its own pace."""
+        (a, pa), (b, pb) = own.items()
+        return bool(swept_clearance(slots[a].geometry(), pa, slots[b].geometry(), pb) < margin)
+
+
+def schedule_for(cfg: ExecutionConfig, barrier: PlannerBarrier) -> Schedule:
+    """The configured schedule: ``Overlap`` with ``execution.overlap``, else ``Lockstep``."""
+    return Overlap() if cfg.overlap else Lockstep(barrier)

@@ -1,0 +1,72 @@
+"""One arm as the executor holds it: its driver, estimator and task, and what the loop keeps
+about it between cycles (when it will be still, the path it sweeps, paths kept for later, a
+question waiting for a person). One slot per arm replaces parallel per-arm dictionaries."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from autonomy.estimation import Estimator
+from autonomy.execution.accounting import ArmAccount
+from autonomy.execution.arm_task import ArmTaskMachine
+from autonomy.geometry import Array
+from autonomy.kinematics import GRASP_OPEN, ArmSide
+from autonomy.planning.arm_model import ArmGeometry
+from autonomy.ports import ArmDriver
+
+
+@dataclass
+class KeptPath:
+    """A path planned but not yet run, for one stage's move: the rest of a cut step, or a move
+    planned ahead. ``approved``: a person approved it already (it runs without asking again)."""
+
+    target: Array
+    path: Array
+    approved: bool = False
+
+
+@dataclass
+class ArmSlot:
+    """Everything the executor knows and keeps about one arm."""
+
+    name: ArmSide
+    driver: ArmDriver
+    est: Estimator
+    machine: ArmTaskMachine | None  # None: the arm sits the trial out (or is only ever driven by hand)
+    jaws_open: bool
+    account: ArmAccount | None = None
+    mode: str = "auto"  # "auto" or "manual", as last reported by the supervisor
+    mode_by: str = "auto"  # who set it
+    plan_failures: int = 0
+    extra_margin: tuple[str, Array] | None = None  # (stage, margin) learned when commands left the limits
+    busy_until: float | None = None  # when the action under way ends, by its timing [s]
+    sweeping: Array | None = None  # the path under way (estimated true joints)
+    kept: dict[str, KeptPath] = field(default_factory=dict)  # per stage
+    running_plan: Array | None = None  # the last plan that ran (estimated true joints), for a live view
+    blocked: bool = False  # its step this cycle would have come near a moving arm
+    question: object | None = None  # a :class:`~autonomy.execution.review.Held` question, while it waits
+
+    @property
+    def held(self) -> bool:
+        """Waiting for a person's answer: the arm stands still, the rest goes on."""
+        return self.question is not None
+
+    def geometry(self) -> ArmGeometry:
+        """The arm's collision geometry as the planner sees it (open jaws at full opening)."""
+        opening = GRASP_OPEN if self.jaws_open else self.driver.grasp()
+        return ArmGeometry(self.name, self.est.T_world_rcm, opening)
+
+    def started(self, now: float, path: Array | None) -> None:
+        """An action began at ``now``: when the arm will be still, and the path (estimated true
+        joints) it sweeps meanwhile (where it stands, for a jaw action)."""
+        end = now + self.driver.remaining_s()
+        self.busy_until = end if self.busy_until is None else max(self.busy_until, end)
+        if path is None:
+            path = self.est.joint_estimate(self.driver.joints())[None]
+        self.sweeping = path
+
+    def forget_plans(self) -> None:
+        """A move given up: nothing kept, the usual margins again."""
+        self.plan_failures = 0
+        self.kept.clear()
+        self.extra_margin = None

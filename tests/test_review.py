@@ -1,0 +1,112 @@
+"""The supervisor review: a question holds only its arm, answers taken when they come, manual arms."""
+
+import numpy as np
+import pytest
+from fakes import FakeArm, FakeClock, FakeEstimator, FakeSupervisor
+
+from autonomy.config import ExecutionConfig, SimConfig
+from autonomy.events import DetectionsReviewed, ListSink, ModeChanged, PlanReviewed
+from autonomy.execution.arm_task import Move
+from autonomy.execution.look import Look
+from autonomy.execution.review import Review, added_fragment
+from autonomy.execution.slots import ArmSlot
+from autonomy.kinematics import reach_grasp
+from autonomy.perception.pipeline import Detections
+from autonomy.ports import ArmMode, AutoSupervisor, DetectionDecision, PlanDecision, StereoFrame
+from autonomy.scene import nominal_mount
+
+T_RCM = nominal_mount(SimConfig().rig, "left")
+Q0 = reach_grasp("left", T_RCM, -0.03, 0.03, 0.0, 0.03)[1]
+
+
+def slot_for(arm="left", clock=None):
+    clock = clock or FakeClock()
+    T = nominal_mount(SimConfig().rig, arm)
+    q = reach_grasp(arm, T, 0.03 if arm == "right" else -0.03, 0.03, 0.0, 0.03)[1]
+    return ArmSlot(arm, FakeArm(arm, T, q, clock), FakeEstimator(arm, T), None, True)
+
+
+def look_of(points, t=5.0):
+    frags = tuple(added_fragment(x, y) for x, y in points)
+    blank = np.zeros((4, 4, 3), np.uint8)
+    return Look(StereoFrame(blank, blank, t), Detections(t, frags, {}), t, frags, {}, 0.012)
+
+
+def positions(fragments):
+    return [tuple(np.round(d.centroid[:2], 6)) for d in fragments]
+
+
+def test_an_answer_given_at_once_is_applied_with_its_edits():
+    class Surgeon(AutoSupervisor):
+        def review_detections(self, review):
+            return DetectionDecision("edit", "surgeon", drop=(0,), add=((0.02, 0.04),))
+
+    sink, slot = ListSink(), slot_for()
+    shown = look_of([(-0.03, 0.03), (0.01, 0.02)]).surface
+    got = Review(Surgeon(), sink, ExecutionConfig()).detections(slot, shown, 1.0)
+    assert positions(got) == [(0.01, 0.02), (0.02, 0.04)] and not slot.held
+    (ev,) = sink.of(DetectionsReviewed)
+    assert ev.action == "edit" and ev.by == "surgeon" and len(ev.positions) == 2
+
+
+def test_an_edit_that_drops_an_unknown_detection_is_refused():
+    class Sloppy(AutoSupervisor):
+        def review_detections(self, review):
+            return DetectionDecision("edit", "surgeon", drop=(5,))
+
+    with pytest.raises(ValueError, match=r"unknown indices \[5\] of 1"):
+        Review(Sloppy(), ListSink(), ExecutionConfig()).detections(slot_for(), look_of([(0.0, 0.03)]).surface, 1.0)
+
+
+def test_an_unanswered_question_holds_the_arm_until_the_answer_comes():
+    sup, sink, slot = FakeSupervisor(), ListSink(), slot_for()
+    review = Review(sup, sink, ExecutionConfig())
+    first = look_of([(-0.03, 0.03), (0.01, 0.02)], t=1.0)
+    assert review.detections(slot, first.surface, 1.0) is None
+    assert slot.held and sink.events == []
+    assert review.answered(slot, first, 2.0) is None and slot.held  # not yet
+    sup.asked[0].answer(DetectionDecision("edit", "surgeon", add=((0.04, 0.05),)))
+    # Answered later: the fragment at (0.01, 0.02) was taken meanwhile (no longer seen), so it
+    # is left out; the one the surgeon added stays.
+    later = look_of([(-0.03, 0.0301)], t=9.0)
+    held, got = review.answered(slot, later, 9.0)
+    assert not slot.held and held.kind == "detections"
+    assert positions(got) == [(-0.03, 0.03), (0.04, 0.05)]
+    assert sink.of(DetectionsReviewed)[0].t == 9.0
+
+
+def test_a_plan_question_is_answered_later_and_a_withdrawn_one_is_told():
+    sup, sink, slot = FakeSupervisor(), ListSink(), slot_for()
+    review = Review(sup, sink, ExecutionConfig())
+    move = Move("approach", T_RCM, 0.002, 0.05, None)
+    path = np.repeat(Q0[None], 3, 0)
+    assert review.plan(slot, path, move, np.eye(4), 1.0) is None and slot.held
+    sup.asked[0].answer(PlanDecision("approve", "surgeon"))
+    held, decision = review.answered(slot, look_of([]), 4.0)
+    assert decision.action == "approve" and held.stage == "approach" and np.array_equal(held.path, path)
+    assert [(e.t, e.action, e.by) for e in sink.of(PlanReviewed)] == [(4.0, "approve", "surgeon")]
+    assert review.plan(slot, path, move, np.eye(4), 5.0) is None
+    review.withdraw(slot)
+    assert sup.asked[1].withdrawn and not slot.held
+
+
+def test_a_manual_arm_is_not_asked_about_its_own_target():
+    sup, sink, slot = FakeSupervisor(), ListSink(), slot_for()
+    slot.mode, slot.mode_by = "manual", "operator"
+    move = Move("manual", T_RCM, 0.001, 0.05, None)
+    decision = Review(sup, sink, ExecutionConfig()).plan(slot, np.repeat(Q0[None], 3, 0), move, np.eye(4), 1.0)
+    assert decision.action == "approve" and decision.by == "operator" and sup.asked == []
+
+
+def test_taking_an_arm_by_hand_is_an_event_and_drops_its_question():
+    sup, sink = FakeSupervisor(), ListSink()
+    slots = {"left": slot_for("left"), "right": slot_for("right")}
+    review = Review(sup, sink, ExecutionConfig())
+    review.detections(slots["right"], (), 1.0)
+    sup.modes["right"] = ArmMode("manual", None, None, "operator")
+    manual = review.modes(slots, 2.0, lambda arm, jaws: None)
+    assert list(manual) == ["right"] and not slots["right"].held and sup.asked[0].withdrawn
+    assert [(e.arm, e.mode, e.by) for e in sink.of(ModeChanged)] == [("right", "manual", "operator")]
+    sup.modes["right"] = ArmMode()
+    review.modes(slots, 3.0, lambda arm, jaws: None)
+    assert [e.mode for e in sink.of(ModeChanged)] == ["manual", "auto"]

@@ -1,0 +1,90 @@
+"""Lockstep and Overlap: how long a cycle waits, the barrier, and which steps may run at once."""
+
+import numpy as np
+import pytest
+from fakes import FakeArm, FakeClock, FakeEstimator
+
+from autonomy.config import ExecutionConfig, SimConfig
+from autonomy.events import ArmWaited, ListSink
+from autonomy.execution.accounting import PlannerBarrier
+from autonomy.execution.schedule import Lockstep, Overlap
+from autonomy.execution.slots import ArmSlot
+from autonomy.kinematics import reach_grasp
+from autonomy.scene import nominal_mount
+
+
+def q_at(arm, x, y=0.03, z=0.03):
+    return reach_grasp(arm, nominal_mount(SimConfig().rig, arm), x, y, np.pi / 2, z)[1]
+
+
+def two_slots(clock):
+    out = {}
+    for arm, x in (("left", -0.04), ("right", 0.04)):
+        T = nominal_mount(SimConfig().rig, arm)
+        out[arm] = ArmSlot(arm, FakeArm(arm, T, q_at(arm, x), clock), FakeEstimator(arm, T), None, True)
+    return out
+
+
+def start(slot, clock, waypoints):
+    path = np.repeat(slot.driver.joints()[None], waypoints, 0)
+    slot.driver.follow(path)
+    slot.started(clock.now(), path)
+
+
+@pytest.mark.parametrize(("schedule", "ends_at"), [(Lockstep(PlannerBarrier()), 2.0), (Overlap(), 1.0)])
+def test_lockstep_waits_for_both_arms_and_overlap_for_the_first(schedule, ends_at):
+    clock = FakeClock()
+    slots = two_slots(clock)
+    start(slots["left"], clock, 2)  # 1.0 s
+    start(slots["right"], clock, 4)  # 2.0 s
+    schedule.wait(slots, clock, ExecutionConfig())
+    assert clock.now() == pytest.approx(ends_at)
+
+
+def test_an_arm_that_runs_past_its_timing_is_waited_for_and_its_end_moved():
+    clock = FakeClock()
+    slots = two_slots(clock)
+    start(slots["left"], clock, 2)
+    slots["left"].busy_until = 0.5  # its timing said 0.5 s; the driver says 1.0 s
+    Lockstep(PlannerBarrier()).wait(slots, clock, ExecutionConfig(still_poll_s=0.01))
+    assert 1.0 <= clock.now() < 1.0 + 0.011 and slots["left"].busy_until == pytest.approx(1.0, abs=0.011)
+
+
+def test_the_lockstep_barrier_charges_the_arm_that_finished_first():
+    clock, sink = FakeClock(), ListSink()
+    slots = two_slots(clock)
+    schedule = Lockstep(PlannerBarrier(sink))
+    start(slots["left"], clock, 2)
+    start(slots["right"], clock, 4)
+    schedule.wait(slots, clock, ExecutionConfig())
+    schedule.settle(slots, {"left", "right"}, 0.0, clock.now())
+    assert [(e.arm, e.seconds, e.reason) for e in sink.of(ArmWaited)] == [
+        ("left", pytest.approx(1.0), "planner barrier")
+    ]
+
+
+def test_overlap_runs_steps_apart_when_their_swept_volumes_keep_the_margin():
+    clock = FakeClock()
+    slots = two_slots(clock)
+    far = {"left": np.linspace(q_at("left", -0.04), q_at("left", -0.03), 4)}
+    start(slots["right"], clock, 4)  # the right arm is moving, on its own side
+    ok = Overlap().admit(far, {"left": 3.0}, slots, lambda a: slots[a].driver.joints(), ["right"], set(), False, 0.002)
+    assert ok == (set(), set(), False)
+    # A step that reaches over to where the right arm sweeps is held back.
+    over = {"left": np.linspace(q_at("left", -0.04), q_at("left", 0.04, z=0.03), 4)}
+    near, drop, _ = Overlap().admit(
+        over, {"left": 3.0}, slots, lambda a: slots[a].driver.joints(), ["right"], set(), False, 0.002
+    )
+    assert near == {"left"} and drop == set()  # the other arm moves: the path may run once it has passed
+
+
+def test_lockstep_runs_two_fresh_plans_in_step_and_a_kept_one_only_with_a_plan_made_around_it():
+    clock = FakeClock()
+    slots = two_slots(clock)
+    paths = {a: np.repeat(slots[a].driver.joints()[None], 4, 0) for a in slots}
+    cuts = {a: 3.0 for a in slots}
+    stand = lambda a: slots[a].driver.joints()  # noqa: E731
+    assert Lockstep(PlannerBarrier()).admit(dict(paths), cuts, slots, stand, [], set(), False, 0.002)[2] is True
+    near, drop, together = Lockstep(PlannerBarrier()).admit(dict(paths), cuts, slots, stand, [], {"left"}, False, 0.002)
+    assert (near, drop, together) == (set(), {"left"}, False)
+    assert Lockstep(PlannerBarrier()).admit(dict(paths), cuts, slots, stand, [], {"left"}, True, 0.002)[2] is True

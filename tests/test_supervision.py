@@ -1,0 +1,44 @@
+"""The trial's side of supervision over queues: questions that do not block, every mode change seen."""
+
+import queue
+import threading
+
+import numpy as np
+
+from autonomy.ports import ArmMode, PlanReview
+from server.supervision import ServerSideSupervisor, TrialSideSupervisor
+
+
+def pair(mode="supervised"):
+    ask, answer, modes = queue.Queue(), queue.Queue(), queue.Queue()
+    trial = TrialSideSupervisor(mode, threading.Event(), ask, answer, modes)
+    return trial, ServerSideSupervisor(ask, answer, modes)
+
+
+def test_a_question_does_not_block_and_its_answer_is_taken_when_it_comes():
+    from autonomy.ports import PlanDecision
+
+    trial, server = pair()
+    q = trial.ask_plan(PlanReview("left", np.zeros((2, 6)), np.eye(4), np.eye(4), 1.0))
+    assert q.decision() is None  # returns at once: nobody has answered
+    for _ in range(200):
+        if server.pending():
+            break
+        threading.Event().wait(0.01)
+    (item,) = server.pending()
+    server.decide(item.id, PlanDecision("approve", "surgeon"))
+    assert q.decision() == PlanDecision("approve", "surgeon")
+    assert q.decision() == PlanDecision("approve", "surgeon")  # kept once taken
+    server.close()
+
+
+def test_an_arm_taken_and_handed_back_between_two_looks_is_seen_both_ways():
+    trial, server = pair("auto")
+    server.set_mode("right", ArmMode("manual", None, None, "operator"))
+    server.set_mode("right", ArmMode("manual", np.eye(4), None, "operator"))  # a target, same mode
+    server.set_mode("right", ArmMode())
+    first, second = trial.arm_mode("right"), trial.arm_mode("right")
+    assert (first.mode, first.target is not None) == ("manual", True)  # the newest word within the mode
+    assert second.mode == "auto" and trial.arm_mode("right").mode == "auto"
+    assert trial.arm_mode("left").mode == "auto"
+    server.close()
