@@ -246,6 +246,54 @@ def test_the_event_stream_sends_every_event_then_the_end(server):
 
 
 @pytest.mark.slow
+def test_a_question_about_one_arm_leaves_the_other_to_the_person_driving_it(server):
+    """Two arms under confirm-plans at pace 4: the left arm's plan stays unanswered while the right
+    arm is taken by hand and sent somewhere; it gets there, then the answer comes and the trial ends."""
+    body = {"arms": 2, "fragments": 2, "seed": 8, "profile": "fast", "supervision": "confirm-plans", "pace": 4}
+    _, created = server.call("POST", "/api/trials", body)
+    tid = created["id"]  # type: ignore[index]
+
+    def decide(item, action="approve"):
+        body = {"pending_id": item["id"], "action": action}
+        assert server.call("POST", f"/api/trials/{tid}/decisions", body)[0] == 200
+
+    def pending():
+        return server.call("GET", f"/api/trials/{tid}/pending", token=RE)[1]["pending"]  # type: ignore[index]
+
+    def events(kind):
+        _, out = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
+        return [e["payload"] for e in out["events"] if e["kind"] == kind]  # type: ignore[index]
+
+    left_plan, t0 = None, time.time()
+    while left_plan is None and time.time() - t0 < 120:  # answer all but the left arm's first plan
+        for item in pending():
+            if item["kind"] == "plan" and item["arm"] == "left":
+                left_plan = item
+            else:
+                decide(item)
+        time.sleep(0.05)
+    assert left_plan is not None
+    assert server.call("POST", "/api/arms/right/mode", {"mode": "manual"})[0] == 200
+    status, out = server.call("POST", "/api/arms/right/target", {"position": [0.05, 0.045, 0.03]})
+    assert status == 200, out
+    steps, t0 = [], time.time()
+    while not steps and time.time() - t0 < 120:
+        steps = [e for e in events("StepExecuted") if e["arm"] == "right" and e["stage"] == "manual"]
+        time.sleep(0.2)
+    assert steps  # the right arm moved by hand ...
+    assert [p["id"] for p in pending() if p["arm"] == "left"] == [left_plan["id"]]  # ... while the left one waits
+    assert ("right", "manual") in [(m["arm"], m["mode"]) for m in events("ModeChanged")]
+    assert not [e for e in events("StepExecuted") if e["arm"] == "left"]
+    assert not [r for r in events("PlanReviewed") if r["arm"] == "left"]  # still unanswered
+    decide(left_plan)
+    assert server.call("POST", "/api/arms/right/mode", {"mode": "auto"})[0] == 200
+    trial = supervise(server, tid, decide)
+    assert trial["status"] == "done" and trial["metrics"]["fragments_removed"] == 2  # type: ignore[index]
+    assert [(m["arm"], m["mode"]) for m in events("ModeChanged")] == [("right", "manual"), ("right", "auto")]
+    assert events("StepExecuted")[-1]["t"] > left_plan["t"]
+
+
+@pytest.mark.slow
 def test_a_surgeon_edits_the_detections_and_plans_cannot_be_edited(server):
     _, created = server.call(
         "POST", "/api/trials", {"arms": 1, "fragments": 3, "seed": 6, "profile": "fast", "supervision": "supervised"}

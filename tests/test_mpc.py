@@ -291,3 +291,41 @@ def test_a_person_driving_every_arm_is_a_timed_trial_that_ends_when_the_surface_
     assert summary.reason == "clear"  # ended by itself, not by the time limit
     assert [fs.status for fs in world.truth.fragments()] == ["receptacle"]
     assert 0 < summary.t_end < 120.0 and world.truth.contacts() == []
+
+
+@pytest.mark.slow
+def test_a_question_about_one_arm_holds_that_arm_only(calibrated_rig, make_world):
+    """The left arm's plan waits for a person; time goes on, the right arm follows its person's
+    target meanwhile, and once the answer comes the left arm runs the plan it was asked about."""
+    from conftest import rect
+    from fakes import FakeSupervisor
+
+    from autonomy.events import ModeChanged, StepExecuted
+    from autonomy.geometry import pose_error
+    from autonomy.ports import PlanDecision
+    from autonomy.scene import Fragment
+
+    target = reach_grasp("right", calibrated_rig.T_world_rcm["right"], 0.05, 0.045, np.pi / 2, 0.03)[0]
+    sup = FakeSupervisor(auto_detections=True)
+    sup.modes["right"] = ArmMode("manual", target, None, "operator")
+    world = make_world([Fragment(0, rect(0.010, 0.007), 0.004, -0.035, 0.03, 0.4)], seed=15)
+    sink = ListSink()
+    ex = executor_for(world, calibrated_rig, arms=ARMS, supervisor=sup, sink=sink)
+    t0 = world.t
+    for _ in range(12):
+        ex.cycle()
+    plans = [q for q in sup.asked if hasattr(q.review, "path")]
+    assert len(plans) == 1 and plans[0].review.arm == "left" and ex.slots["left"].held
+    assert not [e for e in sink.of(StepExecuted) if e.arm == "left"]  # held: the left arm has not moved
+    right = [e for e in sink.of(StepExecuted) if e.arm == "right"]
+    assert right and all(e.stage == "manual" for e in right) and world.t > t0 + 1.0
+    assert [(e.arm, e.mode) for e in sink.of(ModeChanged)] == [("right", "manual")]
+    assert pose_error(world.truth.T_world_gripper("right"), target)[0] < 0.003  # it got there meanwhile
+    plans[0].answer(PlanDecision("approve", "surgeon"))
+    for _ in range(4):
+        ex.cycle()
+    left = [e for e in sink.of(StepExecuted) if e.arm == "left"]
+    assert left and left[0].stage == "approach"  # the approved plan ran, not asked about again
+    later = [q.review for q in sup.asked if hasattr(q.review, "path")][1:]
+    assert all(not np.allclose(r.T_target, plans[0].review.T_target) for r in later)  # only the next moves ask
+    assert world.truth.contacts() == []

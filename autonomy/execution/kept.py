@@ -20,7 +20,7 @@ from autonomy.execution.requests import Joints, PlanRequests
 from autonomy.execution.slots import ArmSlot, KeptPath
 from autonomy.execution.steps import winds
 from autonomy.geometry import Array, pose_error
-from autonomy.kinematics import fk
+from autonomy.kinematics import ArmSide, fk
 from autonomy.planning.collision import Box
 from autonomy.planning.problem import ArmTask, Problem
 
@@ -99,3 +99,24 @@ def plan_ahead(
     slot.kept[then.stage] = KeptPath(then.target, path)
     if then.then is not None:  # and the move after that (the carry, then home), from the same look
         plan_ahead(requests, slot, then.then, path[-1], look, obstacles, q_true, q_enc)
+
+
+def keep_rest(
+    slots: dict[ArmSide, ArmSlot],
+    planned: dict[ArmSide, Array],
+    steps: dict[ArmSide, Array],
+    cuts: dict[ArmSide, float],
+    moves: dict[ArmSide, Move],
+    reused: dict[ArmSide, KeptPath],
+    keeps_paths: bool,
+) -> None:
+    """After a step is cut from each plan: keep the rest for the next look to continue (with
+    ``keeps_paths``); otherwise a kept path (one a person approved) is used up once it runs."""
+    for arm, path in planned.items():
+        stage, kept = moves[arm].stage, slots[arm].kept
+        k = int(np.floor(cuts[arm]))
+        if keeps_paths and k < len(path) - 1:
+            approved = arm in reused and reused[arm].approved
+            kept[stage] = KeptPath(moves[arm].target, np.vstack([steps[arm][-1:], path[k + 1 :]]), approved)
+        else:
+            kept.pop(stage, None)

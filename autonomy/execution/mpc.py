@@ -18,20 +18,18 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from autonomy.config import ExecutionConfig, PlanningConfig
 from autonomy.estimation import Estimator
 from autonomy.events import EventSink, JawsCommanded, NullSink, PickupChecked
 from autonomy.execution.accounting import ArmAccount, CycleTimes, ExecutionSummary, PlannerBarrier, charge_cycle
 from autonomy.execution.arm_task import ArmTaskMachine, Beliefs, Check, Intent, Jaws, Move
-from autonomy.execution.kept import plan_ahead, reusable, wanders
+from autonomy.execution.kept import keep_rest, plan_ahead, reusable, wanders
 from autonomy.execution.look import Look, Looker
 from autonomy.execution.requests import Joints, PlanRequests
 from autonomy.execution.review import Held, Review
 from autonomy.execution.schedule import schedule_for
 from autonomy.execution.slots import ArmSlot, KeptPath
-from autonomy.execution.steps import cut_at, index_at_travel, receptacle_edge, step_commands, step_length, tip_travel
+from autonomy.execution.steps import cut_at, step_commands, step_cuts, tip_travel
 from autonomy.geometry import Array
 from autonomy.kinematics import GRASP_OPEN, ArmSide
 from autonomy.perception.fragments import FragmentDetection
@@ -63,16 +61,11 @@ class MPCExecutor:
         self.cfg = execution or ExecutionConfig()
         self.sink = sink or NullSink()
         self.slots = {
-            arm: ArmSlot(
-                arm,
-                drv,
-                estimators[arm],
-                machines.get(arm),
-                drv.grasp() > 0.5 * GRASP_OPEN,
-                ArmAccount() if arm in machines else None,
-            )
+            arm: ArmSlot(arm, drv, estimators[arm], machines.get(arm), drv.grasp() > 0.5 * GRASP_OPEN)
             for arm, drv in arms.arms.items()
         }
+        for arm in machines:
+            self.slots[arm].account = ArmAccount()
         position = camera_position if camera_position is not None else perception.calib.T_world_left[:3, 3]
         self.looker = Looker(camera, perception, clock, receptacle, self.cfg, self.sink)
         self.requests = PlanRequests(
@@ -81,16 +74,6 @@ class MPCExecutor:
         self.review = Review(supervisor or AutoSupervisor(), self.sink, self.cfg)
         self.schedule = schedule_for(self.cfg, PlannerBarrier(self.sink))
         self.receptacle = receptacle
-
-    @property
-    def last(self) -> Look | None:
-        """The last look (frame, detections), for a live view."""
-        return self.looker.last
-
-    def under_way(self, arm: ArmSide) -> Array | None:
-        """The step the arm is moving along now (estimated true joints), or None when it is still."""
-        slot = self.slots[arm]
-        return slot.sweeping if slot.driver.is_moving() else None
 
     # ---- the loop --------------------------------------------------------------------------
     def run(self, time_limit_s: float | None = None, stop: Any = None) -> ExecutionSummary:
@@ -275,7 +258,10 @@ class MPCExecutor:
                     reused[arm] = kept
         fixed = {arm: k.path for arm, k in reused.items()}
         to_plan = {arm: mv for arm, mv in moves.items() if arm not in reused}
-        planned, coplanned = self._plan(to_plan, look, obstacles, q_true, q_enc, fixed)
+        planned, coplanned, failure = req.plan_moves(to_plan, look, obstacles, q_true, q_enc, fixed)
+        for arm in to_plan:
+            if arm not in planned and slots[arm].plan_failures >= self.cfg.plan_failures_before_giving_up:
+                self._give_up(slots[arm], failure, look.t)
         for arm in [a for a in planned if wanders(req, slots[a], moves[a].stage, planned[a])]:
             del planned[arm]
             self._failed_plan(slots[arm], f"the {moves[arm].stage} plan wanders by the surface", look.t)
@@ -290,41 +276,6 @@ class MPCExecutor:
             if then is not None and self.schedule.keeps_paths:
                 plan_ahead(req, slots[arm], then, planned[arm][-1], look, obstacles, q_true, q_enc)
         return travel
-
-    def _plan(
-        self,
-        to_plan: dict[ArmSide, Move],
-        look: Look,
-        obstacles: list,
-        q_true: Joints,
-        q_enc: Joints,
-        fixed: dict[ArmSide, Array],
-    ) -> tuple[dict[ArmSide, Array], bool]:
-        """The arms' plans (together; around the kept paths, or the arms standing; else each
-        alone), and whether the plan was made around the kept paths."""
-        order = sorted(to_plan)
-        if not order:
-            return {}, False
-        req = self.requests
-        result = req.plan(order, to_plan, look, obstacles, q_true, q_enc, fixed)
-        coplanned = bool(fixed) and result.ok
-        if fixed and not result.ok:  # against the other arm standing instead: it may wait
-            result = req.plan(order, to_plan, look, obstacles, q_true, q_enc)
-        if result.ok:
-            return {arm: result.paths[arm] for arm in order}, coplanned
-        planned: dict[ArmSide, Array] = {}
-        for arm in order:
-            self.slots[arm].plan_failures += 1
-        if len(order) == 2:  # each alone, the other holding still; the first that works moves
-            for arm in order:
-                solo = req.plan([arm], to_plan, look, obstacles, q_true, q_enc)
-                if solo.ok:
-                    planned = {arm: solo.paths[arm]}
-                    break
-        for arm in order:
-            if arm not in planned and self.slots[arm].plan_failures >= self.cfg.plan_failures_before_giving_up:
-                self._give_up(self.slots[arm], f"{result.status}: {result.reason}", look.t)
-        return planned, coplanned
 
     def _reviewed_commands(
         self, planned: dict[ArmSide, Array], moves: dict[ArmSide, Move], q_enc: Joints, reused: dict[ArmSide, KeptPath]
@@ -377,14 +328,9 @@ class MPCExecutor:
         if commands is None:
             return {}
         now, slots, cfg = self.clock.now(), self.slots, self.cfg
-        cuts = {}
-        for arm, path in planned.items():
-            est = slots[arm].est
-            length = step_length(path, est, commands[arm], cfg, now, moves[arm].tol_m)
-            cuts[arm] = index_at_travel(path, arm, est.T_world_rcm, length)
+        ests = {arm: slots[arm].est for arm in planned}
+        cuts = step_cuts(planned, ests, commands, moves, cfg, now, self.receptacle)
         for arm in [a for a in planned if moves[a].short_of_receptacle]:
-            T = slots[arm].est.T_world_rcm
-            cuts[arm] = min(cuts[arm], receptacle_edge(planned[arm], arm, T, self.receptacle, cfg.hold_back_m))
             if cuts[arm] <= 0.0:  # at the edge already: it waits there for the token, path kept
                 approved = arm in reused and reused[arm].approved
                 slots[arm].kept[moves[arm].stage] = KeptPath(moves[arm].target, planned[arm], approved)
@@ -413,7 +359,7 @@ class MPCExecutor:
         if min(cuts.values()) <= 0.0:
             return {}
         steps = {arm: cut_at(path, cuts[arm]) for arm, path in planned.items()}
-        self._keep_rest(planned, steps, cuts, moves, reused)
+        keep_rest(slots, planned, steps, cuts, moves, reused, self.schedule.keeps_paths)
         cmds = {
             arm: step_commands(planned[arm], steps[arm], commands[arm], slots[arm].est, q_enc[arm]) for arm in planned
         }
@@ -431,25 +377,6 @@ class MPCExecutor:
                 slot.machine.moved()
             travel[arm] = float(tip_travel(step, arm, slot.est.T_world_rcm)[-1])
         return travel
-
-    def _keep_rest(
-        self,
-        planned: dict[ArmSide, Array],
-        steps: dict[ArmSide, Array],
-        cuts: dict[ArmSide, float],
-        moves: dict[ArmSide, Move],
-        reused: dict[ArmSide, KeptPath],
-    ) -> None:
-        """Keep the rest of each cut plan for the next look to continue (``Overlap``); a path a
-        person approved is used up once it runs (``Lockstep`` plans every step afresh)."""
-        for arm, path in planned.items():
-            stage, kept = moves[arm].stage, self.slots[arm].kept
-            k = int(np.floor(cuts[arm]))
-            if self.schedule.keeps_paths and k < len(path) - 1:
-                approved = arm in reused and reused[arm].approved
-                kept[stage] = KeptPath(moves[arm].target, np.vstack([steps[arm][-1:], path[k + 1 :]]), approved)
-            else:
-                kept.pop(stage, None)
 
     def _drive(self, cmds: dict[ArmSide, Array], moves: dict[ArmSide, Move], together: bool, now: float) -> bool:
         """Send the steps' encoder commands to the arms (in step when ``together``, so the slowest

@@ -136,6 +136,37 @@ class PlanRequests:
             )
         return result
 
+    def plan_moves(
+        self,
+        to_plan: dict[ArmSide, Move],
+        look: Look,
+        obstacles: list[Box],
+        q_true: Joints,
+        q_enc: Joints,
+        fixed: dict[ArmSide, Array],
+    ) -> tuple[dict[ArmSide, Array], bool, str]:
+        """The arms' plans: together, around the ``fixed`` (kept) paths or else with those arms
+        standing; when that fails, each alone with the other holding still (the first that
+        works moves). Returns the plans, whether they were made around the kept paths, and why
+        planning failed (each arm left without a plan has one more failure counted)."""
+        order = sorted(to_plan)
+        if not order:
+            return {}, False, ""
+        result = self.plan(order, to_plan, look, obstacles, q_true, q_enc, fixed)
+        coplanned = bool(fixed) and result.ok
+        if fixed and not result.ok:  # against the other arm standing instead: it may wait
+            result = self.plan(order, to_plan, look, obstacles, q_true, q_enc)
+        if result.ok:
+            return {arm: result.paths[arm] for arm in order}, coplanned, ""
+        for arm in order:
+            self.slots[arm].plan_failures += 1
+        if len(order) == 2:
+            for arm in order:
+                solo = self.plan([arm], to_plan, look, obstacles, q_true, q_enc)
+                if solo.ok:
+                    return {arm: solo.paths[arm]}, coplanned, f"{result.status}: {result.reason}"
+        return {}, coplanned, f"{result.status}: {result.reason}"
+
     # ---- from plan to commands ------------------------------------------------------------
     def commands(self, slot: ArmSlot, path: Array, stage: str, q_enc: Array) -> Array | None:
         """Encoder commands for a plan's waypoints after its start, or None when they leave the

@@ -51,6 +51,10 @@ class ArmSlot:
         """Waiting for a person's answer: the arm stands still, the rest goes on."""
         return self.question is not None
 
+    def under_way(self) -> Array | None:
+        """The step the arm is moving along now (estimated true joints), or None when it is still."""
+        return self.sweeping if self.driver.is_moving() else None
+
     def geometry(self) -> ArmGeometry:
         """The arm's collision geometry as the planner sees it (open jaws at full opening)."""
         opening = GRASP_OPEN if self.jaws_open else self.driver.grasp()

@@ -12,6 +12,7 @@ import numpy as np
 
 from autonomy.config import ExecutionConfig
 from autonomy.estimation import Estimator
+from autonomy.execution.arm_task import Move
 from autonomy.geometry import Array
 from autonomy.kinematics import ArmSide, JointLimits, tip_positions
 from autonomy.scene import Receptacle
@@ -64,6 +65,29 @@ def step_length(path: Array, est: Estimator, commands: Array, cfg: ExecutionConf
             break
         allowed = max(allowed, float(travelled[k]))
     return min(allowed, cfg.max_step_m)
+
+
+def step_cuts(
+    planned: dict[ArmSide, Array],
+    ests: dict[ArmSide, Estimator],
+    commands: dict[ArmSide, Array],
+    moves: dict[ArmSide, Move],
+    cfg: ExecutionConfig,
+    t: float,
+    receptacle: Receptacle,
+) -> dict[ArmSide, float]:
+    """Where each arm's step ends along its plan (fractional waypoint index): one step's length
+    (:func:`step_length`), and for a move that must stop short of the receptacle (waiting for
+    the token) no nearer than ``hold_back_m`` to it."""
+    cuts = {}
+    for arm, path in planned.items():
+        est = ests[arm]
+        length = step_length(path, est, commands[arm], cfg, t, moves[arm].tol_m)
+        cuts[arm] = index_at_travel(path, arm, est.T_world_rcm, length)
+        if moves[arm].short_of_receptacle:
+            edge = receptacle_edge(path, arm, est.T_world_rcm, receptacle, cfg.hold_back_m)
+            cuts[arm] = min(cuts[arm], edge)
+    return cuts
 
 
 def encoder_commands(est: Estimator, waypoints: Array, q_enc: Array) -> Array:

@@ -135,7 +135,7 @@ class LiveFeed:
                         cached = (id(path), tip_positions(path, arm, est.T_world_rcm))
                         self._plans[arm] = cached
                     entry["plan"] = cached[1]
-                step = ex.under_way(arm)
+                step = slot.under_way()
                 if step is not None:
                     entry["step"] = tip_positions(step, arm, est.T_world_rcm)
             arms[arm] = entry
@@ -149,7 +149,7 @@ class LiveFeed:
             }
             for fs in truth.fragments()
         ]
-        look = ex.last
+        look = ex.looker.last
         det = None if look is None else look.detections
         if det is not None:
             out["detections"] = [
