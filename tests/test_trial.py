@@ -46,15 +46,29 @@ def test_a_two_arm_trial_clears_the_surface_with_no_collision(calibrated_rig):
     json.dumps(m)  # plain JSON
 
 
+def _replayable(events):
+    """The events as text, less the planner's measured compute (reported, never charged)."""
+    from autonomy.events import PlanComputed
+
+    return [repr(replace(e, compute_s=0.0) if isinstance(e, PlanComputed) else e) for e in events]
+
+
 @pytest.mark.slow
 def test_same_seed_and_fixed_compute_charges_give_the_same_trial(calibrated_rig):
-    spec = TrialSpec(arms=1, fragments=2, seed=5, profile="fast")
-    a = run_trial(spec, calibrated_rig, config=fixed(spec)).metrics()
-    other = TrialSpec(arms=1, fragments=2, seed=6, profile="paper")  # plans of another trial in between
-    run_trial(other, calibrated_rig, config=fixed(other))
-    b = run_trial(spec, calibrated_rig, config=fixed(spec)).metrics()
-    a.pop("wall_seconds"), b.pop("wall_seconds")
-    assert a == b
+    """One- and two-arm trials of both profiles, each run twice with the others in between:
+    the same metrics to the last digit, and the same events in the same order."""
+    specs = [
+        TrialSpec(arms=1, fragments=2, seed=5, profile="fast"),
+        TrialSpec(arms=1, fragments=1, seed=6, profile="paper"),
+        TrialSpec(arms=2, fragments=3, seed=3, profile="fast"),
+        TrialSpec(arms=2, fragments=2, seed=2, profile="paper"),
+    ]
+    runs = [[run_trial(spec, calibrated_rig, config=fixed(spec)) for spec in specs] for _ in range(2)]
+    for first, again in zip(*runs):
+        a, b = first.metrics(), again.metrics()
+        a.pop("wall_seconds"), b.pop("wall_seconds")
+        assert a == b and a["fragments_removed"] >= 1
+        assert _replayable(first.events) == _replayable(again.events)
 
 
 def test_the_motion_bound_shares_fragments_and_two_arms_need_less(make_world):
