@@ -15,8 +15,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from server.api.schemas import WhoAmI
 
 ROLES = ("operator", "researcher")
 ENV = {"operator": "DEBRIDE_OPERATOR_TOKEN", "researcher": "DEBRIDE_RESEARCHER_TOKEN"}
@@ -82,3 +84,12 @@ def require(*roles: str) -> Callable[..., str]:
 
 READ = require("operator", "researcher")
 OPERATE = require("operator")
+
+
+router = APIRouter(tags=["meta"])
+
+
+@router.get("/api/whoami", response_model=WhoAmI)
+def whoami(role: str = Depends(READ)) -> WhoAmI:
+    """The role of the token sent (the page shows it, and offers only what the role may do)."""
+    return WhoAmI(role=role)  # type: ignore[arg-type]

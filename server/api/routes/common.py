@@ -1,0 +1,32 @@
+"""What the routers share: the trial an id names (404 when none), a trial as its API shape."""
+
+from __future__ import annotations
+
+from fastapi import HTTPException, Request
+from sqlalchemy import select
+
+from server.api.schemas import EventOut, TrialOut
+from server.models import EventRow, Trial
+from server.worker import TrialWorker
+
+
+def trial_or_404(request: Request, trial_id: int) -> Trial:
+    with request.app.state.factory() as s:
+        t = s.get(Trial, trial_id)
+    if t is None:
+        raise HTTPException(404, f"no trial {trial_id}")
+    return t
+
+
+def trial_out(t: Trial) -> TrialOut:
+    return TrialOut.model_validate(t, from_attributes=True)
+
+
+def worker_of(request: Request) -> TrialWorker:
+    return request.app.state.worker  # type: ignore[no-any-return]
+
+
+def events_after(request: Request, trial_id: int, after: int, limit: int) -> list[EventOut]:
+    q = select(EventRow).where(EventRow.trial_id == trial_id, EventRow.seq > after).order_by(EventRow.seq).limit(limit)
+    with request.app.state.factory() as s:
+        return [EventOut.model_validate(e, from_attributes=True) for e in s.scalars(q)]

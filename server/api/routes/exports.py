@@ -1,0 +1,75 @@
+"""Exports and reports: tidy CSVs of the stored trials, and Table I, for the trials a filter picks."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from datetime import UTC, datetime
+from typing import Any, Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
+from fastapi.responses import PlainTextResponse
+
+from autonomy.harness.report import table1
+from server.api.auth import READ
+from server.export import TABLES, TrialFilter, export
+
+router = APIRouter(tags=["export"])
+
+
+def _naive(d: datetime | None) -> datetime | None:
+    if d is None or d.tzinfo is None:
+        return d
+    return d.astimezone(UTC).replace(tzinfo=None)
+
+
+def trial_filter(
+    trials: str | None = Query(None, description="comma-separated trial ids"),
+    profile: str | None = None,
+    arms: int | None = Query(None, ge=1, le=2, description="1 or 2"),
+    since: datetime | None = Query(None, description="created at or after (UTC, ISO 8601)"),
+    until: datetime | None = Query(None, description="created before (UTC, ISO 8601)"),
+) -> TrialFilter:
+    try:
+        ids = tuple(int(x) for x in trials.split(",")) if trials else ()
+        return TrialFilter(ids, profile, arms, _naive(since), _naive(until))
+    except ValueError as e:
+        raise HTTPException(422, f"trials: expected comma-separated ids ({e})") from None
+
+
+@router.get("/api/export/{table}.csv", response_class=PlainTextResponse)
+def export_csv(
+    table: str, request: Request, which: TrialFilter = Depends(trial_filter), _role: str = Depends(READ)
+) -> PlainTextResponse:
+    if table not in TABLES:
+        raise HTTPException(404, f"no export {table!r}: choose one of {', '.join(TABLES)}")
+    with request.app.state.factory() as s:
+        text = export(s, table, which)
+    return PlainTextResponse(text, media_type="text/csv")
+
+
+def _flat(v: Any) -> Any:
+    return json.dumps(v) if isinstance(v, (dict, list)) else v
+
+
+@router.get("/api/reports/table1")
+def report_table1(
+    request: Request,
+    format: Literal["json", "csv"] = "json",
+    which: TrialFilter = Depends(trial_filter),
+    _role: str = Depends(READ),
+) -> Any:
+    """Table I (the paper's rows) for the done trials that match."""
+    with request.app.state.factory() as s:
+        done = [t.metrics for t in s.scalars(which.trials()) if t.status == "done" and t.metrics]
+    groups = table1(done)
+    if format == "json":
+        return groups
+    rows = [{"group": k, **{c: _flat(v) for c, v in g.items()}} for k, g in groups.items()]
+    cols = ["group", *sorted({c for r in rows for c in r if c != "group"})]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    return PlainTextResponse(buf.getvalue(), media_type="text/csv")

@@ -1,0 +1,83 @@
+"""Supervision: what a running trial asks a person, their answers, and the e-stop."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Depends, HTTPException, Request
+
+from autonomy.ports import DetectionDecision, PlanDecision
+from server.api.auth import OPERATE, READ
+from server.api.routes.common import trial_or_404, worker_of
+from server.api.schemas import Decision, DecisionOut, EstopState, PendingList, PendingOut
+
+router = APIRouter()
+
+
+def _supervisor(request: Request, trial_id: int) -> Any:
+    t = trial_or_404(request, trial_id)
+    worker = worker_of(request)
+    if t.status != "running" or worker.running != trial_id or worker.supervisor is None:
+        raise HTTPException(409, f"trial {trial_id} is {t.status}, not running: nothing waits for a decision")
+    return worker.supervisor
+
+
+@router.get("/api/trials/{trial_id}/pending", response_model=PendingList, tags=["supervision"])
+def pending(trial_id: int, request: Request, _role: str = Depends(READ)) -> PendingList:
+    t = trial_or_404(request, trial_id)
+    worker = worker_of(request)
+    if t.status != "running" or worker.running != trial_id or worker.supervisor is None:
+        return PendingList(trial_id=t.id, pending=[])
+    items = [PendingOut.model_validate(vars(p)) for p in worker.supervisor.pending()]
+    return PendingList(trial_id=trial_id, pending=items)
+
+
+@router.post("/api/trials/{trial_id}/decisions", response_model=DecisionOut, tags=["supervision"])
+def decide(trial_id: int, body: Decision, request: Request, role: str = Depends(OPERATE)) -> DecisionOut:
+    sup = _supervisor(request, trial_id)
+    try:
+        kind = sup.kind_of(body.pending_id)
+    except KeyError:
+        raise HTTPException(404, f"nothing pending with id {body.pending_id} in trial {trial_id}") from None
+    by = f"{role} (api)"
+    decision: Any
+    if kind == "plan":
+        if body.action == "edit" or body.drop or body.add:
+            raise HTTPException(422, "a plan is approved or rejected, not edited")
+        decision = PlanDecision(body.action, by, body.note)
+    else:
+        if body.action != "edit" and (body.drop or body.add):
+            raise HTTPException(422, "drop and add go with action 'edit'")
+        n = len(next(p for p in sup.pending() if p.id == body.pending_id).content["positions"])
+        bad = [i for i in body.drop if not 0 <= i < n]
+        if bad:
+            raise HTTPException(422, f"drop: no detections {bad} among {n}")
+        decision = DetectionDecision(body.action, by, tuple(body.drop), tuple(body.add), body.note)
+    try:
+        sup.decide(body.pending_id, decision)
+    except KeyError:
+        raise HTTPException(409, f"pending item {body.pending_id} was answered or withdrawn meanwhile") from None
+    return DecisionOut(pending_id=body.pending_id, kind=kind, action=body.action)
+
+
+def _estop_state(request: Request) -> EstopState:
+    w = worker_of(request)
+    return EstopState(engaged=w.estop.is_set(), by=w.estop_by, running_trial=w.running)
+
+
+@router.post("/api/estop", response_model=EstopState, tags=["e-stop"])
+def estop(request: Request, role: str = Depends(OPERATE)) -> EstopState:
+    """Stop the running trial now and start no other until the e-stop is reset (latched)."""
+    worker_of(request).engage_estop(role)
+    return _estop_state(request)
+
+
+@router.post("/api/estop/reset", response_model=EstopState, tags=["e-stop"])
+def estop_reset(request: Request, _role: str = Depends(OPERATE)) -> EstopState:
+    worker_of(request).reset_estop()
+    return _estop_state(request)
+
+
+@router.get("/api/estop", response_model=EstopState, tags=["e-stop"])
+def estop_get(request: Request, _role: str = Depends(READ)) -> EstopState:
+    return _estop_state(request)

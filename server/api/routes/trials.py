@@ -1,0 +1,104 @@
+"""Trials: start one, list them, follow one (its events, as a page or a stream), cancel it."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import AsyncIterator
+from typing import Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
+from fastapi.responses import StreamingResponse
+from sqlalchemy import select
+
+from autonomy.harness.trial import TrialSpec
+from server.api.auth import OPERATE, READ
+from server.api.routes.common import events_after, trial_or_404, trial_out, worker_of
+from server.api.schemas import EventList, Message, TrialCreated, TrialList, TrialOut, TrialRequest
+from server.models import Trial
+from server.store import create_trial
+
+router = APIRouter(tags=["trials"])
+
+
+@router.post("/api/trials", status_code=201, response_model=TrialCreated)
+def start_trial(body: TrialRequest, request: Request, _role: str = Depends(OPERATE)) -> TrialCreated:
+    """Queue a trial; it runs when the robot is free (one trial at a time)."""
+    worker = worker_of(request)
+    if worker.estop.is_set():
+        raise HTTPException(409, "the e-stop is engaged: reset it before starting a trial")
+    spec = TrialSpec(body.arms, body.fragments, body.seed, body.profile, tuple(body.overrides))
+    with request.app.state.factory() as s:
+        trial = create_trial(s, spec, spec.config(), body.supervision, body.pace, list(body.manual_arms))
+        tid = trial.id
+    worker.submit(tid)
+    return TrialCreated(id=tid)
+
+
+@router.get("/api/trials", response_model=TrialList)
+def list_trials(
+    request: Request,
+    status: Literal["queued", "running", "done", "failed", "cancelled"] | None = None,
+    limit: int = Query(100, ge=1, le=1000),
+    _role: str = Depends(READ),
+) -> TrialList:
+    q = select(Trial).order_by(Trial.id.desc()).limit(limit)
+    if status is not None:
+        q = q.where(Trial.status == status)
+    with request.app.state.factory() as s:
+        return TrialList(trials=[trial_out(t) for t in s.scalars(q)])
+
+
+@router.get("/api/trials/{trial_id}", response_model=TrialOut, responses={404: {"model": Message}})
+def get_trial(trial_id: int, request: Request, _role: str = Depends(READ)) -> TrialOut:
+    return trial_out(trial_or_404(request, trial_id))
+
+
+@router.post(
+    "/api/trials/{trial_id}/cancel",
+    response_model=TrialOut,
+    responses={404: {"model": Message}, 409: {"model": Message}},
+)
+def cancel_trial(trial_id: int, request: Request, _role: str = Depends(OPERATE)) -> TrialOut:
+    t = trial_or_404(request, trial_id)
+    if not worker_of(request).cancel(trial_id):
+        raise HTTPException(409, f"trial {trial_id} is {t.status}: only a queued or running trial can be cancelled")
+    return trial_out(trial_or_404(request, trial_id))
+
+
+@router.get("/api/trials/{trial_id}/events", response_model=EventList, responses={404: {"model": Message}})
+def trial_events(
+    trial_id: int,
+    request: Request,
+    after: int = Query(0, ge=0, description="only events after this sequence number"),
+    limit: int = Query(1000, ge=1, le=10000),
+    _role: str = Depends(READ),
+) -> EventList:
+    trial_or_404(request, trial_id)
+    events = events_after(request, trial_id, after, limit)
+    return EventList(trial_id=trial_id, events=events, last_seq=events[-1].seq if events else after)
+
+
+@router.get("/api/trials/{trial_id}/stream", responses={404: {"model": Message}})
+async def trial_stream(
+    trial_id: int, request: Request, after: int = Query(0, ge=0), _role: str = Depends(READ)
+) -> StreamingResponse:
+    """Server-Sent Events: each stored event as it is committed, until the trial ends."""
+    trial_or_404(request, trial_id)
+
+    async def gen() -> AsyncIterator[str]:
+        last = after
+        while True:
+            events = events_after(request, trial_id, last, 1000)
+            for e in events:
+                last = e.seq
+                yield f"id: {e.seq}\nevent: {e.kind}\ndata: {e.model_dump_json()}\n\n"
+            t = trial_or_404(request, trial_id)
+            if not events and t.status in ("done", "failed", "cancelled"):
+                yield f"event: end\ndata: {json.dumps({'status': t.status})}\n\n"
+                return
+            if await request.is_disconnected():
+                return
+            await asyncio.sleep(0.1)
+
+    return StreamingResponse(gen(), media_type="text/event-stream")

@@ -1,0 +1,60 @@
+"""``debride serve`` and ``db``: the console and REST API, and the trial database's schema."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """The REST API on the simulated robot (127.0.0.1 unless told otherwise)."""
+    import uvicorn
+
+    from server.api import Settings, create_app
+
+    db = Path(args.db)
+    viser_port = None if args.no_console else args.viser_port
+    settings = Settings(
+        db=db,
+        tokens=db.parent / "tokens.json",
+        calibration=args.calibration,
+        viser_host=args.viser_host or args.host,
+        viser_port=viser_port,
+    )
+    print(
+        f"debride: the console at http://{args.host}:{args.port}/ (API docs at /docs), database {db}", file=sys.stderr
+    )
+    if viser_port is not None:
+        print(f"debride: the 3D scene at http://{settings.viser_host}:{viser_port}/", file=sys.stderr)
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, workers=1, log_level=args.log_level)
+    return 0
+
+
+def cmd_db(args: argparse.Namespace) -> int:
+    """Apply the database migrations (the server does this at start-up too)."""
+    from server.db import current_revision, make_engine, upgrade
+
+    engine = make_engine(args.db)
+    before = current_revision(engine)
+    upgrade(engine)
+    print(f"{args.db}: schema {before or 'none'} -> {current_revision(engine)}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add this module's commands to the ``debride`` parser."""
+    v = sub.add_parser("serve", help="serve the REST API: trials, supervision, e-stop and exports")
+    v.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    v.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    v.add_argument("--db", default="out/debride.sqlite", help="SQLite file (default out/debride.sqlite)")
+    v.add_argument("--calibration", help="calibration file (default out/calibration.json; made if missing)")
+    v.add_argument("--viser-port", type=int, default=8080, help="the 3D console's port (default 8080)")
+    v.add_argument("--viser-host", help="address the 3D console binds (default: as --host)")
+    v.add_argument("--no-console", action="store_true", help="serve the API and page without the 3D console")
+    v.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
+    v.set_defaults(func=cmd_serve)
+    d = sub.add_parser("db", help="the trial database")
+    d.add_argument("action", choices=("upgrade",), help="upgrade: apply the migrations")
+    d.add_argument("--db", default="out/debride.sqlite", help="SQLite file (default out/debride.sqlite)")
+    d.set_defaults(func=cmd_db)

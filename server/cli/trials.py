@@ -1,0 +1,201 @@
+"""``debride trial`` and ``experiment``: one trial, or many with Table I, CSVs and a chart."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _say(msg: str) -> None:
+    print(f"  {msg}", file=sys.stderr)
+
+
+def cmd_trial(args: argparse.Namespace) -> int:
+    """One trial on the simulated robot; with --json the last line is its metrics."""
+    from autonomy.harness.rig_calibration import load_or_calibrate
+    from autonomy.harness.trial import TrialSpec, run_trial
+    from autonomy.perception.calibration import CalibrationError
+
+    spec = TrialSpec(args.arms, args.fragments, args.seed, args.profile, tuple(args.set or ()))
+    config = spec.config()
+    try:
+        calib = load_or_calibrate(args.calibration, config, _say)
+    except CalibrationError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(
+        f"trial: {spec.arms} arm(s), {spec.fragments} fragments, seed {spec.seed}, profile {spec.profile}",
+        file=sys.stderr,
+    )
+    if args.db:
+        from server.db import open_db
+        from server.store import run_and_store
+
+        _, factory = open_db(args.db)
+        tid, result = run_and_store(factory, spec, calib, config)
+        print(f"stored as trial {tid} in {args.db}", file=sys.stderr)
+    else:
+        result = run_trial(spec, calib, config=config)
+    m = result.metrics()
+    b = m["breakdown"]
+    print(
+        f"removed {m['fragments_removed']}/{m['fragments_total']} in {m['sim_seconds']:.1f} s of robot time"
+        f" ({m['wall_seconds']:.1f} s here), {m['stop_reason']}"
+    )
+    if m["per_fragment_s"] is not None:
+        print(
+            f"  {m['per_fragment_s']:.2f} s per fragment: perception {b['perception']:.1%}, planning {b['planning']:.1%},"
+            f" movement {b['movement']:.1%}, waiting {b['waiting']:.1%}"
+        )
+    print(
+        f"  {m['replans_per_fragment']:.2f} plans per fragment; motion lower bound {m['motion_lower_bound_s']:.1f} s"
+        f" (trial / bound {m['lower_bound_ratio'] or float('nan'):.2f}); collisions {m['collisions']};"
+        f" min true clearance {1e3 * (m['min_clearance_m'] or float('nan')):.2f} mm"
+    )
+    failed = {k: v for k, v in m["failures"].items() if v}
+    print("  failure modes: " + (", ".join(f"{k} {v}" for k, v in failed.items()) if failed else "none"))
+    for f in result.failures:
+        print(f"    {f.t:7.2f} s {f.arm or '-':5s} {f.mode}: {f.detail}")
+    if args.json:
+        print(json.dumps(m))
+    return 0
+
+
+def _progress(done: int, total: int, label: str) -> None:
+    width = 30
+    filled = int(width * done / max(total, 1))
+    end = "\n" if done == total else ""
+    print(
+        f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} {label[:60]:60s}",
+        end=end,
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _run_one(job: tuple) -> object:  # type: ignore[type-arg]
+    """One trial of an experiment; a trial that crashes comes back as (spec, error) so that the others are kept."""
+    import traceback
+
+    from autonomy.harness.trial import TrialSpec, run_trial
+    from autonomy.perception.calibration import StereoCalibration
+
+    spec_args, calib_path = job
+    spec = TrialSpec(*spec_args)
+    config = spec.config()
+    serial = f"sim-stereo-{config.sim.rig.seed}"
+    try:
+        return run_trial(spec, StereoCalibration.load(calib_path, serial), config=config)
+    except Exception as e:  # noqa: BLE001 - reported with its traceback, the experiment goes on
+        return (spec, f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    """Many trials: Table I beside the paper's, tidy CSVs and a chart of the time breakdown."""
+    from autonomy.harness.report import breakdown_chart, format_table1, table1, write_csvs
+    from autonomy.harness.rig_calibration import DEFAULT_CALIBRATION, load_or_calibrate
+    from autonomy.harness.trial import TrialSpec
+    from autonomy.perception.calibration import CalibrationError
+
+    try:
+        arms = [int(a) for a in args.arms.split(",")]
+    except ValueError:
+        print(f"error: --arms takes a comma-separated list of 1 and 2, got {args.arms!r}", file=sys.stderr)
+        return 2
+    profiles = args.profile.split(",")
+    if args.trials < 1:
+        print("error: --trials must be at least 1", file=sys.stderr)
+        return 2
+    specs = [
+        TrialSpec(a, args.fragments, args.seed + k, p, tuple(args.set or ()))
+        for p in profiles
+        for a in arms
+        for k in range(args.trials)
+    ]
+    calib_path = Path(args.calibration or DEFAULT_CALIBRATION)
+    try:
+        load_or_calibrate(calib_path, specs[0].config(), _say)
+    except CalibrationError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    jobs = [((s.arms, s.fragments, s.seed, s.profile, s.overrides), str(calib_path)) for s in specs]
+    results = []
+    _progress(0, len(jobs), "starting")
+    if args.jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(args.jobs) as pool:
+            for k, r in enumerate(pool.map(_run_one, jobs)):
+                results.append(r)
+                _progress(k + 1, len(jobs), _label(r))
+    else:
+        for k, job in enumerate(jobs):
+            r = _run_one(job)
+            results.append(r)
+            _progress(k + 1, len(jobs), _label(r))
+    crashed = [r for r in results if isinstance(r, tuple)]
+    results = [r for r in results if not isinstance(r, tuple)]
+    metrics = [r.metrics() for r in results]  # type: ignore[attr-defined]
+    groups = table1(metrics)
+    print(format_table1(groups))
+    out = Path(args.out)
+    paths = write_csvs(results, out)  # type: ignore[arg-type]
+    chart = out / "breakdown.png"
+    breakdown_chart(groups, chart)
+    (out / "table1.json").write_text(json.dumps(groups, indent=1, default=float))
+    written = [*paths, chart, out / "table1.json"]
+    if crashed:
+        errors = out / "errors.txt"
+        errors.write_text("\n\n".join(f"{s.arms} arm(s), seed {s.seed}, {s.profile}: {msg}" for s, msg in crashed))
+        written.append(errors)
+        for s, msg in crashed:
+            print(
+                f"error: trial {s.profile} {s.arms} arm seed {s.seed} crashed: {msg.splitlines()[0]}", file=sys.stderr
+            )
+    for p in written:
+        print(f"wrote {p}")
+    return 1 if crashed else 0
+
+
+def _label(r: object) -> str:
+    if isinstance(r, tuple):
+        spec, msg = r
+        return f"{spec.profile} {spec.arms} arm seed {spec.seed}: CRASHED ({msg.splitlines()[0][:40]})"
+    m = r.metrics()  # type: ignore[attr-defined]
+    return (
+        f"{m['profile']} {m['arms']} arm seed {m['seed']}: {m['fragments_removed']}/{m['fragments_total']}"
+        f" in {m['sim_seconds']:.0f} s"
+    )
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add this module's commands to the ``debride`` parser."""
+    t = sub.add_parser("trial", help="run one trial on the simulated robot")
+    t.add_argument("--arms", type=int, choices=(1, 2), default=2, help="1 (the left arm) or 2 (default)")
+    t.add_argument("--fragments", type=int, default=6, help="fragments on the surface (default 6, as in the paper)")
+    t.add_argument("--seed", type=int, default=0, help="trial seed: scene, per-trial errors, noise (default 0)")
+    t.add_argument("--profile", choices=("paper", "fast"), default="paper", help="the paper's settings or ours")
+    t.add_argument(
+        "--set", action="append", metavar="K=V", help="override a config value, e.g. execution.max_step_m=0.05"
+    )
+    t.add_argument("--json", action="store_true", help="end with one line of JSON metrics")
+    t.add_argument(
+        "--calibration", help="calibration file (made and saved there if missing; default out/calibration.json)"
+    )
+    t.add_argument("--db", help="store the trial and its events, as they happen, in this SQLite file")
+    t.set_defaults(func=cmd_trial)
+    e = sub.add_parser("experiment", help="many trials: Table I, CSVs and a chart")
+    e.add_argument("--arms", default="1,2", help="comma-separated arm counts (default 1,2)")
+    e.add_argument(
+        "--trials", type=int, default=10, help="trials per arm count and profile (default 10, as in the paper)"
+    )
+    e.add_argument("--fragments", type=int, default=6, help="fragments per trial (default 6)")
+    e.add_argument("--seed", type=int, default=0, help="first seed; trials use seed, seed+1, ... (default 0)")
+    e.add_argument("--profile", default="paper", help="paper, fast, or both: paper,fast (same seeds side by side)")
+    e.add_argument("--set", action="append", metavar="K=V", help="override a config value for every trial")
+    e.add_argument("--out", default="out/experiment", help="folder for the CSVs, table1.json and breakdown.png")
+    e.add_argument("--jobs", type=int, default=1, help="trials run at once (default 1; compute is charged as measured)")
+    e.add_argument("--calibration", help="calibration file (default out/calibration.json)")
+    e.set_defaults(func=cmd_experiment)
