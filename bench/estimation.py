@@ -32,6 +32,73 @@ PAPER_ALPHA = 0.5
 LOOKS_PER_STOP = 1  # frames taken at each warm-up stop, as the paper looked once per replanning stop
 
 
+def _move_joints(arm: str, T_reg: np.ndarray, rng: np.random.Generator, limits: object) -> list[np.ndarray] | None:
+    """A held-out move's joints: three 2.5 cm warm-up steps towards a random start (looking at
+    each stop), then 15 cm in a straight line in half-centimetre steps; None when out of reach."""
+    box = (-0.04, 0.0) if arm == "left" else (0.0, 0.04)
+    T0, _ = random_grasp(arm, T_reg, rng, (*box, -0.04, 0.03), (0.01, 0.03))
+    u = rng.normal(size=3)
+    u[2] *= 0.2
+    u /= np.linalg.norm(u)
+    way = [T0[:3, 3] - u * 0.025 * k for k in (3, 2, 1, 0)]
+    line = [T0[:3, 3] + u * d / 100.0 for d in np.arange(0.0, 15.01, 0.5)]
+    qs, q = [], None
+    for p in way + line[1:]:
+        res = ik(invert(T_reg) @ make(T0[:3, :3], p), arm, limits, q)
+        if not res.ok:
+            return None
+        q = res.q
+        qs.append(q)
+    return qs
+
+
+def _measure_move(
+    trial: SimWorld, arm: str, qs: list[np.ndarray], calib: object, model: JointErrorModel, errs: dict, covered: list
+) -> bool:
+    """Warm both estimators up along the move's first stops, then record each one's error (and
+    raw kinematics') at every travel of ``TRAVEL_CM`` against the sim's truth. False when the
+    paper's estimator saw too little to start, or the arm refused the move."""
+    cfg = PerceptionConfig()
+    T_reg = calib.T_world_rcm[arm]  # type: ignore[attr-defined]
+    paper = AdjustmentEstimator(PAPER_ALPHA)
+    ours = CalibratedEstimator(model, T_reg)
+    try:
+        for qk in qs[:4]:
+            trial.arms[arm].move(qk)
+            trial.clock.wait_until_still()
+            ours.track(trial.arms[arm].joints())
+            for _ in range(LOOKS_PER_STOP):
+                frame = trial.camera.capture()
+                left, right = ColourImage(frame.left, cfg.downscale), ColourImage(frame.right, cfg.downscale)
+                det = detect_gripper(left, right, calib, arm, cfg)  # type: ignore[arg-type]
+                qe = trial.arms[arm].joints()
+                if det.T_world_gripper is not None:
+                    paper.observe(det.T_world_gripper, T_reg @ fk(qe, arm))
+                    ours.observe(det.T_world_gripper, qe, trial.t)
+        if not paper.ready:
+            return False
+        for k, qk in enumerate(qs[3:]):
+            d = 0.5 * k
+            if k:
+                trial.arms[arm].move(qk)
+                trial.clock.wait_until_still()
+            qe = trial.arms[arm].joints()
+            ours.track(qe)
+            if d not in TRAVEL_CM:
+                continue
+            truth = trial.truth.T_world_gripper(arm)
+            raw = T_reg @ fk(qe, arm)
+            errs["raw"][d].append(pose_error(raw, truth)[0])
+            errs["paper"][d].append(pose_error(paper.estimate(raw), truth)[0])
+            dp, dr = pose_error(ours.estimate(qe), truth)
+            errs["ours"][d].append(dp)
+            errs["ours_deg"][d].append(np.degrees(dr))
+            covered.append(dp <= 2.0 * ours.sigma_m(qe, trial.t))
+    except ValueError:
+        return False
+    return True
+
+
 def run(seed: int = 0, poses: int = ERROR_POSES, moves: int = 30) -> dict[str, object]:
     cv2.setNumThreads(1)
     base = SimConfig()
@@ -40,7 +107,6 @@ def run(seed: int = 0, poses: int = ERROR_POSES, moves: int = 30) -> dict[str, o
     calib = calibrate_sim_rig(world)
     say(f"learning the error model from {poses} poses per arm")
     took = calibrate_error_models(world, calib, poses, progress=say)
-    cfg = PerceptionConfig()
     rng = np.random.default_rng([seed, 81])
     errs: dict[str, dict[float, list[float]]] = {
         k: {d: [] for d in TRAVEL_CM} for k in ("raw", "paper", "ours", "ours_deg")
@@ -51,65 +117,11 @@ def run(seed: int = 0, poses: int = ERROR_POSES, moves: int = 30) -> dict[str, o
     park_arms(trial)
     for arm in ARMS:
         model = JointErrorModel.from_dict(calib.models[arm])  # type: ignore[arg-type]
-        T_reg = calib.T_world_rcm[arm]
         done = 0
         while done < moves:
-            box = (-0.04, 0.0) if arm == "left" else (0.0, 0.04)
-            T0, _ = random_grasp(arm, T_reg, rng, (*box, -0.04, 0.03), (0.01, 0.03))
-            u = rng.normal(size=3)
-            u[2] *= 0.2
-            u /= np.linalg.norm(u)
-            # Warm-up: three 2.5 cm steps towards the start, looking at each stop.
-            way = [T0[:3, 3] - u * 0.025 * k for k in (3, 2, 1, 0)]
-            line = [T0[:3, 3] + u * d / 100.0 for d in np.arange(0.0, 15.01, 0.5)]
-            qs, q = [], None
-            ok = True
-            for p in way + line[1:]:
-                res = ik(invert(T_reg) @ make(T0[:3, :3], p), arm, world.limits, q)
-                if not res.ok:
-                    ok = False
-                    break
-                q = res.q
-                qs.append(q)
-            if not ok:
-                continue
-            paper = AdjustmentEstimator(PAPER_ALPHA)
-            ours = CalibratedEstimator(model, T_reg)
-            try:
-                for qk in qs[:4]:
-                    trial.arms[arm].move(qk)
-                    trial.clock.wait_until_still()
-                    ours.track(trial.arms[arm].joints())
-                    for _ in range(LOOKS_PER_STOP):
-                        frame = trial.camera.capture()
-                        left, right = ColourImage(frame.left, cfg.downscale), ColourImage(frame.right, cfg.downscale)
-                        det = detect_gripper(left, right, calib, arm, cfg)
-                        qe = trial.arms[arm].joints()
-                        if det.T_world_gripper is not None:
-                            paper.observe(det.T_world_gripper, T_reg @ fk(qe, arm))
-                            ours.observe(det.T_world_gripper, qe, trial.t)
-                if not paper.ready:
-                    continue
-                for k, qk in enumerate(qs[3:]):
-                    d = 0.5 * k
-                    if k:
-                        trial.arms[arm].move(qk)
-                        trial.clock.wait_until_still()
-                    qe = trial.arms[arm].joints()
-                    ours.track(qe)
-                    if d not in TRAVEL_CM:
-                        continue
-                    truth = trial.truth.T_world_gripper(arm)
-                    raw = T_reg @ fk(qe, arm)
-                    errs["raw"][d].append(pose_error(raw, truth)[0])
-                    errs["paper"][d].append(pose_error(paper.estimate(raw), truth)[0])
-                    dp, dr = pose_error(ours.estimate(qe), truth)
-                    errs["ours"][d].append(dp)
-                    errs["ours_deg"][d].append(np.degrees(dr))
-                    covered.append(dp <= 2.0 * ours.sigma_m(qe, trial.t))
-            except ValueError:
-                continue
-            done += 1
+            qs = _move_joints(arm, calib.T_world_rcm[arm], rng, world.limits)
+            if qs is not None and _measure_move(trial, arm, qs, calib, model, errs, covered):
+                done += 1
         say(f"{arm} arm: {done} held-out moves")
     out: dict[str, object] = {"seed": seed, "travel_cm": list(TRAVEL_CM)}
     for key, name in (("raw", "raw_mm"), ("paper", "paper_mm"), ("ours", "ours_mm")):

@@ -30,7 +30,7 @@ from autonomy.kinematics import ARMS, GRASP_OPEN, Capsule, JointLimits, capsules
 from autonomy.planning.arm_model import ArmGeometry
 from autonomy.planning.collision import Box, receptacle_walls
 from autonomy.planning.planner import plan
-from autonomy.planning.problem import ArmTask
+from autonomy.planning.task import ArmTask
 from autonomy.scene import Scene, nominal_mount
 from autonomy.sim.contact import _fcl_capsule
 from autonomy.sim.scene_gen import generate_scene
@@ -174,6 +174,71 @@ def independent_check(
 RESOLUTION_M = 0.00005  # sub-steps are split until the bodies move less than this over one
 
 
+class _IntervalCheck:
+    """The capsules of the arms along one waypoint interval, at fractions t in [0, 1] (cached),
+    and the distances of the pairs to check, from fcl (an independent library)."""
+
+    def __init__(self, tasks: list[ArmTask], paths: dict[str, Array], i: int, statics: dict) -> None:  # type: ignore[type-arg]
+        self.tasks, self.paths, self.i, self.statics = tasks, paths, i, statics
+        self.cache: dict[float, list[list[Capsule]]] = {}
+        self.req = fcl.DistanceRequest()
+
+    def at(self, t: float) -> list[list[Capsule]]:
+        if t not in self.cache:
+            i = self.i
+            self.cache[t] = [
+                _caps(task, (p := self.paths[task.geometry.arm])[i] + t * (p[i + 1] - p[i])) for task in self.tasks
+            ]
+        return self.cache[t]
+
+    def moved(self, k: int, c: int, t0: float, t1: float) -> float:
+        a, b = self.at(t0)[k][c], self.at(t1)[k][c]
+        return 2.0 * max(float(np.linalg.norm(a.a - b.a)), float(np.linalg.norm(a.b - b.b)))
+
+    def dist(self, kind: tuple, t: float) -> float:  # type: ignore[type-arg]
+        cs = self.at(t)
+        if kind[0] == "surface":
+            c = cs[kind[1]][kind[2]]
+            return float(min(c.a[2], c.b[2]) - c.radius)
+        if kind[0] == "box":
+            capsule = _fcl(cs[kind[1]][kind[2]], 0.0)
+            return float(fcl.distance(capsule, self.statics[kind[3]], self.req, fcl.DistanceResult()))
+        pair = _fcl(cs[0][kind[1]], 0.0), _fcl(cs[1][kind[2]], 0.0)
+        return float(fcl.distance(*pair, self.req, fcl.DistanceResult()))
+
+    def motion(self, kind: tuple, t0: float, t1: float) -> float:  # type: ignore[type-arg]
+        if kind[0] == "arms":
+            return self.moved(0, kind[1], t0, t1) + self.moved(1, kind[2], t0, t1)
+        return self.moved(kind[1], kind[2], t0, t1)
+
+    def label(self, kind: tuple) -> str:  # type: ignore[type-arg]
+        cs = self.at(0.0)
+        if kind[0] == "surface":
+            return f"{cs[kind[1]][kind[2]].name} within the margin of the worksurface"
+        if kind[0] == "box":
+            return f"{cs[kind[1]][kind[2]].name} within the margin of {kind[3]}"
+        return f"{cs[0][kind[1]].name} within the margin of {cs[1][kind[2]].name}"
+
+    def violated(self, kind: tuple, m: float) -> bool:  # type: ignore[type-arg]
+        """Conservative bisection of one pair over the interval (see :func:`_check_interval`)."""
+        grid = np.linspace(0.0, 1.0, 9)
+        stack = list(zip(grid[:-1], grid[1:]))
+        ends: dict[float, float] = {}
+        while stack:
+            t0, t1 = stack.pop()
+            for t in (t0, t1):
+                if t not in ends:
+                    ends[t] = self.dist(kind, t)
+                if ends[t] < m:
+                    return True
+            mv = self.motion(kind, t0, t1)
+            if min(ends[t0], ends[t1]) - 0.5 * mv >= m or mv < RESOLUTION_M:
+                continue
+            tm = 0.5 * (t0 + t1)
+            stack += [(t0, tm), (tm, t1)]
+        return False
+
+
 def _check_interval(
     tasks: list[ArmTask],
     paths: dict[str, Array],
@@ -189,83 +254,23 @@ def _check_interval(
     motion). A pair clear of the margin by that much is done; one already inside it at a
     sub-step is a violation; otherwise the sub-step is halved, down to RESOLUTION_M of motion.
     """
-    cache: dict[float, list[list[Capsule]]] = {}
-
-    def at(t: float) -> list[list[Capsule]]:
-        if t not in cache:
-            cache[t] = [
-                _caps(
-                    task,
-                    paths[task.geometry.arm][i] + t * (paths[task.geometry.arm][i + 1] - paths[task.geometry.arm][i]),
-                )
-                for task in tasks
-            ]
-        return cache[t]
-
-    def moved(k: int, c: int, t0: float, t1: float) -> float:
-        a, b = at(t0)[k][c], at(t1)[k][c]
-        return 2.0 * max(float(np.linalg.norm(a.a - b.a)), float(np.linalg.norm(a.b - b.b)))
-
-    req = fcl.DistanceRequest()
-
-    def dist(kind: tuple, t: float) -> float:  # type: ignore[type-arg]
-        cs = at(t)
-        if kind[0] == "surface":
-            c = cs[kind[1]][kind[2]]
-            return float(min(c.a[2], c.b[2]) - c.radius)
-        if kind[0] == "box":
-            return float(fcl.distance(_fcl(cs[kind[1]][kind[2]], 0.0), statics[kind[3]], req, fcl.DistanceResult()))
-        return float(fcl.distance(_fcl(cs[0][kind[1]], 0.0), _fcl(cs[1][kind[2]], 0.0), req, fcl.DistanceResult()))
-
-    def motion(kind: tuple, t0: float, t1: float) -> float:  # type: ignore[type-arg]
-        if kind[0] == "arms":
-            return moved(0, kind[1], t0, t1) + moved(1, kind[2], t0, t1)
-        return moved(kind[1], kind[2], t0, t1)
-
-    def label(kind: tuple) -> str:  # type: ignore[type-arg]
-        cs = at(0.0)
-        if kind[0] == "surface":
-            return f"{cs[kind[1]][kind[2]].name} within the margin of the worksurface"
-        if kind[0] == "box":
-            return f"{cs[kind[1]][kind[2]].name} within the margin of {kind[3]}"
-        return f"{cs[0][kind[1]].name} within the margin of {cs[1][kind[2]].name}"
-
+    check = _IntervalCheck(tasks, paths, i, statics)
     kinds: list[tuple] = []  # type: ignore[type-arg]
     for k, task in enumerate(tasks):
         for c in range(4):
             kinds.append(("surface", k, c))
-            for b in boxes:
-                if b.name not in task.ignore:
-                    kinds.append(("box", k, c, b.name))
+            kinds += [("box", k, c, b.name) for b in boxes if b.name not in task.ignore]
     if len(tasks) == 2:
         kinds += [("arms", c0, c1) for c0 in range(4) for c1 in range(4)]
     out = []
-    grid = np.linspace(0.0, 1.0, 9)
     for kind in kinds:
         if kind[0] == "box" and not any(
-            _near_box(at(t)[kind[1]][kind[2]], next(b for b in boxes if b.name == kind[3]), m + 0.02)
+            _near_box(check.at(t)[kind[1]][kind[2]], next(b for b in boxes if b.name == kind[3]), m + 0.02)
             for t in (0.0, 0.5, 1.0)
         ):
             continue
-        stack = list(zip(grid[:-1], grid[1:]))
-        ends: dict[float, float] = {}
-        bad = False
-        while stack and not bad:
-            t0, t1 = stack.pop()
-            for t in (t0, t1):
-                if t not in ends:
-                    ends[t] = dist(kind, t)
-                if ends[t] < m:
-                    bad = True
-            if bad:
-                break
-            mv = motion(kind, t0, t1)
-            if min(ends[t0], ends[t1]) - 0.5 * mv >= m or mv < RESOLUTION_M:
-                continue
-            tm = 0.5 * (t0 + t1)
-            stack += [(t0, tm), (tm, t1)]
-        if bad:
-            out.append(f"{label(kind)} (interval {i})")
+        if check.violated(kind, m):
+            out.append(f"{check.label(kind)} (interval {i})")
     return out
 
 

@@ -62,6 +62,8 @@ def _events(server, tid, kind):
 
 
 def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_path):
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
     page = _open(browser, server, OP)
     page.wait_for_selector("#role.operator")
     _shot(page, "1-dashboard")
@@ -106,10 +108,17 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
             page.click(".arm[data-arm=right] button[data-act=manual]")
             page.wait_for_selector(".arm[data-arm=right] .mode.manual")
             took = True
-        elif took and not moved:
+        elif took and not moved and page.query_selector("#pending .item") is None:
+            # The left arm goes on working and may ask again at any moment (a map click on its
+            # detections would add one): click when nothing waits, and again if a question came first.
             box = page.query_selector("#map").bounding_box()
             page.mouse.click(box["x"] + box["width"] * 0.8, box["y"] + box["height"] * 0.25)  # right, towards the back
-            page.wait_for_function("document.querySelector('#message').textContent.includes('going to')")
+            try:
+                page.wait_for_function(
+                    "document.querySelector('#message').textContent.includes('going to')", timeout=5000
+                )
+            except PlaywrightTimeout:
+                continue
             moved = True
             _shot(page, "3-right-arm-manual")
         elif (

@@ -12,8 +12,9 @@ from autonomy.kinematics import GRASP_OPEN, Capsule, JointLimits, capsules, fk, 
 from autonomy.planning.arm_model import ArmGeometry
 from autonomy.planning.collision import segment_box, segment_segment
 from autonomy.planning.planner import goal_joints, plan, straight_line
-from autonomy.planning.problem import ArmTask, Problem
+from autonomy.planning.problem import Problem
 from autonomy.planning.sco import _QP, QP_EPS, QP_MAX_ITER
+from autonomy.planning.task import ArmTask
 from autonomy.scene import nominal_mount
 from autonomy.sim.contact import _fcl_capsule
 from autonomy.sim.scene_gen import generate_scene

@@ -65,7 +65,7 @@ def _reachable(root: object, depth: int = 4) -> list[object]:
 
 def test_what_the_world_hands_the_brain_leads_to_no_truth():
     """The arm group, camera and clock expose no public path to the world or its truth."""
-    from autonomy.sim.world import Truth
+    from autonomy.sim.adapters import Truth
 
     w = SimWorld(seed=0)
     for port in (w.arm_group(), w.camera, w.clock):

@@ -22,7 +22,8 @@ from autonomy.execution.steps import winds
 from autonomy.geometry import Array, pose_error
 from autonomy.kinematics import ArmSide, fk
 from autonomy.planning.collision import Box
-from autonomy.planning.problem import ArmTask, Problem
+from autonomy.planning.problem import Problem
+from autonomy.planning.task import ArmTask
 
 NEAR_SURFACE_STAGES = ("descend", "lift")  # short moves by the surface, where a winding plan is not run
 

@@ -271,7 +271,7 @@ class MPCExecutor:
         planned.update(fixed)
         busy = [arm for arm in slots if arm not in ready]
         travel = self._step(planned, moves, q_enc, busy, reused, coplanned) if planned else {}
-        for arm in fresh & set(travel):
+        for arm in [a for a in planned if a in fresh and a in travel]:  # in a fixed order: events replay
             then = moves[arm].then
             if then is not None and self.schedule.keeps_paths:
                 plan_ahead(req, slots[arm], then, planned[arm][-1], look, obstacles, q_true, q_enc)

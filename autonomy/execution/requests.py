@@ -25,7 +25,7 @@ from autonomy.kinematics import ArmSide, JointLimits
 from autonomy.perception.fragments import FragmentDetection
 from autonomy.planning.collision import Box
 from autonomy.planning.planner import Plan, plan
-from autonomy.planning.problem import ArmTask
+from autonomy.planning.task import ArmTask
 from autonomy.ports import Clock
 
 Joints = dict[ArmSide, Array]

@@ -21,8 +21,9 @@ from autonomy.config import PlanningConfig
 from autonomy.geometry import Array, invert
 from autonomy.kinematics import ArmSide, JointLimits, fk, ik
 from autonomy.planning.collision import Box
-from autonomy.planning.problem import ArmTask, Linearization, Problem
+from autonomy.planning.problem import Problem
 from autonomy.planning.sco import holds, optimise
+from autonomy.planning.task import ArmTask, Linearization
 
 Mode = Literal["centralized", "decentralized"]
 SEED_STEP_SHARE = 0.98  # seeds keep inside the QP's step bounds (99% of the limit), so they are feasible

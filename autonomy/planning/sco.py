@@ -19,7 +19,8 @@ import scipy.sparse as sp
 
 from autonomy.geometry import Array
 from autonomy.kinematics import JointLimits
-from autonomy.planning.problem import COLLISION_SCALE, JOINT_WEIGHT, ROTATION_SCALE, Linearization, Problem
+from autonomy.planning.problem import COLLISION_SCALE, JOINT_WEIGHT, ROTATION_SCALE, Problem
+from autonomy.planning.task import Linearization
 
 IMPROVE_RATIO = 0.25  # accept a step when the merit fell by at least this share of what the model promised
 TRUST_SHRINK, TRUST_EXPAND = 0.2, 1.5

@@ -1,8 +1,9 @@
 """The simulated world: true state, time, servo motion, grasp/carry/drop physics, contacts.
 
-``SimWorld`` implements the ports: one :class:`SimArm` (ArmDriver) per arm, a
-:class:`SimCamera` (StereoCamera) and a :class:`SimClock` (Clock). Ground truth is reachable
-only through ``world.truth`` (a :class:`Truth`), for failure labelling and tests.
+``SimWorld`` implements the ports through the adapters of ``autonomy.sim.adapters``: one
+``SimArm`` (ArmDriver) per arm, the ``SimArmGroup`` the brain is handed, a ``SimCamera``
+(StereoCamera) and a ``SimClock`` (Clock). Ground truth is reachable only through
+``world.truth`` (a ``Truth``), for failure labelling and tests.
 Time advances only when the clock sleeps, waits or a frame is captured.
 """
 
@@ -16,7 +17,6 @@ import numpy as np
 from autonomy.config import SimConfig
 from autonomy.geometry import Array, invert, make, rot_z, transform_points
 from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, JointLimits, capsules, fk, frames, jacobian, reach_grasp
-from autonomy.ports import StereoFrame
 from autonomy.scene import (
     BRACKET_BOARD_SQUARE_M,
     BRACKET_BOARD_SQUARES,
@@ -25,10 +25,11 @@ from autonomy.scene import (
     bracket_pose,
     nominal_mount,
 )
+from autonomy.sim.adapters import SimArm, SimArmGroup, SimCamera, SimClock, Truth
 from autonomy.sim.cables import CableErrorModel
 from autonomy.sim.contact import ContactChecker
 from autonomy.sim.grasp import fragment_samples, grip_quality
-from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, RenderView, StereoRig, make_rig
+from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, RenderView, make_rig
 from autonomy.sim.scene_gen import generate_scene, true_mounts
 from autonomy.trajectory import JointTrajectory, corner_speed, time_parameterize, unit_direction
 
@@ -99,156 +100,6 @@ class _ArmState:
     closing_on: dict[int, float] | None = None
     carried: list[int] = field(default_factory=list)
     last_tip: Array | None = None
-
-
-class SimArm:
-    """ArmDriver for one simulated arm."""
-
-    def __init__(self, world: SimWorld, name: ArmSide) -> None:
-        self._world = world
-        self.name: ArmSide = name
-        self.T_world_rcm = nominal_mount(world.config.rig, name)
-        self.limits = world.limits
-
-    def joints(self) -> Array:
-        st = self._world._arms[self.name]
-        return st.cable.encoder_reading(st.q_motor)
-
-    def grasp(self) -> float:
-        return float(self._world._arms[self.name].grasp)
-
-    def peek_joints(self) -> Array:
-        """The encoders as a second reader (a live view) sees them: noise of its own, so that
-        looking changes nothing in the trial."""
-        st = self._world._arms[self.name]
-        return st.cable.encoder_reading(st.q_motor, self._world.peek_rng)
-
-    def calculated_pose(self) -> Array:
-        return self.T_world_rcm @ fk(self.joints(), self.name)
-
-    def move(self, q: Array) -> None:
-        self.follow(np.atleast_2d(q))
-
-    def follow(self, path: Array, tip_speed_mps: float | None = None) -> None:
-        cap = self._world.tip_speed_cap(tip_speed_mps)
-        self._world._start_path(self.name, self.checked(path), cap)
-
-    def checked(self, path: Array) -> Array:
-        """The path as an (N, 6) array, refused when not finite or outside the joint limits."""
-        P = np.atleast_2d(np.asarray(path, dtype=float))
-        if P.ndim != 2 or P.shape[1] != 6 or not np.isfinite(P).all():
-            raise ValueError(f"{self.name}: a joint path must be a finite (N, 6) array, got shape {P.shape}")
-        for k, q in enumerate(P):
-            bad = self.limits.violations(q)
-            if bad:
-                raise ValueError(f"{self.name}: waypoint {k} outside joint limits: " + "; ".join(bad))
-        return P
-
-    def set_grasp(self, closed: bool) -> None:
-        self._world._set_grasp(self.name, closed)
-
-    def is_moving(self) -> bool:
-        return self._world._arm_busy(self.name)
-
-    def remaining_s(self) -> float:
-        return self._world._remaining(self.name)
-
-
-class SimCamera:
-    """StereoCamera: renders the true scene at the next frame time, then waits the latency."""
-
-    def __init__(self, world: SimWorld) -> None:
-        self._world = world
-        self.serial = f"sim-stereo-{world.config.rig.seed}"
-        self.image_size = (world.config.camera.width, world.config.camera.height)
-
-    def capture(self) -> StereoFrame:
-        w = self._world
-        period = 1.0 / w.config.camera.frame_rate_hz
-        t_exp = np.ceil(w.t / period - 1e-9) * period
-        w.advance(t_exp - w.t)
-        left, right = w.render()
-        w.advance(w.config.camera.latency_s)
-        return StereoFrame(left, right, float(t_exp))
-
-
-class SimArmGroup:
-    """ArmGroup: the arms of a sim world as the brain sees them (drivers and moving them
-    together), with no way to reach the world's truth."""
-
-    def __init__(self, world: SimWorld) -> None:
-        self.arms: dict[ArmSide, SimArm] = dict(world.arms)
-        self._follow_together = world.follow_together
-
-    def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None:
-        self._follow_together(paths, tip_speed_mps)
-
-
-class SimClock:
-    """Clock: simulated seconds."""
-
-    def __init__(self, world: SimWorld) -> None:
-        self._world = world
-
-    def now(self) -> float:
-        return self._world.t
-
-    def sleep(self, seconds: float) -> None:
-        if seconds < 0:
-            raise ValueError("cannot sleep a negative time")
-        self._world.advance(seconds)
-
-    def wait_until_still(self, timeout_s: float = 60.0) -> float:
-        w = self._world
-        t0 = w.t
-        while any(w._arm_busy(a) for a in ARMS) and w.t - t0 < timeout_s:
-            remaining = max((w._remaining(a) for a in ARMS), default=0.0)
-            w.advance(min(max(remaining, w.config.servo.step_s), timeout_s - (w.t - t0)))
-        return w.t - t0
-
-
-class Truth:
-    """Read-only ground truth of the sim: for failure labelling, tests and benchmarks only."""
-
-    def __init__(self, world: SimWorld) -> None:
-        self._w = world
-
-    @property
-    def scene(self) -> Scene:
-        return self._w.scene
-
-    @property
-    def rig(self) -> StereoRig:
-        """The true stereo pair (intrinsics, distortion, poses)."""
-        return self._w.rig
-
-    def T_world_rcm(self, arm: ArmSide) -> Array:
-        return self._w.mounts[arm].copy()
-
-    def joints(self, arm: ArmSide) -> Array:
-        st = self._w._arms[arm]
-        return st.cable.true_joints(st.q_motor)
-
-    def motor_joints(self, arm: ArmSide) -> Array:
-        return self._w._arms[arm].q_motor.copy()
-
-    def T_world_gripper(self, arm: ArmSide) -> Array:
-        return self._w.mounts[arm] @ fk(self.joints(arm), arm)
-
-    def grasp(self, arm: ArmSide) -> float:
-        return float(self._w._arms[arm].grasp)
-
-    def fragments(self) -> list[FragmentState]:
-        return list(self._w.fragments.values())
-
-    def contacts(self) -> list[Contact]:
-        return list(self._w.contacts)
-
-    def min_clearance(self) -> dict[str, float]:
-        return dict(self._w.min_clearance)
-
-    def grasp_events(self) -> list[GraspEvent]:
-        return list(self._w.grasp_events)
 
 
 class SimWorld:
