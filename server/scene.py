@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 import viser
 
+from autonomy.harness.snapshots import DetectionSnapshot, LiveMessage, Snapshot, StaticScene, TrialEnded
 from server import teleop
 from server.api.auth import Tokens
 
@@ -162,15 +163,15 @@ class ConsoleScene:
             client.add_notification(title, body, auto_close_seconds=4.0, color="red")
 
     # ---- scene -------------------------------------------------------------------------------------
-    def update(self, trial_id: int, snap: dict[str, Any]) -> None:
+    def update(self, trial_id: int, snap: LiveMessage) -> None:
         """Draw one snapshot of the running trial (``autonomy.harness.live.LiveFeed``)."""
         with self._lock:
-            if snap.get("kind") == "static":
+            if isinstance(snap, StaticScene):
                 self._static(trial_id, snap)
                 return
-            if snap.get("kind") == "end":
+            if isinstance(snap, TrialEnded):
                 if trial_id == self._trial:
-                    self.status.content = f"**Trial {trial_id}** ended: {snap.get('status', '?')}"
+                    self.status.content = f"**Trial {trial_id}** ended: {snap.status}"
                     for gizmo in self._gizmos.values():
                         gizmo.visible = False
                 return
@@ -186,19 +187,19 @@ class ConsoleScene:
         t = list(self._times)
         return (len(t) - 1) / (t[-1] - t[0]) if len(t) > 2 and t[-1] > t[0] else 0.0
 
-    def _static(self, trial_id: int, snap: dict[str, Any]) -> None:
+    def _static(self, trial_id: int, snap: StaticScene) -> None:
         sc = self.viser.scene
         for node in [*self._nodes.values(), *self._detection_nodes, *self._gizmos.values()]:
             node.remove()
         self._nodes, self._detection_nodes, self._gizmos, self._detections = {}, [], {}, []
-        self._trial, self._arms, self._modes = trial_id, list(snap["arms"]), {}
-        x0, x1, y0, y1 = snap["worksurface"]
+        self._trial, self._arms, self._modes = trial_id, list(snap.arms), {}
+        x0, x1, y0, y1 = snap.worksurface
         sc.add_box(
             "/surface", color=(245, 245, 245), dimensions=(x1 - x0, y1 - y0, 0.002),
             position=((x0 + x1) / 2, (y0 + y1) / 2, -0.001),
         )  # fmt: skip
-        r = snap["receptacle"]
-        (cx, cy), (sx, sy), h, w = r["centre"], r["size"], r["wall_height"], r["wall_thickness"]
+        r = snap.receptacle
+        (cx, cy), (sx, sy), h, w = r.centre, r.size, r.wall_height, r.wall_thickness
         for i, (px, py, dx, dy) in enumerate(
             [(cx, cy - sy / 2 - w / 2, sx + 2 * w, w), (cx, cy + sy / 2 + w / 2, sx + 2 * w, w),
              (cx - sx / 2 - w / 2, cy, w, sy), (cx + sx / 2 + w / 2, cy, w, sy)]
@@ -238,42 +239,41 @@ class ConsoleScene:
             return  # the arm is sent where the person lets go, not along every pixel of the drag
         self.act(event.client_id, "target", arm, tuple(float(v) for v in event.target.position))
 
-    def _pose(self, snap: dict[str, Any]) -> None:
+    def _pose(self, snap: Snapshot) -> None:
         modes = []
-        for arm, entry in snap["arms"].items():
-            self._nodes[f"ghost_{arm}"].points = _segments(entry["true"])
-            if arm not in self._arms or "est" not in entry:
+        for arm, entry in snap.arms.items():
+            self._nodes[f"ghost_{arm}"].points = _segments(entry.true)
+            if arm not in self._arms or entry.est is None or entry.tip is None:
                 continue
-            self._nodes[f"arm_{arm}"].points = _segments(entry["est"])
-            self._tips[arm] = tuple(entry["tip"])
-            mode = entry.get("mode", "auto")
-            modes.append(f"{arm}: {mode}")
-            if mode != self._modes.get(arm):  # the gizmo appears at the jaws when a person takes the arm
-                self._modes[arm] = mode
-                self._gizmos[arm].position = tuple(entry["tip"])
-                self._gizmos[arm].visible = mode == "manual"
-            if "plan" in entry:
-                _set_points(self._nodes[f"plan_{arm}"], _polyline(entry["plan"]), PLAN[arm])
-            step = entry.get("step")
-            _set_points(self._nodes[f"step_{arm}"], _polyline(step if step is not None else np.zeros((1, 3))), STEP)
-        outlines = [np.column_stack([f["outline"], np.full(len(f["outline"]), 0.0005)]) for f in snap["fragments_true"]
-                    if f["status"] == "surface"]  # fmt: skip
+            self._nodes[f"arm_{arm}"].points = _segments(entry.est)
+            self._tips[arm] = entry.tip
+            modes.append(f"{arm}: {entry.mode}")
+            if entry.mode != self._modes.get(arm):  # the gizmo appears at the jaws when a person takes the arm
+                self._modes[arm] = entry.mode
+                self._gizmos[arm].position = entry.tip
+                self._gizmos[arm].visible = entry.mode == "manual"
+            if entry.plan is not None:
+                _set_points(self._nodes[f"plan_{arm}"], _polyline(entry.plan), PLAN[arm])
+            step = entry.step if entry.step is not None else np.zeros((1, 3))
+            _set_points(self._nodes[f"step_{arm}"], _polyline(step), STEP)
+        outlines = [np.column_stack([f.outline, np.full(len(f.outline), 0.0005)]) for f in snap.fragments_true
+                    if f.status == "surface"]  # fmt: skip
         if outlines:
             segs = np.vstack([_polyline(np.vstack([o, o[:1]])) for o in outlines])
             _set_points(self._nodes["fragments_true"], segs, TRUE_FRAGMENT)
-        if "detections" in snap:
-            self._show_detections(snap["detections"])
-        if "cloud" in snap and len(snap["cloud"]):
-            _set_points(self._nodes["cloud"], np.asarray(snap["cloud"], np.float32), CLOUD)
-        if "images" in snap:
-            for key, handle in (("left", self.image_left), ("right", self.image_right)):
-                img = cv2.imdecode(np.frombuffer(snap["images"][key], np.uint8), cv2.IMREAD_COLOR)
+        if snap.detections is not None:
+            self._show_detections(snap.detections)
+        if snap.cloud is not None and len(snap.cloud):
+            _set_points(self._nodes["cloud"], np.asarray(snap.cloud, np.float32), CLOUD)
+        if snap.images is not None:
+            for jpeg, handle in ((snap.images.left, self.image_left), (snap.images.right, self.image_right)):
+                img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
                 if img is not None:
                     handle.image = img[:, :, ::-1]
-        self.status.content = f"**Trial {self._trial}** · t = {snap['t']:.1f} s · " + " · ".join(modes)
+        self.status.content = f"**Trial {self._trial}** · t = {snap.t:.1f} s · " + " · ".join(modes)
 
-    def _show_detections(self, detections: list[dict[str, Any]]) -> None:
-        centroids = [tuple(round(v, 4) for v in d["centroid"]) for d in detections]
+    def _show_detections(self, detections: tuple[DetectionSnapshot, ...]) -> None:
+        centroids = [tuple(round(v, 4) for v in d.centroid) for d in detections]
         if centroids == self._detections:
             return  # unchanged since the last look: nothing to send
         self._detections = centroids

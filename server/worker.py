@@ -21,6 +21,7 @@ from typing import Any
 from sqlalchemy.orm import Session, sessionmaker
 
 from autonomy.events import Event, FragmentReleased
+from autonomy.harness.snapshots import LiveMessage, TrialEnded
 from autonomy.harness.trial import TrialSpec
 from autonomy.ports import ArmMode
 from server.models import Trial
@@ -76,7 +77,7 @@ def trial_process(
     calib = load_or_calibrate(calibration, config)
     sup = TrialSideSupervisor(supervision, stop, ask, answer, modes, dict(calib.T_world_rcm))
 
-    def publish(snapshot: dict[str, Any]) -> None:
+    def publish(snapshot: LiveMessage) -> None:
         try:
             live.put_nowait(snapshot)
         except queues.Full:
@@ -98,7 +99,7 @@ class TrialWorker:
         db: Path | str,
         calibration: Path | str | None,
         say: Callable[[str], None] = print,
-        on_live: Callable[[int, dict[str, Any]], None] | None = None,
+        on_live: Callable[[int, LiveMessage], None] | None = None,
     ):
         self.factory = factory
         self.on_live = on_live  # the console: each running trial's snapshots, in the server's process
@@ -204,9 +205,9 @@ class TrialWorker:
             self._show(tid, snap)
         with self.factory() as s:
             row = s.get(Trial, tid)
-            self._show(tid, {"kind": "end", "status": row.status if row is not None else "gone"})
+            self._show(tid, TrialEnded(row.status if row is not None else "gone"))
 
-    def _show(self, tid: int, snap: dict[str, Any]) -> None:
+    def _show(self, tid: int, snap: LiveMessage) -> None:
         try:
             assert self.on_live is not None
             self.on_live(tid, snap)

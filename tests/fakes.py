@@ -150,6 +150,7 @@ class FakeSupervisor:
     asked: list[FakeQuestion] = field(default_factory=list)
     modes: dict[str, ArmMode] = field(default_factory=dict)
     auto_detections: bool = False  # approve detections at once (only plans wait)
+    auto_plans: bool = False  # approve plans at once (only detections wait)
 
     def ask_detections(self, review):  # type: ignore[no-untyped-def]
         q = FakeQuestion(review, DetectionDecision("approve", "auto") if self.auto_detections else None)
@@ -157,9 +158,12 @@ class FakeSupervisor:
         return q
 
     def ask_plan(self, review):  # type: ignore[no-untyped-def]
-        q = FakeQuestion(review)
+        q = FakeQuestion(review, PlanDecision("approve", "auto") if self.auto_plans else None)
         self.asked.append(q)
         return q
+
+    def waiting(self) -> list[FakeQuestion]:
+        return [q for q in self.asked if q.answer_with is None and not q.withdrawn]
 
     def arm_mode(self, arm: str) -> ArmMode:
         return self.modes.get(arm, ArmMode())

@@ -111,21 +111,23 @@ def test_a_console_action_without_the_operator_token_moves_nothing(scene):
 
 @pytest.mark.slow
 def test_a_snapshot_is_drawn_as_it_was_sent(scene, calibrated_rig):
+    from autonomy.harness.snapshots import Snapshot
     from autonomy.harness.trial import TrialSpec, run_trial
 
     s, _ = scene
-    last: dict = {}
+    last: list[Snapshot] = []
 
-    def live(snap: dict) -> None:
+    def live(snap) -> None:
         s.update(1, snap)
-        last.update(snap)
+        if isinstance(snap, Snapshot):
+            last[:] = [snap]
 
     run_trial(TrialSpec(2, 1, 2, "fast", ()), calibrated_rig, live=live)
     assert s.applied >= 5
     for arm in ("left", "right"):
-        np.testing.assert_allclose(s._nodes[f"arm_{arm}"].points, np.asarray(last["arms"][arm]["est"]), atol=1e-6)
-        np.testing.assert_allclose(s._nodes[f"ghost_{arm}"].points, np.asarray(last["arms"][arm]["true"]), atol=1e-6)
-    s.update(2, {"kind": "pose", "t": 0.0, "arms": {}})  # a snapshot of another trial before its scene: ignored
+        np.testing.assert_allclose(s._nodes[f"arm_{arm}"].points, np.asarray(last[0].arms[arm].est), atol=1e-6)
+        np.testing.assert_allclose(s._nodes[f"ghost_{arm}"].points, np.asarray(last[0].arms[arm].true), atol=1e-6)
+    s.update(2, Snapshot(0.0, {}, ()))  # a snapshot of another trial before its scene: ignored
     assert s.applied >= 5
 
 

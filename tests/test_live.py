@@ -71,7 +71,7 @@ def test_a_watched_trial_shows_belief_beside_truth_and_runs_exactly_as_an_unwatc
 
     spec = TrialSpec(2, 2, 3, "fast", ("execution.compute_charge=fixed",))
     plain = run_trial(spec, calibrated_rig)
-    snaps: list[dict] = []
+    snaps: list = []
     watched = run_trial(spec, calibrated_rig, live=snaps.append)
     a, b = _sim_only(watched.events), _sim_only(plain.events)
     assert [type(e) for e in a] == [type(e) for e in b]  # watching changed nothing...
@@ -82,21 +82,23 @@ def test_a_watched_trial_shows_belief_beside_truth_and_runs_exactly_as_an_unwatc
             [v for _, v in nums], rel=1e-9, abs=1e-12, nan_ok=True
         )  # float sums
     assert watched.sim_seconds == pytest.approx(plain.sim_seconds, rel=1e-9)
-    assert snaps[0]["kind"] == "static" and snaps[0]["arms"] == ["left", "right"]
+    from autonomy.harness.snapshots import Snapshot, StaticScene
+
+    assert isinstance(snaps[0], StaticScene) and snaps[0].arms == ("left", "right")
     poses = snaps[1:]
-    assert len(poses) >= 10 and all(s["kind"] == "pose" for s in poses)
-    assert any("images" in s for s in poses) and any("plan" in s["arms"]["left"] for s in poses)
+    assert len(poses) >= 10 and all(isinstance(s, Snapshot) for s in poses)
+    assert any(s.images is not None for s in poses) and any(s.arms["left"].plan is not None for s in poses)
     gaps = []
     for s in poses:
         for arm in ("left", "right"):
-            est, true = np.asarray(s["arms"][arm]["est"]), np.asarray(s["arms"][arm]["true"])
+            est, true = np.asarray(s.arms[arm].est), np.asarray(s.arms[arm].true)
             assert est.shape == true.shape == (4, 2, 3)
             gaps.append(float(np.linalg.norm(est[1, 1] - true[1, 1])))  # jaw origins
     # Belief beside truth: the estimated jaws within a few millimetres of the true ones all along
     # (raw kinematics is off by about 13 mm), so the ghost is not the belief drawn twice.
     assert 0.0 < max(gaps) < 0.006
-    assert {len(s["fragments_true"]) for s in poses} == {2}
-    removed = {f["id"] for f in poses[-1]["fragments_true"] if f["status"] == "receptacle"}
+    assert {len(s.fragments_true) for s in poses} == {2}
+    removed = {f.id for f in poses[-1].fragments_true if f.status == "receptacle"}
     assert len(removed) == watched.fragments_removed
 
 

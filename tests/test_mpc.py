@@ -329,3 +329,25 @@ def test_a_question_about_one_arm_holds_that_arm_only(calibrated_rig, make_world
     later = [q.review for q in sup.asked if hasattr(q.review, "path")][1:]
     assert all(not np.allclose(r.T_target, plans[0].review.T_target) for r in later)  # only the next moves ask
     assert world.truth.contacts() == []
+
+
+@pytest.mark.slow
+def test_both_arms_take_one_answer_about_the_detections_and_the_trial_ends_when_it_comes(calibrated_rig, make_world):
+    """One question about the detections at a time, whichever arm asks: the other arm waits for
+    the same answer, and a surface left clear ends the trial once the person has said so."""
+    from fakes import FakeSupervisor
+
+    from autonomy.ports import DetectionDecision
+
+    sup = FakeSupervisor(auto_plans=True)
+    world = make_world([], seed=19)
+    ex = executor_for(world, calibrated_rig, arms=ARMS, supervisor=sup)
+    most = 0
+    for _ in range(200):
+        progressed, done = ex.cycle()
+        if done:
+            break
+        most = max(most, len(sup.waiting()))
+        for q in sup.waiting():
+            q.answer(DetectionDecision("approve", "surgeon"))
+    assert done and most == 1 and all(not s.held for s in ex.slots.values())

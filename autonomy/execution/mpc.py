@@ -171,18 +171,21 @@ class MPCExecutor:
             slot = self.slots[arm]
             if arm in manual or arm not in ready:
                 continue
-            own: tuple[FragmentDetection, ...] | None = None
             if slot.held:
                 answer = self.review.answered(slot, look, t)
                 if answer is None:
                     continue
-                own = self._take_answer(slot, *answer)
-            if own is None and machine.stage in ("fetch", "idle") and not reviewed:
-                own = self.review.detections(slot, fragments, t)
-                if own is None:
+                got = self._take_answer(slot, *answer)
+                if got is not None:  # the detections a person answered for: this look's, for both arms
+                    fragments, reviewed = got, True
+            if machine.stage in ("fetch", "idle") and not reviewed:
+                if self.review.asking_detections(self.slots, arm):
+                    continue  # the other arm's question about the same detections: its answer serves both
+                got = self.review.detections(slot, fragments, t)
+                if got is None:
                     continue  # held: the question waits
-                fragments, reviewed = own, True
-            intents[arm] = self._intent(slot, look, fragments if own is None else own, t)
+                fragments, reviewed = got, True
+            intents[arm] = self._intent(slot, look, fragments, t)
         return intents
 
     def _take_answer(

@@ -139,6 +139,14 @@ class Review:
         self.sink.emit(PlanReviewed(t, slot.name, decision.action, decision.by))
         return held, decision
 
+    @staticmethod
+    def asking_detections(slots: dict[ArmSide, ArmSlot], arm: ArmSide) -> bool:
+        """Whether an arm other than ``arm`` waits for a person's word on the detections (one
+        question about them at a time: its answer serves both arms)."""
+        return any(
+            isinstance(s.question, Held) and s.question.kind == "detections" for a, s in slots.items() if a != arm
+        )
+
     def withdraw(self, slot: ArmSlot) -> None:
         """The arm's question no longer stands."""
         if isinstance(slot.question, Held):

@@ -2,7 +2,7 @@
 
 The console shows a sim trial as it happens, so that a person can follow it and act. The
 :class:`Pacer` holds simulated time to a chosen multiple of the wall clock; a
-:class:`LiveFeed` takes snapshots (plain data, cheap to send to another process) of what the
+:class:`LiveFeed` takes typed snapshots (``autonomy.harness.snapshots``) of what the
 brain believes (estimated arms, detections, the plans under way, the triangulated points) and,
 beside it, the sim's truth (true arms and fragments), for a faint ghost. Both are harness: the
 brain is only read, and the sim evolves the same with or without them.
@@ -18,6 +18,15 @@ import cv2
 import numpy as np
 
 from autonomy.geometry import Array
+from autonomy.harness.snapshots import (
+    ArmSnapshot,
+    CameraImages,
+    DetectionSnapshot,
+    FragmentSnapshot,
+    LiveMessage,
+    Snapshot,
+    StaticScene,
+)
 from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, capsules, tip_positions
 
 RESYNC_S = 0.25  # behind the wall clock by more than this (a person took their time): start again from now
@@ -76,7 +85,7 @@ class LiveFeed:
         self,
         world: Any,
         executor: Any,
-        publish: Callable[[dict[str, Any]], None],
+        publish: Callable[[LiveMessage], None],
         rate_hz: float = 30.0,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
@@ -87,21 +96,10 @@ class LiveFeed:
         self._frame_t: float | None = None
         self._plans: dict[ArmSide, tuple[int, Array]] = {}  # by the plan array's id: tips computed once
 
-    def static(self) -> dict[str, Any]:
+    def static(self) -> StaticScene:
         """What does not move: the worksurface and receptacle, sent once."""
         scene = self.world.scene
-        r = scene.receptacle
-        return {
-            "kind": "static",
-            "worksurface": list(scene.worksurface),
-            "receptacle": {
-                "centre": list(r.centre),
-                "size": list(r.size),
-                "wall_height": r.wall_height,
-                "wall_thickness": r.wall_thickness,
-            },
-            "arms": list(self.executor.slots),
-        }
+        return StaticScene(tuple(scene.worksurface), scene.receptacle, tuple(self.executor.slots))
 
     def __call__(self, t_sim: float) -> None:
         now = self.clock()
@@ -110,66 +108,62 @@ class LiveFeed:
         self._last_wall = now
         self.publish(self.snapshot(t_sim))
 
-    def snapshot(self, t_sim: float) -> dict[str, Any]:
-        """Belief and truth now, as plain data (lists, arrays, bytes)."""
-        ex, truth = self.executor, self.world.truth
-        arms: dict[str, Any] = {}
-        for arm in ARMS:
-            entry: dict[str, Any] = {
-                "true": _segments(truth.T_world_rcm(arm), truth.joints(arm), arm, truth.grasp(arm))
-            }
-            if arm in ex.slots:
-                slot = ex.slots[arm]
-                drv, est = slot.driver, slot.est
-                opening = GRASP_OPEN if slot.jaws_open else drv.grasp()
-                # The sim's encoders read by a second reader (own noise), so that the view changes
-                # nothing; a real robot's encoders are read without drawing anything.
-                q_enc = drv.peek_joints() if hasattr(drv, "peek_joints") else drv.joints()
-                entry["est"] = _segments(est.T_world_rcm, est.joint_estimate(q_enc), arm, opening)
-                entry["mode"] = slot.mode
-                entry["tip"] = entry["est"][1, 1].tolist()
-                path = slot.running_plan
-                if path is not None:
-                    cached = self._plans.get(arm)
-                    if cached is None or cached[0] != id(path):
-                        cached = (id(path), tip_positions(path, arm, est.T_world_rcm))
-                        self._plans[arm] = cached
-                    entry["plan"] = cached[1]
-                step = slot.under_way()
-                if step is not None:
-                    entry["step"] = tip_positions(step, arm, est.T_world_rcm)
-            arms[arm] = entry
-        out: dict[str, Any] = {"kind": "pose", "t": float(t_sim), "arms": arms}
-        out["fragments_true"] = [
-            {
-                "id": fs.fragment.id,
-                "xyz": np.asarray(fs.T_world_fragment)[:3, 3].tolist(),
-                "status": fs.status,
-                "outline": _outline(fs),
-            }
-            for fs in truth.fragments()
-        ]
-        look = ex.looker.last
-        det = None if look is None else look.detections
-        if det is not None:
-            out["detections"] = [
-                {"centroid": np.asarray(d.centroid).tolist(), "outline": np.asarray(d.outline).tolist()}
+    def _arm(self, arm: ArmSide) -> ArmSnapshot:
+        truth = self.world.truth
+        true = _segments(truth.T_world_rcm(arm), truth.joints(arm), arm, truth.grasp(arm))
+        slot = self.executor.slots.get(arm)
+        if slot is None:
+            return ArmSnapshot(true)
+        drv, est = slot.driver, slot.est
+        opening = GRASP_OPEN if slot.jaws_open else drv.grasp()
+        # The sim's encoders read by a second reader (own noise), so that the view changes
+        # nothing; a real robot's encoders are read without drawing anything.
+        q_enc = drv.peek_joints() if hasattr(drv, "peek_joints") else drv.joints()
+        believed = _segments(est.T_world_rcm, est.joint_estimate(q_enc), arm, opening)
+        plan = None
+        if slot.running_plan is not None:
+            cached = self._plans.get(arm)
+            if cached is None or cached[0] != id(slot.running_plan):
+                cached = (id(slot.running_plan), tip_positions(slot.running_plan, arm, est.T_world_rcm))
+                self._plans[arm] = cached
+            plan = cached[1]
+        step = slot.under_way()
+        tip = tuple(float(v) for v in believed[1, 1])
+        steps = None if step is None else tip_positions(step, arm, est.T_world_rcm)
+        return ArmSnapshot(true, believed, slot.mode, tip, plan, steps)  # type: ignore[arg-type]
+
+    def snapshot(self, t_sim: float) -> Snapshot:
+        """Belief and truth now."""
+        fragments = tuple(
+            FragmentSnapshot(
+                fs.fragment.id,
+                tuple(float(v) for v in np.asarray(fs.T_world_fragment)[:3, 3]),  # type: ignore[arg-type]
+                fs.status,
+                _outline(fs),
+            )
+            for fs in self.world.truth.fragments()
+        )
+        look = self.executor.looker.last
+        detections = cloud = images = None
+        if look is not None:
+            det = look.detections
+            detections = tuple(
+                DetectionSnapshot(tuple(float(v) for v in d.centroid), np.asarray(d.outline))  # type: ignore[arg-type]
                 for d in det.fragments
-            ]
-            out["cloud"] = _cloud(det)
-        frame = None if look is None else look.frame
-        if frame is not None and frame.t != self._frame_t:
-            self._frame_t = frame.t
-            out["images"] = {"left": _jpeg(frame.left), "right": _jpeg(frame.right), "t": float(frame.t)}
-        return out
+            )
+            cloud = _cloud(det)
+            if look.frame.t != self._frame_t:
+                self._frame_t = look.frame.t
+                images = CameraImages(_jpeg(look.frame.left), _jpeg(look.frame.right), float(look.frame.t))
+        arms = {arm: self._arm(arm) for arm in ARMS}
+        return Snapshot(float(t_sim), arms, fragments, detections, cloud, images)
 
 
-def _outline(fs: Any) -> list[list[float]]:
-    """A true fragment's outline in the world x-y plane [m]."""
+def _outline(fs: Any) -> Array:
+    """A true fragment's outline in the world x-y plane (N, 2) [m]."""
     T = np.asarray(fs.T_world_fragment)
     pts = np.asarray(fs.fragment.outline, dtype=float)
-    xy = pts @ T[:2, :2].T + T[:2, 3]
-    return xy.tolist()  # type: ignore[no-any-return]
+    return pts @ T[:2, :2].T + T[:2, 3]  # type: ignore[no-any-return]
 
 
 def _cloud(det: Any) -> Array:

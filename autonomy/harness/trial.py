@@ -25,6 +25,7 @@ from autonomy.execution.mpc import ExecutionSummary, MPCExecutor
 from autonomy.harness.labelling import FAILURE_MODES, Failure, TruthLabeller
 from autonomy.harness.live import LiveFeed, Pacer
 from autonomy.harness.lower_bound import motion_lower_bound
+from autonomy.harness.snapshots import LiveMessage
 from autonomy.kinematics import ARMS, ArmSide, reach_grasp
 from autonomy.perception.calibration import CalibrationError, StereoCalibration
 from autonomy.perception.pipeline import Perception
@@ -181,7 +182,7 @@ def _watch(
     world: SimWorld,
     executor: MPCExecutor,
     pace: float | None,
-    live: Callable[[dict[str, Any]], None] | None,
+    live: Callable[[LiveMessage], None] | None,
 ) -> None:
     """Hold the trial to ``pace`` x the wall clock and feed ``live`` snapshots, as sim time passes."""
     watchers: list[Callable[[float], None]] = []
@@ -209,7 +210,7 @@ def run_trial(
     stop: object = None,
     config: Config | None = None,
     pace: float | None = None,
-    live: Callable[[dict[str, Any]], None] | None = None,
+    live: Callable[[LiveMessage], None] | None = None,
 ) -> TrialResult:
     """Run one trial; events go to ``sink`` (after truth labelling) as they happen.
 
