@@ -87,7 +87,28 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
         button = page.query_selector(
             "#pending button[data-action=confirm-detections], #pending button[data-action=approve-plan]"
         )
-        if button is not None:
+        # A question holds only its arm: the surgeon may take the other arm while one waits. A map
+        # click while detections are shown would add a detection, so the arm is sent when none are.
+        if status == "running" and decided["plan"] >= 2 and not took:
+            page.click(".arm[data-arm=right] button[data-act=manual]")
+            page.wait_for_selector(".arm[data-arm=right] .mode.manual")
+            took = True
+        elif took and not moved and page.query_selector("#pending .item[data-kind=detections]") is None:
+            box = page.query_selector("#map").bounding_box()
+            page.mouse.click(box["x"] + box["width"] * 0.8, box["y"] + box["height"] * 0.25)  # right, towards the back
+            try:
+                page.wait_for_function(
+                    "document.querySelector('#message').textContent.includes('going to')", timeout=5000
+                )
+                moved = True
+                _shot(page, "3-right-arm-manual")
+            except PlaywrightTimeout:
+                pass  # a question came first: answer it, then click again
+        elif moved and not handed_back and any(s["stage"] == "manual" for s in _events(server, tid, "StepExecuted")):
+            page.click(".arm[data-arm=right] button[data-act=auto]")
+            page.wait_for_selector(".arm[data-arm=right] .mode:not(.manual)")
+            handed_back = True
+        elif button is not None:
             kind = "detections" if button.get_attribute("data-action") == "confirm-detections" else "plan"
             if sum(decided.values()) == 0:
                 _shot(page, "2-detections-to-confirm")
@@ -104,38 +125,13 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
             button.click()
             page.wait_for_function("document.querySelector('#message').textContent.includes('done')")
             decided[kind] += 1
-        elif status == "running" and decided["plan"] >= 2 and not took:
-            page.click(".arm[data-arm=right] button[data-act=manual]")
-            page.wait_for_selector(".arm[data-arm=right] .mode.manual")
-            took = True
-        elif took and not moved and page.query_selector("#pending .item") is None:
-            # The left arm goes on working and may ask again at any moment (a map click on its
-            # detections would add one): click when nothing waits, and again if a question came first.
-            box = page.query_selector("#map").bounding_box()
-            page.mouse.click(box["x"] + box["width"] * 0.8, box["y"] + box["height"] * 0.25)  # right, towards the back
-            try:
-                page.wait_for_function(
-                    "document.querySelector('#message').textContent.includes('going to')", timeout=5000
-                )
-            except PlaywrightTimeout:
-                continue
-            moved = True
-            _shot(page, "3-right-arm-manual")
-        elif (
-            moved
-            and not handed_back
-            and _events(server, tid, "StepExecuted")
-            and any(s["stage"] == "manual" for s in _events(server, tid, "StepExecuted"))
-        ):
-            page.click(".arm[data-arm=right] button[data-act=auto]")
-            page.wait_for_selector(".arm[data-arm=right] .mode:not(.manual)")
-            handed_back = True
         time.sleep(0.1)
     _shot(page, "4-finished")
     _, trial = server.call("GET", f"/api/trials/{tid}", token=RE)
     assert trial["status"] == "done", trial  # type: ignore[index]
     assert trial["metrics"]["fragments_removed"] == 2  # type: ignore[index]
-    assert decided["detections"] >= 1 and decided["plan"] >= 2 and took and moved and handed_back
+    assert decided["detections"] >= 1 and decided["plan"] >= 2, decided
+    assert (took, moved, handed_back) == (True, True, True)
     # What the page did is what the trial recorded: the edit (one dropped, one added 14 px = a few
     # mm beside it), the person's approvals, and the arm handed over and back.
     assert edited
