@@ -143,7 +143,8 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
     assert 0.002 < gap < 0.012  # ...where the surgeon clicked, beside it
     reviews = _events(server, tid, "PlanReviewed")
     assert sum(r["by"] == "operator (api)" for r in reviews) == decided["plan"]
-    assert {r["by"] for r in reviews} <= {"operator (api)", "corridor"}
+    assert {r["by"] for r in reviews} <= {"operator (api)", "corridor", "operator (by hand)"}
+    assert {r["arm"] for r in reviews if r["by"] == "operator (by hand)"} <= {"right"}  # the arm taken, never asked
     assert [(m["arm"], m["mode"]) for m in _events(server, tid, "ModeChanged")] == [
         ("right", "manual"),
         ("right", "auto"),

@@ -95,7 +95,7 @@ def test_a_manual_arm_is_not_asked_about_its_own_target():
     slot.mode, slot.mode_by = "manual", "operator"
     move = Move("manual", T_RCM, 0.001, 0.05, None)
     decision = Review(sup, sink, ExecutionConfig()).plan(slot, np.repeat(Q0[None], 3, 0), move, np.eye(4), 1.0)
-    assert decision.action == "approve" and decision.by == "operator" and sup.asked == []
+    assert decision.action == "approve" and decision.by == "operator (by hand)" and sup.asked == []
 
 
 def test_taking_an_arm_by_hand_is_an_event_and_drops_its_question():

@@ -112,7 +112,7 @@ class Review:
         """The supervisor's decision on a plan for the arm's ``move``; None (and the arm held)
         while the question waits. A manual arm's move is the person's own target: not asked."""
         if slot.mode == "manual":
-            decision = PlanDecision("approve", slot.mode_by, "the person's own target")
+            decision = PlanDecision("approve", f"{slot.mode_by} (by hand)", "the person's own target")
         else:
             question = self.supervisor.ask_plan(PlanReview(slot.name, path, T_start, move.target, now))
             got = question.decision()
