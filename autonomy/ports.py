@@ -236,7 +236,14 @@ class Supervisor(Protocol):
 
     def ask_plan(self, review: PlanReview) -> Question[PlanDecision]: ...
 
-    def arm_mode(self, arm: ArmSide) -> ArmMode: ...
+    def arm_mode(self, arm: ArmSide) -> ArmMode:
+        """The person's word on the arm now (the newest)."""
+        ...
+
+    def passed_modes(self, arm: ArmSide) -> tuple[ArmMode, ...]:
+        """The arm's modes since the last ``arm_mode`` before the newest, oldest first: a person
+        who took an arm and handed it back between two looks is still seen (and recorded)."""
+        ...
 
 
 class AutoSupervisor:
@@ -257,3 +264,6 @@ class AutoSupervisor:
 
     def arm_mode(self, arm: ArmSide) -> ArmMode:
         return ArmMode()
+
+    def passed_modes(self, arm: ArmSide) -> tuple[ArmMode, ...]:
+        return ()

@@ -12,7 +12,6 @@ from __future__ import annotations
 import itertools
 import queue
 import threading
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -72,6 +71,7 @@ class _RemoteQuestion:
     def withdraw(self) -> None:
         if self._decision is None:
             self._owner.ask.put({"withdraw": self._pid})
+            self._owner._answers.pop(self._pid, None)
 
 
 class TrialSideSupervisor:
@@ -98,7 +98,8 @@ class TrialSideSupervisor:
         self._ids = itertools.count(1)
         self._answers: dict[int, dict[str, Any]] = {}
         self._modes: dict[str, ArmMode] = {"left": ArmMode(), "right": ArmMode()}
-        self._queued: dict[str, deque[ArmMode]] = {"left": deque(), "right": deque()}
+        self._queued: dict[str, list[ArmMode]] = {"left": [], "right": []}
+        self._passed: dict[str, tuple[ArmMode, ...]] = {"left": (), "right": ()}
 
     def _put(self, kind: str, arm: ArmSide, t: float, content: dict[str, Any]) -> int:
         pid = next(self._ids)
@@ -154,9 +155,8 @@ class TrialSideSupervisor:
         return _RemoteQuestion(self, pid, read)
 
     def arm_mode(self, arm: ArmSide) -> ArmMode:
-        """The server's word on the arm: every change of mode is handed out at least once, in
-        order (a person who takes an arm and hands it back between two looks is still seen);
-        new targets within one mode replace each other."""
+        """The server's newest word on the arm; the words before it since the last call are
+        kept for :meth:`passed_modes`, so that no change of mode goes unrecorded."""
         while True:
             try:
                 m = self.modes.get_nowait()
@@ -164,16 +164,16 @@ class TrialSideSupervisor:
                 break
             target = None if m["target"] is None else np.asarray(m["target"], dtype=float)
             self._queued[m["arm"]].append(ArmMode(m["mode"], target, m["closed"], m["by"], m["speed"]))
-        pending = self._queued[arm]
-        while pending:
-            nxt = pending.popleft()
-            changed = nxt.mode != self._modes[arm].mode
-            self._modes[arm] = nxt
-            if changed:
-                while pending and pending[0].mode == nxt.mode:  # newer word within the same mode
-                    self._modes[arm] = pending.popleft()
-                break
+        words = self._queued[arm]
+        if words:
+            self._passed[arm] = tuple(words)[:-1]
+            self._modes[arm] = words[-1]
+            words.clear()
         return self._modes[arm]
+
+    def passed_modes(self, arm: ArmSide) -> tuple[ArmMode, ...]:
+        passed, self._passed[arm] = self._passed[arm], ()
+        return passed
 
 
 class ServerSideSupervisor:

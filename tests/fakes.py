@@ -167,3 +167,6 @@ class FakeSupervisor:
 
     def arm_mode(self, arm: str) -> ArmMode:
         return self.modes.get(arm, ArmMode())
+
+    def passed_modes(self, arm: str) -> tuple[ArmMode, ...]:
+        return ()

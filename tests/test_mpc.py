@@ -351,3 +351,38 @@ def test_both_arms_take_one_answer_about_the_detections_and_the_trial_ends_when_
         for q in sup.waiting():
             q.answer(DetectionDecision("approve", "surgeon"))
     assert done and most == 1 and all(not s.held for s in ex.slots.values())
+
+
+@pytest.mark.slow
+def test_two_halves_of_one_plan_approved_later_run_together_in_lockstep(calibrated_rig, make_world):
+    """The paper's lockstep plans both arms at once; both halves wait for a person, both are
+    approved, and the plan runs as it was made: in step, without being planned or asked again."""
+    from conftest import rect
+    from fakes import FakeSupervisor
+
+    from autonomy.events import StepExecuted
+    from autonomy.ports import PlanDecision
+    from autonomy.scene import Fragment
+
+    frags = [
+        Fragment(0, rect(0.010, 0.007), 0.004, -0.045, 0.035, 0.4),
+        Fragment(1, rect(0.008, 0.008), 0.005, 0.045, 0.02, 1.1),
+    ]
+    world = make_world(frags, seed=16)
+    sup, sink = FakeSupervisor(auto_detections=True), ListSink()
+    cfg = replace(profile("paper").execution, compute_charge="fixed", estimator="calibrated")
+    ex = executor_for(world, calibrated_rig, arms=ARMS, supervisor=sup, sink=sink, cfg=cfg)
+    assert not ex.schedule.keeps_paths  # lockstep
+    for _ in range(6):
+        ex.cycle()
+        if len(sup.waiting()) == 2:
+            break
+    plans = sup.waiting()
+    assert sorted(q.review.arm for q in plans) == ["left", "right"] and not sink.of(StepExecuted)
+    for q in plans:
+        q.answer(PlanDecision("approve", "surgeon"))
+    computed = len(sink.of(PlanComputed))
+    ex.cycle()
+    steps = sink.of(StepExecuted)
+    assert sorted(e.arm for e in steps) == ["left", "right"] and len({e.t_start for e in steps}) == 1  # in step
+    assert len(sink.of(PlanComputed)) == computed and len(sup.asked) == len(plans) + 1  # nothing planned or asked again

@@ -67,11 +67,11 @@ def test_an_unanswered_question_holds_the_arm_until_the_answer_comes():
     assert review.answered(slot, first, 2.0) is None and slot.held  # not yet
     sup.asked[0].answer(DetectionDecision("edit", "surgeon", add=((0.04, 0.05),)))
     # Answered later: the fragment at (0.01, 0.02) was taken meanwhile (no longer seen), so it
-    # is left out; the one the surgeon added stays.
+    # is left out, the other is taken as it is seen now, and the one the surgeon added stays.
     later = look_of([(-0.03, 0.0301)], t=9.0)
     held, got = review.answered(slot, later, 9.0)
     assert not slot.held and held.kind == "detections"
-    assert positions(got) == [(-0.03, 0.03), (0.04, 0.05)]
+    assert positions(got) == [(-0.03, 0.0301), (0.04, 0.05)]
     assert sink.of(DetectionsReviewed)[0].t == 9.0
 
 
@@ -110,3 +110,21 @@ def test_taking_an_arm_by_hand_is_an_event_and_drops_its_question():
     sup.modes["right"] = ArmMode()
     review.modes(slots, 3.0, lambda arm, jaws: None)
     assert [e.mode for e in sink.of(ModeChanged)] == ["manual", "auto"]
+
+
+def test_modes_passed_between_two_looks_are_each_recorded_and_the_newest_is_acted_on():
+    class Quick(FakeSupervisor):
+        def passed_modes(self, arm):
+            return (ArmMode("manual", None, None, "operator"), ArmMode()) if arm == "right" else ()
+
+    sup, sink = Quick(), ListSink()
+    sup.modes["right"] = ArmMode("manual", np.eye(4), None, "operator")
+    slots = {"left": slot_for("left"), "right": slot_for("right")}
+    slots["right"].kept["home"] = object()  # planned by autonomy before the person took the arm
+    manual = Review(sup, sink, ExecutionConfig()).modes(slots, 2.0, lambda arm, jaws: None)
+    assert [(e.arm, e.mode) for e in sink.of(ModeChanged)] == [
+        ("right", "manual"),
+        ("right", "auto"),
+        ("right", "manual"),
+    ]
+    assert manual["right"].target is not None and slots["right"].mode == "manual" and slots["right"].kept == {}

@@ -37,8 +37,9 @@ def test_an_arm_taken_and_handed_back_between_two_looks_is_seen_both_ways():
     server.set_mode("right", ArmMode("manual", None, None, "operator"))
     server.set_mode("right", ArmMode("manual", np.eye(4), None, "operator"))  # a target, same mode
     server.set_mode("right", ArmMode())
-    first, second = trial.arm_mode("right"), trial.arm_mode("right")
-    assert (first.mode, first.target is not None) == ("manual", True)  # the newest word within the mode
-    assert second.mode == "auto" and trial.arm_mode("right").mode == "auto"
-    assert trial.arm_mode("left").mode == "auto"
+    assert trial.arm_mode("right").mode == "auto"  # the newest word is what the arm does ...
+    passed = trial.passed_modes("right")  # ... and what came before it is kept for the record
+    assert [m.mode for m in passed] == ["manual", "manual"] and passed[1].target is not None
+    assert trial.passed_modes("right") == () and trial.arm_mode("right").mode == "auto"
+    assert trial.arm_mode("left").mode == "auto" and trial.passed_modes("left") == ()
     server.close()

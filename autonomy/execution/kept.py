@@ -69,7 +69,9 @@ def reusable(
     if not ok:
         del slot.kept[move.stage]
         return None
-    return KeptPath(entry.target, path, entry.approved)  # kept until it runs: a step held back may run at the next look
+    return KeptPath(
+        entry.target, path, entry.approved, entry.plan
+    )  # kept until it runs: a step held back may run at the next look
 
 
 def plan_ahead(

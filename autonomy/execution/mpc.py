@@ -26,13 +26,12 @@ from autonomy.execution.arm_task import ArmTaskMachine, Beliefs, Check, Intent, 
 from autonomy.execution.kept import keep_rest, plan_ahead, reusable, wanders
 from autonomy.execution.look import Look, Looker
 from autonomy.execution.requests import Joints, PlanRequests
-from autonomy.execution.review import Held, Review
+from autonomy.execution.review import Fragments, Held, Review
 from autonomy.execution.schedule import schedule_for
 from autonomy.execution.slots import ArmSlot, KeptPath
 from autonomy.execution.steps import cut_at, step_commands, step_cuts, tip_travel
 from autonomy.geometry import Array
 from autonomy.kinematics import GRASP_OPEN, ArmSide
-from autonomy.perception.fragments import FragmentDetection
 from autonomy.perception.pipeline import Perception
 from autonomy.planning.collision import receptacle_walls
 from autonomy.ports import ArmGroup, AutoSupervisor, Clock, PlanDecision, StereoCamera, Supervisor
@@ -73,6 +72,7 @@ class MPCExecutor:
         )
         self.review = Review(supervisor or AutoSupervisor(), self.sink, self.cfg)
         self.schedule = schedule_for(self.cfg, PlannerBarrier(self.sink))
+        self._plans = 0  # plans reviewed, to tell the halves of one plan for both arms
         self.receptacle = receptacle
 
     # ---- the loop --------------------------------------------------------------------------
@@ -188,20 +188,18 @@ class MPCExecutor:
             intents[arm] = self._intent(slot, look, fragments, t)
         return intents
 
-    def _take_answer(
-        self, slot: ArmSlot, held: Held, answer: tuple[FragmentDetection, ...] | PlanDecision
-    ) -> tuple[FragmentDetection, ...] | None:
+    def _take_answer(self, slot: ArmSlot, held: Held, answer: Fragments | PlanDecision) -> Fragments | None:
         """A held arm's answer: the detections it may choose from, or a plan decision (an
         approved plan is kept to run from where the arm stands; a rejected one is a failed move)."""
         if not isinstance(answer, PlanDecision):
             return answer
         if answer.action == "approve" and held.path is not None and held.target is not None:
-            slot.kept[held.stage] = KeptPath(held.target, held.path, approved=True)
+            slot.kept[held.stage] = KeptPath(held.target, held.path, approved=True, plan=held.plan)
         elif answer.action != "approve":
-            self._rejected(slot, answer, self.clock.now())
+            self._rejected(slot, answer, self.clock.now(), held.stage)
         return None
 
-    def _intent(self, slot: ArmSlot, look: Look, fragments: tuple[FragmentDetection, ...], t: float) -> Intent:
+    def _intent(self, slot: ArmSlot, look: Look, fragments: Fragments, t: float) -> Intent:
         machine, drv, est = slot.machine, slot.driver, slot.est
         assert machine is not None
         q = drv.joints()
@@ -212,7 +210,8 @@ class MPCExecutor:
             self.sink.emit(PickupChecked(t, slot.name, check.holding, check.confidence))
             machine.pickup_checked(check.holding, t)
             it = machine.intent(beliefs)
-        if isinstance(it, Move) and machine.over_budget():
+        kept = slot.kept.get(it.stage) if isinstance(it, Move) else None  # approved when it was the last plan
+        if isinstance(it, Move) and machine.over_budget() and not (kept is not None and kept.approved):
             jaws = machine.move_failed(f"not at the {it.stage} pose after {self.cfg.max_plans_per_move} plans", t)
             return jaws if jaws is not None else machine.intent(beliefs)
         return it
@@ -233,12 +232,8 @@ class MPCExecutor:
             if jaws is not None:
                 self._jaws(slot.name, jaws)
 
-    def _failed_plan(self, slot: ArmSlot, reason: str, t: float) -> None:
-        slot.plan_failures += 1
-        if slot.plan_failures >= self.cfg.plan_failures_before_giving_up:
-            self._give_up(slot, reason, t)
-
-    def _rejected(self, slot: ArmSlot, decision: PlanDecision, t: float) -> None:
+    def _rejected(self, slot: ArmSlot, decision: PlanDecision, t: float, stage: str) -> None:
+        slot.kept.pop(stage, None)  # not offered again as it was
         if slot.machine is not None:
             why = f"plan rejected by {decision.by}" + (f": {decision.note}" if decision.note else "")
             jaws = slot.machine.move_failed(why, t, rejected=True)
@@ -262,12 +257,16 @@ class MPCExecutor:
         fixed = {arm: k.path for arm, k in reused.items()}
         to_plan = {arm: mv for arm, mv in moves.items() if arm not in reused}
         planned, coplanned, failure = req.plan_moves(to_plan, look, obstacles, q_true, q_enc, fixed)
+        joint = {k.plan for k in reused.values()}
+        coplanned = coplanned or (len(reused) > 1 and not to_plan and len(joint) == 1 and 0 not in joint)
         for arm in to_plan:
             if arm not in planned and slots[arm].plan_failures >= self.cfg.plan_failures_before_giving_up:
                 self._give_up(slots[arm], failure, look.t)
         for arm in [a for a in planned if wanders(req, slots[a], moves[a].stage, planned[a])]:
             del planned[arm]
-            self._failed_plan(slots[arm], f"the {moves[arm].stage} plan wanders by the surface", look.t)
+            slots[arm].plan_failures += 1
+            if slots[arm].plan_failures >= self.cfg.plan_failures_before_giving_up:
+                self._give_up(slots[arm], f"the {moves[arm].stage} plan wanders by the surface", look.t)
         fresh = set(planned)
         for arm in fresh:
             slots[arm].kept.clear()  # a new plan replaces whatever was left of the last one
@@ -289,6 +288,8 @@ class MPCExecutor:
         now = self.clock.now()
         commands: dict[ArmSide, Array] = {}
         ok = True
+        self._plans += 1
+        plan_id = self._plans if len(planned) > 1 and not reused else 0  # one plan for both arms
         for arm, path in planned.items():
             slot, stage = self.slots[arm], moves[arm].stage
             if slot.extra_margin is not None and slot.extra_margin[0] != stage:
@@ -301,11 +302,11 @@ class MPCExecutor:
             if arm in reused and reused[arm].approved:
                 decision: PlanDecision | None = PlanDecision("approve", "kept")
             else:
-                decision = self.review.plan(slot, path, moves[arm], slot.est.estimate(q_enc[arm]), now)
+                decision = self.review.plan(slot, path, moves[arm], slot.est.estimate(q_enc[arm]), now, plan_id)
             if decision is None or decision.action != "approve":
                 ok = False
                 if decision is not None:
-                    self._rejected(slot, decision, now)
+                    self._rejected(slot, decision, now, stage)
                 continue
             cmds = self.requests.commands(slot, path, stage, q_enc[arm])
             if cmds is None:

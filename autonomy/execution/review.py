@@ -52,6 +52,7 @@ class Held:
     stage: str = ""
     target: Array | None = None
     path: Array | None = None
+    plan: int = 0  # the plan for both arms this path is one half of (0: none)
 
 
 def added_fragment(x: float, y: float, size: float = 0.01, height: float = 0.005) -> FragmentDetection:
@@ -98,17 +99,22 @@ class Review:
                 raise ValueError(f"detection edit drops unknown indices {bad} of {len(fragments)} detections")
             out = tuple(d for i, d in enumerate(fragments) if i not in set(decision.drop))
             added = tuple(added_fragment(x, y) for x, y in decision.add)
-        if now is not None:
-            near = self.cfg.same_fragment_m
-            out = tuple(
-                d for d in out if any(np.hypot(*(d.centroid[:2] - s.centroid[:2])) <= near for s in now.surface)
-            )
+        if now is not None:  # each approved detection as it is seen now, if it still is
+            out = tuple(m for d in out if (m := self._seen_now(d, now)) is not None)
         out = out + added
         self.sink.emit(DetectionsReviewed(t, arm, _positions(out), decision.action, decision.by))
         return out
 
+    def _seen_now(self, d: FragmentDetection, now: Look) -> FragmentDetection | None:
+        """The detection of ``now`` nearest ``d`` within ``same_fragment_m``, or None."""
+        gaps = [float(np.hypot(*(d.centroid[:2] - s.centroid[:2]))) for s in now.surface]
+        k = int(np.argmin(gaps)) if gaps else -1
+        return now.surface[k] if k >= 0 and gaps[k] <= self.cfg.same_fragment_m else None
+
     # ---- plans ------------------------------------------------------------------------------
-    def plan(self, slot: ArmSlot, path: Array, move: Move, T_start: Array, now: float) -> PlanDecision | None:
+    def plan(
+        self, slot: ArmSlot, path: Array, move: Move, T_start: Array, now: float, plan: int = 0
+    ) -> PlanDecision | None:
         """The supervisor's decision on a plan for the arm's ``move``; None (and the arm held)
         while the question waits. A manual arm's move is the person's own target: not asked."""
         if slot.mode == "manual":
@@ -117,7 +123,7 @@ class Review:
             question = self.supervisor.ask_plan(PlanReview(slot.name, path, T_start, move.target, now))
             got = question.decision()
             if got is None:
-                slot.question = Held("plan", question, now, stage=move.stage, target=move.target, path=path)
+                slot.question = Held("plan", question, now, (), move.stage, move.target, path, plan)
                 return None
             decision = got
         self.sink.emit(PlanReviewed(now, slot.name, decision.action, decision.by))
@@ -155,24 +161,31 @@ class Review:
 
     # ---- arms by hand -----------------------------------------------------------------------
     def modes(self, slots: dict[ArmSide, ArmSlot], t: float, jaws: Callable[[ArmSide, Jaws], None]) -> dict:
-        """Each arm's mode now (every change an event); returns the manual arms' modes. An arm
-        taken by hand drops its question and ends its attempt (``jaws`` opens them if need be)."""
+        """Each arm's mode now; returns the manual arms' (newest) modes. Every change is an
+        event, those passed between two looks included; an arm taken by hand drops its question
+        and what autonomy planned, and ends its attempt (``jaws`` opens them if need be)."""
         manual: dict[ArmSide, ArmMode] = {}
         for arm, slot in slots.items():
             mode = self.supervisor.arm_mode(arm)
-            if mode.mode != slot.mode:
-                slot.mode, slot.mode_by = mode.mode, mode.by
-                self.sink.emit(ModeChanged(t, arm, mode.mode, mode.by))
-                if mode.mode == "manual":
-                    self.withdraw(slot)
-                    if slot.machine is not None:
-                        opened = slot.machine.hand_over(t)
-                        if opened is not None:
-                            jaws(arm, opened)
+            for m in (*self.supervisor.passed_modes(arm), mode):
+                if m.mode != slot.mode:
+                    self._changed(slot, m, t, jaws)
             if mode.mode == "manual":
                 slot.mode_by = mode.by
                 manual[arm] = mode
         return manual
+
+    def _changed(self, slot: ArmSlot, mode: ArmMode, t: float, jaws: Callable[[ArmSide, Jaws], None]) -> None:
+        slot.mode, slot.mode_by = mode.mode, mode.by
+        self.sink.emit(ModeChanged(t, slot.name, mode.mode, mode.by))
+        if mode.mode != "manual":
+            return
+        self.withdraw(slot)
+        slot.forget_plans()  # what autonomy planned or had approved is not the person's
+        if slot.machine is not None:
+            opened = slot.machine.hand_over(t)
+            if opened is not None:
+                jaws(slot.name, opened)
 
     def manual_intent(self, slot: ArmSlot, mode: ArmMode, jaws: Callable[[ArmSide, Jaws], None]) -> Move | None:
         """A still manual arm: its jaws as the person set them, and a move to their target

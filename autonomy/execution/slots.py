@@ -18,11 +18,13 @@ from autonomy.ports import ArmDriver
 @dataclass
 class KeptPath:
     """A path planned but not yet run, for one stage's move: the rest of a cut step, or a move
-    planned ahead. ``approved``: a person approved it already (it runs without asking again)."""
+    planned ahead. ``approved``: a person approved it already (it runs without asking again);
+    two approved halves of one plan for both arms run together, as planned."""
 
     target: Array
     path: Array
     approved: bool = False
+    plan: int = 0  # the plan for both arms it is one half of (0: a plan for this arm alone)
 
 
 @dataclass

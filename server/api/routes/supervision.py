@@ -48,7 +48,10 @@ def decide(trial_id: int, body: Decision, request: Request, role: str = Depends(
     else:
         if body.action != "edit" and (body.drop or body.add):
             raise HTTPException(422, "drop and add go with action 'edit'")
-        n = len(next(p for p in sup.pending() if p.id == body.pending_id).content["positions"])
+        item = next((p for p in sup.pending() if p.id == body.pending_id), None)
+        if item is None:
+            raise HTTPException(409, f"pending item {body.pending_id} was answered or withdrawn meanwhile")
+        n = len(item.content["positions"])
         bad = [i for i in body.drop if not 0 <= i < n]
         if bad:
             raise HTTPException(422, f"drop: no detections {bad} among {n}")
