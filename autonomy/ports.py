@@ -95,7 +95,8 @@ class ArmDriver(Protocol):
 class ArmGroup(Protocol):
     """The robot's arms: each one's driver by name, and the arms driven together."""
 
-    arms: Mapping[ArmSide, ArmDriver]
+    @property
+    def arms(self) -> Mapping[ArmSide, ArmDriver]: ...
 
     def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None:
         """Each arm follows its joint path (all with the same number of waypoints), every arm

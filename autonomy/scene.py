@@ -58,7 +58,7 @@ class Receptacle:
     wall_height: float
     wall_thickness: float
 
-    def contains(self, point: Array, margin: float = 0.0) -> Array:
+    def contains(self, point: Array | tuple[float, ...], margin: float = 0.0) -> Array:
         """Whether world point(s) (..., >= 2) lie over the inside of the box grown by ``margin``
         on every side [m], seen from above (a bool, or a bool array for several points)."""
         p = np.asarray(point, dtype=float)

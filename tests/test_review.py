@@ -72,7 +72,8 @@ def test_an_unanswered_question_holds_the_arm_until_the_answer_comes():
     held, got = review.answered(slot, later, 9.0)
     assert not slot.held and held.kind == "detections"
     assert positions(got) == [(-0.03, 0.0301), (0.04, 0.05)]
-    assert sink.of(DetectionsReviewed)[0].t == 9.0
+    (ev,) = sink.of(DetectionsReviewed)  # the record: what the person approved, as they saw it
+    assert ev.t == 9.0 and [p[:2] for p in ev.positions] == [(-0.03, 0.03), (0.04, 0.05)]
 
 
 def test_a_plan_question_is_answered_later_and_a_withdrawn_one_is_told():

@@ -99,11 +99,13 @@ class Review:
                 raise ValueError(f"detection edit drops unknown indices {bad} of {len(fragments)} detections")
             out = tuple(d for i, d in enumerate(fragments) if i not in set(decision.drop))
             added = tuple(added_fragment(x, y) for x, y in decision.add)
+        current = out
         if now is not None:  # each approved detection as it is seen now, if it still is
-            out = tuple(m for d in out if (m := self._seen_now(d, now)) is not None)
-        out = out + added
-        self.sink.emit(DetectionsReviewed(t, arm, _positions(out), decision.action, decision.by))
-        return out
+            pairs = [(d, m) for d in out if (m := self._seen_now(d, now)) is not None]
+            out, current = tuple(d for d, _ in pairs), tuple(m for _, m in pairs)
+        # The record says what the person approved; the arms go where the fragments are now.
+        self.sink.emit(DetectionsReviewed(t, arm, _positions(out + added), decision.action, decision.by))
+        return current + added
 
     def _seen_now(self, d: FragmentDetection, now: Look) -> FragmentDetection | None:
         """The detection of ``now`` nearest ``d`` within ``same_fragment_m``, or None."""

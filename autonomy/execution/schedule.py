@@ -79,7 +79,7 @@ class Schedule:
             for other, slot in slots.items():
                 if other == arm:
                     continue
-                if other in busy:
+                if other in busy and slot.sweeping is not None:
                     swept = slot.sweeping
                 elif arm in reused and other not in planned:
                     swept = standing(other)[None]

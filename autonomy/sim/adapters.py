@@ -94,8 +94,12 @@ class SimArmGroup:
     together), with no way to reach the world's truth."""
 
     def __init__(self, world: SimWorld) -> None:
-        self.arms: dict[ArmSide, SimArm] = dict(world.arms)
+        self._arms: dict[ArmSide, SimArm] = dict(world.arms)
         self._follow_together = world.follow_together
+
+    @property
+    def arms(self) -> dict[ArmSide, SimArm]:
+        return self._arms
 
     def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None:
         self._follow_together(paths, tip_speed_mps)
