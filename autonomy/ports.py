@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Generic, Protocol, TypeVar, runtime_checkable
+from typing import Generic, Literal, Protocol, TypeVar, get_args, runtime_checkable
 
 import numpy as np
 
@@ -18,6 +18,9 @@ from autonomy.events import EventSink
 from autonomy.geometry import Array
 from autonomy.kinematics import ArmSide
 
+Mode = Literal["auto", "manual"]  # who drives an arm: autonomy, or a person
+PlanAction = Literal["approve", "reject"]
+DetectionAction = Literal["approve", "reject", "edit"]
 D = TypeVar("D")
 D_co = TypeVar("D_co", covariant=True)
 
@@ -147,12 +150,12 @@ class PlanReview:
 class PlanDecision:
     """``approve`` runs the plan; ``reject`` stops the move (the caller decides what next)."""
 
-    action: str
+    action: PlanAction
     by: str = "auto"
     note: str = ""
 
     def __post_init__(self) -> None:
-        if self.action not in ("approve", "reject"):
+        if self.action not in get_args(PlanAction):
             raise ValueError(f"a plan decision is 'approve' or 'reject', not {self.action!r}")
 
 
@@ -171,14 +174,14 @@ class DetectionDecision:
     ``drop`` lists detection indices that are not fragments, ``add`` world (x, y) points of
     fragments the cameras missed [m]."""
 
-    action: str
+    action: DetectionAction
     by: str = "auto"
     drop: tuple[int, ...] = ()
     add: tuple[tuple[float, float], ...] = ()
     note: str = ""
 
     def __post_init__(self) -> None:
-        if self.action not in ("approve", "reject", "edit"):
+        if self.action not in get_args(DetectionAction):
             raise ValueError(f"a detection decision is 'approve', 'reject' or 'edit', not {self.action!r}")
 
 
@@ -188,7 +191,7 @@ class ArmMode:
     is where the person wants the jaws, ``closed`` the jaws' state; the planner moves a manual
     arm there under the same limits, and plans the other arm around it."""
 
-    mode: str = "auto"
+    mode: Mode = "auto"
     target: Array | None = None
     closed: bool | None = None
     by: str = "auto"

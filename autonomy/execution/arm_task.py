@@ -14,6 +14,7 @@ and fetched again; a place that keeps failing is left alone after a few attempts
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -36,6 +37,14 @@ def fragment_box(det: FragmentDetection, name: str) -> Box:
     R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
     top = float(det.centroid[2])
     return Box(name, np.array([cx, cy, top / 2]), R, np.array([w / 2, h / 2, top / 2]))
+
+
+Stage = Literal[
+    "fetch", "approach", "descend", "close", "lift", "check", "put back", "token", "carry", "release", "home", "idle",
+    "manual",
+]  # fmt: skip
+"""The task's stages, in the order a fragment goes through them ("put back": the pickup check
+saw nothing; "manual": a move to a person's target)."""
 
 
 @dataclass(frozen=True)
@@ -61,7 +70,7 @@ class Move:
     the second without planning again. ``short_of_receptacle``: travel only until just
     outside the receptacle, and wait there (for the token)."""
 
-    stage: str
+    stage: Stage
     target: Array
     tol_m: float
     tol_rad: float
@@ -73,7 +82,7 @@ class Move:
 
 @dataclass(frozen=True)
 class Jaws:
-    stage: str
+    stage: Stage
     closed: bool
 
 
@@ -81,7 +90,7 @@ class Jaws:
 class Check:
     """Look between the jaws: is the fragment held?"""
 
-    stage: str
+    stage: Stage
 
 
 @dataclass(frozen=True)
@@ -89,7 +98,7 @@ class Wait:
     """Nothing to do this cycle: ``reason`` is ``token`` (the other arm is at the receptacle),
     ``idle`` (no fragment for this arm) or ``unreachable`` (its fragment was out of reach)."""
 
-    stage: str
+    stage: Stage
     reason: str
 
 
@@ -135,7 +144,7 @@ class ArmTaskMachine:
     token: ReceptacleToken
     cfg: ExecutionConfig = field(default_factory=ExecutionConfig)
     sink: EventSink = field(default_factory=NullSink)
-    stage: str = "fetch"
+    stage: Stage = "fetch"
     attempt: Attempt | None = None
     attempts: list[Attempt] = field(default_factory=list)
     _poses: _Poses | None = None
@@ -313,13 +322,13 @@ class ArmTaskMachine:
         dp, dr = pose_error(b.T_gripper, T)
         return dp <= tol_m and dr <= tol_rad
 
-    def _enter(self, stage: str, t: float) -> None:
+    def _enter(self, stage: Stage, t: float) -> None:
         if stage != self.stage:
             self.stage = stage
             self._plans_this_move = 0
             self.sink.emit(StageEntered(t, self.arm, stage))
 
-    def _fail(self, stage: str, reason: str, t: float) -> Jaws:
+    def _fail(self, stage: Stage, reason: str, t: float) -> Jaws:
         self._end(False, stage, reason, t)
         self._enter("fetch", t)
         return Jaws("put back", False)

@@ -12,7 +12,7 @@ from autonomy.execution.arm_task import ArmTaskMachine
 from autonomy.geometry import Array
 from autonomy.kinematics import GRASP_OPEN, ArmSide
 from autonomy.planning.arm_model import ArmGeometry
-from autonomy.ports import ArmDriver
+from autonomy.ports import ArmDriver, Mode
 
 
 @dataclass
@@ -37,7 +37,7 @@ class ArmSlot:
     machine: ArmTaskMachine | None  # None: the arm sits the trial out (or is only ever driven by hand)
     jaws_open: bool
     account: ArmAccount | None = None
-    mode: str = "auto"  # "auto" or "manual", as last reported by the supervisor
+    mode: Mode = "auto"  # as last reported by the supervisor
     mode_by: str = "auto"  # who set it
     plan_failures: int = 0
     extra_margin: tuple[str, Array] | None = None  # (stage, margin) learned when commands left the limits
