@@ -88,3 +88,23 @@ def test_lockstep_runs_two_fresh_plans_in_step_and_a_kept_one_only_with_a_plan_m
     near, drop, together = Lockstep(PlannerBarrier()).admit(dict(paths), cuts, slots, stand, [], {"left"}, False, 0.002)
     assert (near, drop, together) == (set(), {"left"}, False)
     assert Lockstep(PlannerBarrier()).admit(dict(paths), cuts, slots, stand, [], {"left"}, True, 0.002)[2] is True
+
+
+def test_half_of_a_two_arm_plan_whose_other_half_does_not_run_is_checked_against_that_arm_standing():
+    """A plan for both arms keeps them apart only as a whole. When one half does not run (it
+    wanders, it stops short of the receptacle), the other arm's half may pass where the first
+    arm still stands: it runs only when clear of it, as the arm stands (issue 24's collision)."""
+    clock = FakeClock()
+    slots = two_slots(clock)
+    left_at = slots["left"].driver.joints()
+    # The right arm's half crosses over to where the left arm stands (its own half, not run,
+    # would have taken it out of the way).
+    over = {"right": np.linspace(q_at("right", 0.04), q_at("right", -0.04, z=0.03), 6)}
+    stand = lambda a: left_at if a == "left" else slots[a].driver.joints()  # noqa: E731
+    run = Overlap().admit(over, {"right": 5.0}, slots, stand, [], set(), False, 0.002)
+    assert run == (set(), set(), False)  # unchecked: it would run
+    near, drop, _ = Overlap().admit(over, {"right": 5.0}, slots, stand, [], {"right"}, False, 0.002)
+    assert near == {"right"} and drop == {"right"}  # checked: held back, planned again next look
+    # A half that keeps clear of the standing arm still runs.
+    own = {"right": np.linspace(q_at("right", 0.04), q_at("right", 0.03), 4)}
+    assert Lockstep(PlannerBarrier()).admit(own, {"right": 3.0}, slots, stand, [], {"right"}, False, 0.002)[0] == set()

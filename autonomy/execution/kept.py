@@ -74,6 +74,27 @@ def reusable(
     )  # kept until it runs: a step held back may run at the next look
 
 
+def runnable(
+    requests: PlanRequests,
+    moves: dict[ArmSide, Move],
+    q_true: Joints,
+    q_enc: Joints,
+    look: Look,
+    obstacles: list[Box],
+    keeps_paths: bool,
+) -> dict[ArmSide, KeptPath]:
+    """The kept paths that may run now, for the arms' moves (only those a person approved when
+    the schedule keeps no paths of its own)."""
+    out = {}
+    for arm, move in moves.items():
+        slot = requests.slots[arm]
+        if keeps_paths or move.stage in slot.kept:
+            kept = reusable(requests, slot, move, q_true, q_enc, look, obstacles)
+            if kept is not None:
+                out[arm] = kept
+    return out
+
+
 def plan_ahead(
     requests: PlanRequests,
     slot: ArmSlot,

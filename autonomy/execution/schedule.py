@@ -61,17 +61,17 @@ class Schedule:
         slots: dict[ArmSide, ArmSlot],
         standing: Callable[[ArmSide], Array],
         busy: list[ArmSide],
-        reused: set[ArmSide],
+        stale: set[ArmSide],
         coplanned: bool,
         margin: float,
     ) -> tuple[set[ArmSide], set[ArmSide], bool]:
         """Which planned steps may run now, and whether in step.
 
         A step comes ``near`` another arm when their swept volumes may come within ``margin``:
-        the other arm's step under way (``busy``), or, for a ``reused`` path planned before the
-        other arm last moved, the other arm where it stands. Returns (arms held back because
-        near a moving arm, arms whose kept path must give way to a plan made around the other
-        arm, together)."""
+        the other arm's step under way (``busy``), or, for a ``stale`` path (planned with the
+        other arm moving, which it will not do now: a kept path, or half of a plan whose other
+        half does not run), the other arm where it stands. Returns (arms held back, arms whose
+        path must be planned again, together)."""
         own = {arm: cut_at(path, cuts[arm]) for arm, path in planned.items()}
         near: set[ArmSide] = set()
         drop: set[ArmSide] = set()
@@ -81,7 +81,7 @@ class Schedule:
                     continue
                 if other in busy and slot.sweeping is not None:
                     swept = slot.sweeping
-                elif arm in reused and other not in planned:
+                elif arm in stale and other not in planned:
                     swept = standing(other)[None]
                 else:
                     continue
@@ -94,10 +94,10 @@ class Schedule:
         together = len(planned) > 1
         if together:
             together = self._in_step(own, slots, margin)
-            if together and reused and not coplanned:
-                # Paths not planned together cannot run in step: the reused one waits, and both
+            if together and stale and not coplanned:
+                # Paths not planned together cannot run in step: the kept one waits, and both
                 # arms are planned together at the next look.
-                return set(), set(reused), False
+                return set(), set(stale), False
         return set(), set(), together
 
     def _in_step(self, own: dict[ArmSide, Array], slots: dict[ArmSide, ArmSlot], margin: float) -> bool:
