@@ -269,12 +269,14 @@ class SimWorld:
         while self.t < end - 1e-12:
             step = min(h, end - self.t)
             if not any(self._arm_busy(a) for a in ARMS):
-                if self._watch is None:
-                    self.t = end  # nothing moves: skip ahead
-                    break
-                self.t = min(end, max(self._watch_next, self.t))  # skip ahead, to the next look of a watcher
-                self._notify()
-                continue
+                # Nothing moves: skip ahead to the end, telling a watcher of the ticks passed (its
+                # looks must not change the sim's own arithmetic of time).
+                while self._watch is not None and self._watch_next <= end + 1e-12:
+                    tick = max(self._watch_next, self.t)
+                    self._watch_next = tick + self._watch_period
+                    self._watch(tick)
+                self.t = end
+                break
             self.t += step
             self._step(step)
             self._notify()
