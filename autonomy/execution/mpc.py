@@ -254,8 +254,6 @@ class MPCExecutor:
         planned, coplanned, failure = req.plan_moves(to_plan, look, obstacles, q_true, q_enc, fixed)
         joint = {k.plan for k in reused.values()}
         coplanned = coplanned or (len(reused) > 1 and not to_plan and len(joint) == 1 and 0 not in joint)
-        # Each fresh plan assumed these other arms would move as planned with it.
-        partners = {a: (set(planned) | (set(fixed) if coplanned else set())) - {a} for a in planned}
         for arm in to_plan:
             if arm not in planned and slots[arm].plan_failures >= self.cfg.plan_failures_before_giving_up:
                 self._give_up(slots[arm], failure, look.t)
@@ -269,7 +267,7 @@ class MPCExecutor:
             slots[arm].kept.clear()  # a new plan replaces whatever was left of the last one
         planned.update(fixed)
         busy = [arm for arm in slots if arm not in ready]
-        travel = self._step(planned, moves, q_enc, busy, reused, coplanned, partners) if planned else {}
+        travel = self._step(planned, moves, q_enc, busy, reused, coplanned) if planned else {}
         for arm in [a for a in planned if a in fresh and a in travel]:  # in a fixed order: events replay
             then = moves[arm].then
             if then is not None and self.schedule.keeps_paths:
@@ -322,12 +320,10 @@ class MPCExecutor:
         busy: list[ArmSide],
         reused: dict[ArmSide, KeptPath],
         coplanned: bool,
-        partners: dict[ArmSide, set[ArmSide]],
     ) -> dict[ArmSide, float]:
         """Review the plans, cut them to one step and run what the schedule admits. Returns
-        each arm's planned tip travel [m]. A path planned with another arm moving that will not
-        move now (a kept path; half of a plan whose other half does not run) is checked against
-        that arm standing where it is."""
+        each arm's planned tip travel [m]. A kept path, planned before the other arm last moved,
+        is checked against that arm standing where it is."""
         commands = self._reviewed_commands(planned, moves, q_enc, reused)
         if commands is None:
             return {}
@@ -346,8 +342,7 @@ class MPCExecutor:
         def standing(other: ArmSide) -> Array:
             return slots[other].est.joint_estimate(q_enc[other])
 
-        stale = set(reused) | {a for a in planned if partners.get(a, set()) - set(planned)}
-        near, drop, together = self.schedule.admit(planned, cuts, slots, standing, busy, stale, coplanned, margin)
+        near, drop, together = self.schedule.admit(planned, cuts, slots, standing, busy, set(reused), coplanned, margin)
         for arm in drop:
             slots[arm].kept.pop(moves[arm].stage, None)
         for arm in near | drop:
