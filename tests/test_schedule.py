@@ -90,10 +90,10 @@ def test_lockstep_runs_two_fresh_plans_in_step_and_a_kept_one_only_with_a_plan_m
     assert Lockstep(PlannerBarrier()).admit(dict(paths), cuts, slots, stand, [], {"left"}, True, 0.002)[2] is True
 
 
-def test_half_of_a_two_arm_plan_whose_other_half_does_not_run_is_checked_against_that_arm_standing():
-    """A plan for both arms keeps them apart only as a whole. When one half does not run (it
-    wanders, it stops short of the receptacle), the other arm's half may pass where the first
-    arm still stands: it runs only when clear of it, as the arm stands (issue 24's collision)."""
+def test_a_stale_path_is_checked_against_the_other_arm_standing_where_it_is():
+    """A path planned with the other arm moving, which it will not do now (a kept path; for
+    issue 24, half of a two-arm plan whose other half does not run), may pass where the other
+    arm still stands: ``admit`` holds it back unless it keeps clear of that arm as it stands."""
     clock = FakeClock()
     slots = two_slots(clock)
     left_at = slots["left"].driver.joints()
