@@ -172,3 +172,36 @@ def test_a_fragment_a_tool_hides_from_a_camera_is_no_false_negative(make_world):
     park(world, "right")
     lab.emit(DetectionsReviewed(2.0, "left", (), "approve", "auto"))
     assert [f.mode for f in lab.finish()] == ["fragment_false_negative"]  # in plain view: missed
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("charge", ["fixed", "measured"])
+def test_the_arms_do_not_meet_where_half_of_a_two_arm_plan_ran_alone(charge):
+    """Issue 24's regression: fast, two arms, six fragments, seed 1, with the calibration a paper
+    trial makes on first use (``tests/data``, made by ``load_or_calibrate(path, profile('paper'))``).
+    The left arm's half of a plan for both arms was dropped (it wound by the surface) and the
+    right arm ran its half alone into the left wrist, 3.8 mm deep; a lone half is now planned
+    again around the standing arm."""
+    from pathlib import Path
+
+    from autonomy.config import SimConfig
+    from autonomy.perception.calibration import StereoCalibration
+
+    sim = SimConfig()
+    path = Path(__file__).parent / "data" / "calibration_paper_trial.json"
+    calib = StereoCalibration.load(path, f"sim-stereo-{sim.rig.seed}", (sim.camera.width, sim.camera.height))
+    spec = TrialSpec(arms=2, fragments=6, seed=1, profile="fast")
+    cfg = spec.config()
+    cfg = replace(cfg, execution=replace(cfg.execution, compute_charge=charge))
+    r = run_trial(spec, calib, config=cfg)
+    assert [c for c in r.contacts if c["kind"] in ("arm", "receptacle")] == [] and r.fragments_removed == 6
+
+
+def test_two_arms_keep_apart_on_the_seed_the_suite_calibration_met_them(calibrated_rig):
+    """The same mechanism with the suite's own small calibration: fast, two arms, two fragments,
+    seed 3 met arm on arm, 5.3 mm deep, before lone halves were planned again."""
+    spec = TrialSpec(arms=2, fragments=2, seed=3, profile="fast")
+    cfg = spec.config()
+    cfg = replace(cfg, execution=replace(cfg.execution, compute_charge="fixed"))
+    r = run_trial(spec, calibrated_rig, config=cfg)
+    assert [c for c in r.contacts if c["kind"] in ("arm", "receptacle")] == [] and r.fragments_removed == 2

@@ -23,6 +23,7 @@ from autonomy.estimation import Estimator
 from autonomy.events import EventSink, JawsCommanded, NullSink, PickupChecked
 from autonomy.execution.accounting import ArmAccount, CycleTimes, ExecutionSummary, PlannerBarrier, charge_cycle
 from autonomy.execution.arm_task import ArmTaskMachine, Beliefs, Check, Intent, Jaws, Move
+from autonomy.execution.halves import at_edge, planned_with, replan_alone
 from autonomy.execution.kept import keep_rest, plan_ahead, runnable, wanders
 from autonomy.execution.look import Look, Looker
 from autonomy.execution.requests import Joints, PlanRequests
@@ -232,6 +233,12 @@ class MPCExecutor:
             if jaws is not None:
                 self._jaws(slot.name, jaws)
 
+    def _failed(self, slot: ArmSlot, reason: str, t: float, count: bool = True) -> None:
+        """A plan that will not run: one more failure (``count``), the move given up after too many."""
+        slot.plan_failures += int(count)
+        if slot.plan_failures >= self.cfg.plan_failures_before_giving_up:
+            self._give_up(slot, reason, t)
+
     def _rejected(self, slot: ArmSlot, decision: PlanDecision, t: float, stage: str) -> None:
         slot.kept.pop(stage, None)  # not offered again as it was
         if slot.machine is not None:
@@ -254,18 +261,35 @@ class MPCExecutor:
         planned, coplanned, failure = req.plan_moves(to_plan, look, obstacles, q_true, q_enc, fixed)
         joint = {k.plan for k in reused.values()}
         coplanned = coplanned or (len(reused) > 1 and not to_plan and len(joint) == 1 and 0 not in joint)
+        partners = planned_with(planned, reused, coplanned)
         for arm in to_plan:
-            if arm not in planned and slots[arm].plan_failures >= self.cfg.plan_failures_before_giving_up:
-                self._give_up(slots[arm], failure, look.t)
+            if arm not in planned:
+                self._failed(slots[arm], failure, look.t, count=False)
         for arm in [a for a in planned if wanders(req, slots[a], moves[a].stage, planned[a])]:
             del planned[arm]
-            slots[arm].plan_failures += 1
-            if slots[arm].plan_failures >= self.cfg.plan_failures_before_giving_up:
-                self._give_up(slots[arm], f"the {moves[arm].stage} plan wanders by the surface", look.t)
+            self._failed(slots[arm], f"the {moves[arm].stage} plan wanders by the surface", look.t)
         fresh = set(planned)
         for arm in fresh:
             slots[arm].kept.clear()  # a new plan replaces whatever was left of the last one
         planned.update(fixed)
+        for arm in [
+            a for a in planned if at_edge(slots[a], moves[a], planned[a], self.receptacle, self.cfg.hold_back_m)
+        ]:
+            approved = arm in reused and reused[arm].approved  # it waits there for the token, path kept
+            slots[arm].kept[moves[arm].stage] = KeptPath(moves[arm].target, planned.pop(arm), approved)
+            reused.pop(arm, None)
+            if arm in fresh:
+                slots[arm].count_plan()
+        for arm in [a for a in planned if partners[a] - set(planned)]:  # a lone half: again, alone
+            slots[arm].kept.pop(moves[arm].stage, None)
+            reused.pop(arm, None)
+            fresh.add(arm)
+            path = replan_alone(req, slots[arm], moves[arm], look, obstacles, q_true, q_enc)
+            if path is None:
+                del planned[arm]
+                self._failed(slots[arm], f"the {moves[arm].stage} plan alone failed", look.t)
+            else:
+                planned[arm] = path
         busy = [arm for arm in slots if arm not in ready]
         travel = self._step(planned, moves, q_enc, busy, reused, coplanned) if planned else {}
         for arm in [a for a in planned if a in fresh and a in travel]:  # in a fixed order: events replay
@@ -290,10 +314,7 @@ class MPCExecutor:
             if slot.extra_margin is not None and slot.extra_margin[0] != stage:
                 slot.extra_margin = None  # a new move starts from the usual margin
             if arm not in reused:
-                if slot.machine is not None:
-                    slot.machine.planned()
-                if slot.account is not None:
-                    slot.account.plans += 1
+                slot.count_plan()
             if arm in reused and reused[arm].approved:
                 decision: PlanDecision | None = PlanDecision("approve", "kept")
             else:
@@ -330,19 +351,12 @@ class MPCExecutor:
         now, slots, cfg = self.clock.now(), self.slots, self.cfg
         ests = {arm: slots[arm].est for arm in planned}
         cuts = step_cuts(planned, ests, commands, moves, cfg, now, self.receptacle)
-        for arm in [a for a in planned if moves[a].short_of_receptacle]:
-            if cuts[arm] <= 0.0:  # at the edge already: it waits there for the token, path kept
-                approved = arm in reused and reused[arm].approved
-                slots[arm].kept[moves[arm].stage] = KeptPath(moves[arm].target, planned[arm], approved)
-                del planned[arm], commands[arm], cuts[arm]
-        if not planned:
-            return {}
         margin = self.requests.settings(q_enc).arm_margin_m
 
-        def standing(other: ArmSide) -> Array:
-            return slots[other].est.joint_estimate(q_enc[other])
-
-        near, drop, together = self.schedule.admit(planned, cuts, slots, standing, busy, set(reused), coplanned, margin)
+        stands = {arm: slots[arm].est.joint_estimate(q_enc[arm]) for arm in slots}
+        near, drop, together = self.schedule.admit(
+            planned, cuts, slots, stands.__getitem__, busy, set(reused), coplanned, margin
+        )
         for arm in drop:
             slots[arm].kept.pop(moves[arm].stage, None)
         for arm in near | drop:

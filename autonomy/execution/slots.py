@@ -71,6 +71,13 @@ class ArmSlot:
             path = self.est.joint_estimate(self.driver.joints())[None]
         self.sweeping = path
 
+    def count_plan(self) -> None:
+        """One more plan made for the arm's move (its task's budget, and Table I's count)."""
+        if self.machine is not None:
+            self.machine.planned()
+        if self.account is not None:
+            self.account.plans += 1
+
     def forget_plans(self) -> None:
         """A move given up: nothing kept, the usual margins again."""
         self.plan_failures = 0
