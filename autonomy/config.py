@@ -97,6 +97,13 @@ class CameraConfig:
     noise_sigma: float = 2.0
     frame_rate_hz: float = 10.0
     latency_s: float = 0.03
+    latency_jitter_s: float = 0.0  # extra latency per frame, uniform in [0, this), seeded [s]
+
+    def __post_init__(self) -> None:
+        if not (self.latency_s >= 0 and self.latency_jitter_s >= 0):
+            raise ValueError(
+                f"camera latency_s and latency_jitter_s must be >= 0, got {self.latency_s}, {self.latency_jitter_s}"
+            )
 
     @property
     def focal_px(self) -> float:
@@ -215,7 +222,8 @@ class ExecutionConfig:
     ``uncertainty`` (ours) travels until the estimator's predicted tip error would exceed
     ``step_sigma_m``, never less than ``min_step_m`` nor more than ``max_step_m``.
     ``compute_charge`` ``fixed`` charges constant compute times instead of the measured ones,
-    so that a trial replays exactly (tests). Poses are reached when the estimate is within the
+    so that a trial replays exactly (tests); ``jitter`` draws them from the trial's seed around
+    each stage's measured (median, p95), so that seeds vary the event order and still replay. Poses are reached when the estimate is within the
     stage's tolerance: ``via_tol_m`` above a fragment and when lifting, ``grasp_tol_m`` at the
     grasp, ``drop_tol_m`` over the receptacle, and ``tol_deg`` everywhere. With ``overlap``
     (ours) an arm whose step ended looks, plans and moves again while the other arm still
@@ -249,6 +257,9 @@ class ExecutionConfig:
     compute_charge: str = "measured"  # "measured" or "fixed"
     fixed_perception_s: float = 0.01
     fixed_planning_s: float = 0.02
+    jitter_perception_s: tuple[float, float] = (0.009, 0.013)  # jitter's median and 95th percentile [s]
+    jitter_planning_s: tuple[float, float] = (0.022, 0.07)  # ... per planner call
+    jitter_seed: int = 0  # with the trial's seed, draws the jittered charges: one scene, many event orders
     time_limit_s: float = 1800.0
     # The loop's finer settings (ours; the paper does not say).
     same_fragment_m: float = 0.008  # detections this close to an arm's fragment are that fragment
@@ -278,8 +289,16 @@ class ExecutionConfig:
             raise ValueError(f"execution.estimator must be 'adjustment' or 'calibrated', not {self.estimator!r}")
         if self.step_policy not in ("fixed", "uncertainty"):
             raise ValueError(f"execution.step_policy must be 'fixed' or 'uncertainty', not {self.step_policy!r}")
-        if self.compute_charge not in ("measured", "fixed"):
-            raise ValueError(f"execution.compute_charge must be 'measured' or 'fixed', not {self.compute_charge!r}")
+        if self.compute_charge not in ("measured", "fixed", "jitter"):
+            raise ValueError(
+                f"execution.compute_charge must be 'measured', 'fixed' or 'jitter', not {self.compute_charge!r}"
+            )
+        if self.jitter_seed < 0:
+            raise ValueError(f"execution.jitter_seed must be >= 0, got {self.jitter_seed}")
+        for name in ("jitter_perception_s", "jitter_planning_s"):
+            median, p95 = getattr(self, name)
+            if not 0 < median <= p95:
+                raise ValueError(f"execution.{name} must be (median, p95) with 0 < median <= p95, got {(median, p95)}")
         if not 0.0 < self.min_step_m <= self.max_step_m:
             raise ValueError(
                 f"execution steps need 0 < min_step_m <= max_step_m, got {self.min_step_m}, {self.max_step_m}"

@@ -71,6 +71,20 @@ def test_same_seed_and_fixed_compute_charges_give_the_same_trial(calibrated_rig)
         assert _replayable(first.events) == _replayable(again.events)
 
 
+@pytest.mark.slow
+def test_jittered_compute_replays_exactly_and_another_jitter_seed_orders_the_events_anew(calibrated_rig):
+    """``compute_charge=jitter`` with camera latency jitter: the same seeds give the same trial
+    to the last digit; another ``jitter_seed`` gives the same scene other timings."""
+    jitter = ("execution.compute_charge=jitter", "sim.camera.latency_jitter_s=0.01")
+    specs = [TrialSpec(2, 2, 3, "fast", jitter), TrialSpec(2, 2, 3, "fast", (*jitter, "execution.jitter_seed=1"))]
+    runs = [run_trial(spec, calibrated_rig) for spec in (*specs, specs[0])]
+    a, other, again = (r.metrics() for r in runs)
+    for m in (a, other, again):
+        m.pop("wall_seconds"), m.pop("overrides")
+    assert a == again and _replayable(runs[0].events) == _replayable(runs[2].events)
+    assert a["sim_seconds"] != other["sim_seconds"] and a["fragments_removed"] == other["fragments_removed"] == 2
+
+
 def test_the_motion_bound_shares_fragments_and_two_arms_need_less(make_world):
     from conftest import rect
 

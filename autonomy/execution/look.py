@@ -15,6 +15,7 @@ import numpy as np
 
 from autonomy.config import ExecutionConfig
 from autonomy.events import EventSink, Looked
+from autonomy.execution.charges import ComputeCharges
 from autonomy.execution.slots import ArmSlot
 from autonomy.geometry import Array
 from autonomy.kinematics import ArmSide
@@ -62,9 +63,11 @@ class Looker:
         receptacle: Receptacle,
         cfg: ExecutionConfig,
         sink: EventSink,
+        charges: ComputeCharges | None = None,
     ) -> None:
         self.camera, self.perception, self.clock = camera, perception, clock
         self.receptacle, self.cfg, self.sink = receptacle, cfg, sink
+        self.charges = charges or ComputeCharges(cfg)
         self.looks = 0
         self.last: Look | None = None
 
@@ -74,7 +77,7 @@ class Looker:
         frame = self.camera.capture()
         t_cam = self.clock.now() - t0
         det = self.perception.detect(frame)
-        compute = det.timings["total"] if self.cfg.compute_charge == "measured" else self.cfg.fixed_perception_s
+        compute = self.charges.charge("perception", det.timings["total"])
         self.clock.sleep(compute)
         self.looks += 1
         now = self.clock.now()

@@ -23,6 +23,7 @@ from autonomy.estimation import Estimator
 from autonomy.events import EventSink, JawsCommanded, NullSink, PickupChecked
 from autonomy.execution.accounting import ArmAccount, CycleTimes, ExecutionSummary, PlannerBarrier, charge_cycle
 from autonomy.execution.arm_task import ArmTaskMachine, Beliefs, Check, Intent, Jaws, Move
+from autonomy.execution.charges import ComputeCharges
 from autonomy.execution.halves import at_edge, planned_with, replan_alone
 from autonomy.execution.kept import keep_rest, plan_ahead, runnable, wanders
 from autonomy.execution.look import Look, Looker
@@ -56,6 +57,7 @@ class MPCExecutor:
         supervisor: Supervisor | None = None,
         sink: EventSink | None = None,
         camera_position: Array | None = None,
+        charges: ComputeCharges | None = None,
     ) -> None:
         self.group, self.clock, self.machines = arms, clock, machines
         self.cfg = execution or ExecutionConfig()
@@ -67,10 +69,10 @@ class MPCExecutor:
         for arm in machines:
             self.slots[arm].account = ArmAccount()
         position = camera_position if camera_position is not None else perception.calib.T_world_left[:3, 3]
-        self.looker = Looker(camera, perception, clock, receptacle, self.cfg, self.sink)
-        self.requests = PlanRequests(
-            self.slots, receptacle_walls(receptacle), self.cfg, planning or PlanningConfig(), clock, self.sink, position
-        )
+        charges = charges or ComputeCharges(self.cfg)  # one stream for both stages: draws replay in order
+        self.looker = Looker(camera, perception, clock, receptacle, self.cfg, self.sink, charges)
+        walls, plan_cfg = receptacle_walls(receptacle), planning or PlanningConfig()
+        self.requests = PlanRequests(self.slots, walls, self.cfg, plan_cfg, clock, self.sink, position, charges)
         self.review = Review(supervisor or AutoSupervisor(), self.sink, self.cfg)
         self.schedule = schedule_for(self.cfg, PlannerBarrier(self.sink))
         self._plans = 0  # plans reviewed, to tell the halves of one plan for both arms

@@ -17,6 +17,7 @@ import numpy as np
 from autonomy.config import ExecutionConfig, PlanningConfig
 from autonomy.events import EventSink, PlanComputed
 from autonomy.execution.arm_task import Move, fragment_box
+from autonomy.execution.charges import ComputeCharges
 from autonomy.execution.look import Look
 from autonomy.execution.slots import ArmSlot
 from autonomy.execution.steps import beyond_limits, encoder_commands
@@ -43,9 +44,11 @@ class PlanRequests:
         clock: Clock,
         sink: EventSink,
         camera_position: Array,
+        charges: ComputeCharges | None = None,
     ) -> None:
         self.slots, self.walls, self.cfg, self.plan_cfg = slots, walls, cfg, plan_cfg
         self.clock, self.sink, self.camera_position = clock, sink, camera_position
+        self.charges = charges or ComputeCharges(cfg)
         self.compute_s: list[float] = []  # every planner call's charged compute [s]
 
     # ---- the problem ----------------------------------------------------------------------
@@ -125,7 +128,7 @@ class PlanRequests:
         t0 = time.perf_counter()
         result = plan(tasks, obstacles, self.settings(q_enc), self.camera_position)
         measured = time.perf_counter() - t0
-        compute = measured if self.cfg.compute_charge == "measured" else self.cfg.fixed_planning_s
+        compute = self.charges.charge("planning", measured)
         self.clock.sleep(compute)
         self.compute_s.append(compute)
         for arm in arms:

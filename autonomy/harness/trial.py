@@ -20,6 +20,7 @@ from autonomy.config import Config, ExecutionConfig, profile, with_overrides
 from autonomy.estimation import CalibratedEstimator, Estimator, JointErrorModel, PaperEstimator
 from autonomy.events import Event, EventBus, EventSink, ListSink, Looked
 from autonomy.execution.arm_task import ArmTaskMachine, Attempt
+from autonomy.execution.charges import ComputeCharges
 from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
 from autonomy.execution.mpc import ExecutionSummary, MPCExecutor
 from autonomy.harness.labelling import FAILURE_MODES, Failure, TruthLabeller
@@ -175,6 +176,7 @@ def _brain(
         cfg.planning,
         supervisor,
         bus,
+        charges=ComputeCharges(cfg.execution, world.seed),
     )
 
 

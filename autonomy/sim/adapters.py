@@ -78,6 +78,7 @@ class SimCamera:
         self._world = world
         self.serial = f"sim-stereo-{world.config.rig.seed}"
         self.image_size = (world.config.camera.width, world.config.camera.height)
+        self._jitter = np.random.default_rng([world.seed, 25])  # its own stream: other draws stay as they were
 
     def capture(self) -> StereoFrame:
         w = self._world
@@ -85,7 +86,8 @@ class SimCamera:
         t_exp = np.ceil(w.t / period - 1e-9) * period
         w.advance(t_exp - w.t)
         left, right = w.render()
-        w.advance(w.config.camera.latency_s)
+        jitter = w.config.camera.latency_jitter_s
+        w.advance(w.config.camera.latency_s + (jitter * self._jitter.random() if jitter > 0 else 0.0))
         return StereoFrame(left, right, float(t_exp))
 
 
