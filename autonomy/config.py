@@ -331,6 +331,8 @@ class PlanningConfig:
     max_iterations: int = 15
     max_penalty_rounds: int = 4
     arm_extra_m: float = 0.0  # the two arms keep this much more than the margin from each other
+    avoid_arms: bool = True  # off only to test the safety monitor: plans (and steps) ignore the other arm
+    avoid_walls: bool = True  # ... and the receptacle's walls
 
     @property
     def arm_margin_m(self) -> float:
@@ -344,6 +346,29 @@ class PlanningConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """The safety monitor (ours; the paper had none): at every servo tick it predicts each
+    arm's capsules ``horizon_s`` ahead along the commanded motion, grown by ``sigmas`` times
+    the estimate's predicted tip error (at most ``max_growth_m``), and halts an arm whose
+    predicted clearance to the other arm, the receptacle's walls, or the worksurface (shaft and
+    wrist; the jaws touch it to grasp) falls below ``margin_m`` while the motion comes nearer.
+    Two arms' growths combine as the planner's do (root sum of squares), so the monitor trips
+    only below the planner's own margin."""
+
+    monitor: bool = True
+    horizon_s: float = 0.05
+    margin_m: float = 0.0008
+    sigmas: float = 2.0
+    max_growth_m: float = 0.002
+
+    def __post_init__(self) -> None:
+        if not self.horizon_s > 0:
+            raise ValueError(f"safety.horizon_s must be positive, got {self.horizon_s}")
+        if self.margin_m < 0 or self.sigmas < 0 or self.max_growth_m < 0:
+            raise ValueError("safety.margin_m, sigmas and max_growth_m must be >= 0")
+
+
+@dataclass(frozen=True)
 class Config:
     """Everything a trial depends on besides its seed."""
 
@@ -352,6 +377,7 @@ class Config:
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     execution: ExecutionConfig = field(default_factory=ExecutionConfig)
     planning: PlanningConfig = field(default_factory=PlanningConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

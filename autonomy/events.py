@@ -209,3 +209,13 @@ class ModeChanged(Event):
     arm: ArmSide
     mode: str
     by: str
+
+
+@dataclass(frozen=True)
+class SafetyTripped(Event):
+    """The safety monitor halted an arm: its predicted ``clearance_m`` to ``kind`` ("arm",
+    "receptacle" or "surface") a moment ahead fell below the safety margin [m]."""
+
+    arm: ArmSide
+    kind: str
+    clearance_m: float

@@ -8,7 +8,7 @@ the Supervisor port joins these with the execution layer.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Generic, Literal, Protocol, TypeVar, get_args, runtime_checkable
 
@@ -104,6 +104,23 @@ class ArmGroup(Protocol):
     def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None:
         """Each arm follows its joint path (all with the same number of waypoints), every arm
         reaching each waypoint at the same instant, from rest."""
+        ...
+
+
+class ServoController(Protocol):
+    """The arms' servo controller as a safety layer sees it: a call at every servo tick while
+    an arm moves, the setpoint the servo commands a moment ahead, and a halt."""
+
+    def on_servo_tick(self, fn: Callable[[float], None] | None) -> None:
+        """Call ``fn(t)`` after every servo tick while an arm moves (None: no more)."""
+        ...
+
+    def setpoint_ahead(self, arm: ArmSide, dt: float) -> Array:
+        """The joint setpoint (encoder joints, no noise) the servo commands ``dt`` seconds from now."""
+        ...
+
+    def halt(self, arm: ArmSide) -> None:
+        """Stop the arm's motion at once where it is (the jaws as they are)."""
         ...
 
 

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from autonomy.config import ExecutionConfig, PlanningConfig
 from autonomy.estimation import Estimator
 from autonomy.events import EventSink, JawsCommanded, NullSink, PickupChecked
@@ -353,7 +355,8 @@ class MPCExecutor:
         now, slots, cfg = self.clock.now(), self.slots, self.cfg
         ests = {arm: slots[arm].est for arm in planned}
         cuts = step_cuts(planned, ests, commands, moves, cfg, now, self.receptacle)
-        margin = self.requests.settings(q_enc).arm_margin_m
+        settings = self.requests.settings(q_enc)
+        margin = settings.arm_margin_m if settings.avoid_arms else -np.inf
 
         stands = {arm: slots[arm].est.joint_estimate(q_enc[arm]) for arm in slots}
         near, drop, together = self.schedule.admit(

@@ -54,7 +54,8 @@ class PlanRequests:
     # ---- the problem ----------------------------------------------------------------------
     def obstacles(self, surface: tuple[FragmentDetection, ...]) -> list[Box]:
         """The receptacle's walls and every fragment on the surface, as boxes."""
-        return self.walls + [fragment_box(d, f"fragment{i}") for i, d in enumerate(surface)]
+        walls = self.walls if self.plan_cfg.avoid_walls else []  # off only to test the safety monitor
+        return walls + [fragment_box(d, f"fragment{i}") for i, d in enumerate(surface)]
 
     def ignore(self, look: Look, move: Move, arm: ArmSide) -> frozenset[str]:
         """The obstacles an arm's move may touch: its own fragment, seen where it was chosen or

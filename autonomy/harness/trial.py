@@ -18,7 +18,7 @@ import numpy as np
 
 from autonomy.config import Config, ExecutionConfig, profile, with_overrides
 from autonomy.estimation import CalibratedEstimator, Estimator, JointErrorModel, PaperEstimator
-from autonomy.events import Event, EventBus, EventSink, ListSink, Looked
+from autonomy.events import Event, EventBus, EventSink, ListSink, Looked, SafetyTripped
 from autonomy.execution.arm_task import ArmTaskMachine, Attempt
 from autonomy.execution.charges import ComputeCharges
 from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
@@ -31,6 +31,7 @@ from autonomy.kinematics import ARMS, ArmSide, reach_grasp
 from autonomy.perception.calibration import CalibrationError, StereoCalibration
 from autonomy.perception.pipeline import Perception
 from autonomy.ports import Supervisor
+from autonomy.safety.monitor import SafetyMonitor
 from autonomy.sim.world import SimWorld
 
 LIVE_RATE_HZ = 40.0  # a paced or watched trial is looked at this often (wall): above the console's 30 Hz
@@ -77,6 +78,23 @@ class TrialResult:
     attempts: list[Attempt]
     wall_seconds: float
     events: list[Event] = field(default_factory=list)
+    min_clearances: dict[str, float] = field(default_factory=dict)  # the least true clearance per kind [m]
+
+    def contacts_by_kind(self) -> dict[str, int]:
+        """Contacts counted by kind: the arms on each other, on the receptacle, the shaft or
+        wrist on the worksurface, and the jaws' touches of the surface (by a grasp) apart."""
+        out = dict.fromkeys(CONTACT_KINDS, 0)
+        for c in self.contacts:
+            if c["kind"] == "surface":
+                link = next(n for n in (c["a"], c["b"]) if n != "worksurface").split(".")[-1]
+                out["surface_jaws" if link.startswith("jaw") else "surface_shaft_wrist"] += 1
+            else:
+                out["arm_arm" if c["kind"] == "arm" else "receptacle"] += 1
+        return out
+
+    def monitor_trips(self) -> int:
+        """How often the safety monitor halted an arm."""
+        return sum(isinstance(e, SafetyTripped) for e in self.events)
 
     def breakdown(self) -> dict[str, float]:
         """Shares of trial time per working arm, averaged over the arms (sums to 1)."""
@@ -114,7 +132,12 @@ class TrialResult:
             "replans_per_fragment": round(plans / max(self.fragments_removed, 1), 3) if n else 0.0,
             "failures": counts,
             "collisions": self.collisions,
+            "contacts_by_kind": self.contacts_by_kind(),
+            "monitor_trips": self.monitor_trips(),
             "min_clearance_m": None if not np.isfinite(self.min_clearance_m) else round(self.min_clearance_m, 6),
+            "min_clearance_by_kind_m": {
+                k: None if not np.isfinite(v) else round(v, 6) for k, v in sorted(self.min_clearances.items())
+            },
             "motion_lower_bound_s": round(self.motion_lower_bound_s, 4),
             "lower_bound_ratio": (
                 round(self.sim_seconds / self.motion_lower_bound_s, 4) if self.motion_lower_bound_s > 0 else None
@@ -124,6 +147,9 @@ class TrialResult:
             "looks": self.summary.looks,
             "wall_seconds": round(self.wall_seconds, 2),
         }
+
+
+CONTACT_KINDS = ("arm_arm", "receptacle", "surface_shaft_wrist", "surface_jaws")
 
 
 # ---- one trial ----------------------------------------------------------------------------------
@@ -233,9 +259,19 @@ def run_trial(
     executor = _brain(world, calib, cfg, active, bus, supervisor)
     bound = motion_lower_bound(world, active, cfg.execution)
     _watch(world, executor, pace, live)
+    monitor = None
+    if cfg.safety.monitor:
+        ests = {arm: slot.est for arm, slot in executor.slots.items()}
+        group = world.arm_group()
+        monitor = SafetyMonitor(group, group.arms, ests, world.scene.receptacle, cfg.safety, bus)
+        monitor.attach()
     t_start = world.t
-    summary = executor.run(t_start + cfg.execution.time_limit_s, stop)
-    world.watch(None)
+    try:
+        summary = executor.run(t_start + cfg.execution.time_limit_s, stop)
+    finally:
+        world.watch(None)
+        if monitor is not None:
+            monitor.detach()
     failures = labeller.finish()
     truth = world.truth
     contacts = [
@@ -257,4 +293,5 @@ def run_trial(
         attempts,
         time.perf_counter() - wall0,
         record.events,
+        dict(truth.min_clearance()),
     )

@@ -61,7 +61,7 @@ class Problem:
         self.camera = np.asarray(camera_position, dtype=float)
         self.planned = [k for k, t in enumerate(tasks) if t.planned]
         self.initial = initial
-        self.pairs_arm = len(tasks) == 2
+        self.pairs_arm = len(tasks) == 2 and cfg.avoid_arms  # off only to test the safety monitor
         self.n_cam = len(self.planned) * max(self.T - 2, 0)
         self._laid_out = False
         self._ends_geo: list[tuple[Array, Array, Array, Array]] | None = None

@@ -3,6 +3,7 @@ clock), each holding the world privately, and the truth view for the harness and
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -98,6 +99,7 @@ class SimArmGroup:
     def __init__(self, world: SimWorld) -> None:
         self._arms: dict[ArmSide, SimArm] = dict(world.arms)
         self._follow_together = world.follow_together
+        self._servo = world.servo
 
     @property
     def arms(self) -> dict[ArmSide, SimArm]:
@@ -105,6 +107,16 @@ class SimArmGroup:
 
     def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None:
         self._follow_together(paths, tip_speed_mps)
+
+    # ServoController: the arms' controller, for the safety monitor.
+    def on_servo_tick(self, fn: Callable[[float], None] | None) -> None:
+        self._servo.on_tick = fn
+
+    def setpoint_ahead(self, arm: ArmSide, dt: float) -> Array:
+        return self._servo.setpoint_ahead(arm, dt)
+
+    def halt(self, arm: ArmSide) -> None:
+        self._servo.halt(arm)
 
 
 class SimClock:

@@ -89,6 +89,26 @@ class _Share:
         return q[self.cols], qd[self.cols]
 
 
+class _Servo:
+    """The arms' servo controller: its setpoints ahead, a halt, and a call at every tick (for
+    the robot's safety monitor, which may halt an arm before the next tick)."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self._world = world
+        self.on_tick: Callable[[float], None] | None = None
+
+    def setpoint_ahead(self, arm: ArmSide, dt: float) -> Array:
+        st = self._world._arms[arm]
+        if st.traj is None:
+            return st.q_motor.copy()
+        t = min(self._world.t - st.traj_t0 + max(dt, 0.0), st.traj.duration)
+        return st.traj.sample(t)[0]
+
+    def halt(self, arm: ArmSide) -> None:
+        st = self._world._arms[arm]
+        st.traj = None  # the motor holds where the last tick left it
+
+
 @dataclass
 class _ArmState:
     q_motor: Array
@@ -139,6 +159,7 @@ class SimWorld:
             cable.reset_backlash(q0)
             cable.update_motor(q0)
             self._arms[arm] = _ArmState(q_motor=q0, cable=cable)
+        self.servo = _Servo(self)
         self.arms = {arm: SimArm(self, arm) for arm in ARMS}
         self.camera = SimCamera(self)
         self.clock = SimClock(self)
@@ -277,6 +298,8 @@ class SimWorld:
                     self._watch(tick)
                 self.t = end
                 break
+            if self.servo.on_tick is not None:  # the safety controller sees the setpoints before they run
+                self.servo.on_tick(self.t)
             self.t += step
             self._step(step)
             self._notify()

@@ -1,0 +1,83 @@
+"""The safety monitor: its distances against python-fcl, and collisions it stops in the sim
+(true contacts) when the planner's own checks are switched off."""
+
+from pathlib import Path
+
+import fcl
+import numpy as np
+import pytest
+
+from autonomy.config import SafetyConfig, SimConfig
+from autonomy.harness.trial import TrialSpec, run_trial
+from autonomy.perception.calibration import StereoCalibration
+from autonomy.safety.distance import box_gap, segment_box_distances, segment_distances
+
+
+def _capsule(p, q, r):
+    """An fcl capsule from p to q (fcl's capsules lie along their local z axis)."""
+    axis = q - p
+    length = float(np.linalg.norm(axis))
+    z = axis / length
+    x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    R = np.column_stack([x, np.cross(z, x), z])
+    return fcl.CollisionObject(fcl.Capsule(r, length), fcl.Transform(R, (p + q) / 2))
+
+
+def test_segment_distances_match_fcl_capsules():
+    rng = np.random.default_rng(7)
+    a0, a1, b0, b1 = (rng.normal(size=(300, 3)) * 0.02 for _ in range(4))
+    b1[:20] = b0[:20] + 1e-3 * (a1[:20] - a0[:20])  # short and parallel to the other
+    got = segment_distances(a0, a1, b0, b1)
+    r = 0.0005
+    for k in range(len(got)):
+        res = fcl.DistanceResult()
+        fcl.distance(_capsule(a0[k], a1[k], r), _capsule(b0[k], b1[k], r), fcl.DistanceRequest(), res)
+        if res.min_distance > 0:  # fcl reports 0 for capsules that overlap
+            assert got[k] - 2 * r == pytest.approx(res.min_distance, abs=1e-9)
+        else:
+            assert got[k] <= 2 * r + 1e-9
+
+
+def test_segment_box_distances_are_a_tight_lower_bound_and_box_gap_is_exact():
+    rng = np.random.default_rng(3)
+    centre, size = np.array([[0.0, 0.0, 0.01]]), np.array([[0.02, 0.004, 0.012]])
+    p0, p1 = rng.normal(size=(200, 3)) * 0.02, rng.normal(size=(200, 3)) * 0.02
+    got = segment_box_distances(p0, p1, centre, size)[:, 0]
+    box = fcl.CollisionObject(fcl.Box(*size[0]), fcl.Transform(centre[0]))
+    for k in range(len(got)):
+        res = fcl.DistanceResult()
+        fcl.distance(_capsule(p0[k], p1[k], 1e-6), box, fcl.DistanceRequest(), res)
+        truth = max(res.min_distance, 0.0) + 1e-6
+        assert truth - 0.0005 - 1e-6 <= got[k] <= truth + 1e-6
+    assert box_gap(np.zeros(3), np.ones(3), np.array([4.0, 5.0, 0.5]), np.array([5.0, 6.0, 0.6])) == pytest.approx(5.0)
+
+
+def test_a_safety_config_refuses_what_cannot_work():
+    with pytest.raises(ValueError, match="horizon_s"):
+        SafetyConfig(horizon_s=0.0)
+    with pytest.raises(ValueError, match="margin_m"):
+        SafetyConfig(margin_m=-0.001)
+
+
+@pytest.mark.slow
+def test_the_monitor_stops_the_arms_meeting_when_the_planner_ignores_the_other_arm():
+    """Fast, two arms, four fragments packed in the middle (seed 1), the planner and the
+    schedule blind to the other arm and to the receptacle: without the monitor the arms meet
+    (in the sim's truth); with it they do not, and each halt is reported with its clearance."""
+    sim = SimConfig()
+    path = Path(__file__).parent / "data" / "calibration_paper_trial.json"
+    calib = StereoCalibration.load(path, f"sim-stereo-{sim.rig.seed}", (sim.camera.width, sim.camera.height))
+    blind = (
+        "sim.scene.fragment_area_m=[-0.02,0.02,0.005,0.06]",
+        "planning.avoid_arms=false",
+        "planning.avoid_walls=false",
+        "execution.compute_charge=fixed",
+    )
+    off = run_trial(TrialSpec(2, 4, 1, "fast", (*blind, "safety.monitor=false")), calib).metrics()
+    on = run_trial(TrialSpec(2, 4, 1, "fast", blind), calib)
+    assert off["contacts_by_kind"]["arm_arm"] > 0 and off["monitor_trips"] == 0
+    m = on.metrics()
+    assert m["contacts_by_kind"]["arm_arm"] == 0 and m["contacts_by_kind"]["receptacle"] == 0
+    trips = [e for e in on.events if type(e).__name__ == "SafetyTripped"]
+    assert m["monitor_trips"] == len(trips) > 0 and all(e.clearance_m < SafetyConfig().margin_m for e in trips)
