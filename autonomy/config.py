@@ -351,21 +351,23 @@ class SafetyConfig:
     arm's capsules ``horizon_s`` ahead along the commanded motion, grown by ``sigmas`` times
     the estimate's predicted tip error (at most ``max_growth_m``), and halts an arm whose
     predicted clearance to the other arm, the receptacle's walls, or the worksurface (shaft and
-    wrist; the jaws touch it to grasp) falls below ``margin_m`` while the motion comes nearer.
+    wrist; the jaws touch it to grasp) falls below ``margin_m`` (the arms) or ``env_margin_m``
+    (the walls and the surface) while the motion comes nearer.
     Two arms' growths combine as the planner's do (root sum of squares), so the monitor trips
     only below the planner's own margin."""
 
     monitor: bool = True
     horizon_s: float = 0.05
     margin_m: float = 0.0008
+    env_margin_m: float = 0.0  # to the walls and the surface: the planner may pass nearer them than the other arm
     sigmas: float = 2.0
     max_growth_m: float = 0.002
 
     def __post_init__(self) -> None:
         if not self.horizon_s > 0:
             raise ValueError(f"safety.horizon_s must be positive, got {self.horizon_s}")
-        if self.margin_m < 0 or self.sigmas < 0 or self.max_growth_m < 0:
-            raise ValueError("safety.margin_m, sigmas and max_growth_m must be >= 0")
+        if min(self.margin_m, self.env_margin_m, self.sigmas, self.max_growth_m) < 0:
+            raise ValueError("safety.margin_m, env_margin_m, sigmas and max_growth_m must be >= 0")
 
 
 @dataclass(frozen=True)

@@ -81,3 +81,20 @@ def test_the_monitor_stops_the_arms_meeting_when_the_planner_ignores_the_other_a
     assert m["contacts_by_kind"]["arm_arm"] == 0 and m["contacts_by_kind"]["receptacle"] == 0
     trips = [e for e in on.events if type(e).__name__ == "SafetyTripped"]
     assert m["monitor_trips"] == len(trips) > 0 and all(e.clearance_m < SafetyConfig().margin_m for e in trips)
+
+
+@pytest.mark.slow
+def test_a_small_safety_campaign_with_jittered_compute_finds_no_collision(capsys):
+    """``debride bench safety`` on 20 trials (every layout, one and two arms, both profiles),
+    compute charges jittered: no arm on arm, none on the receptacle, none crashed."""
+    import json
+
+    from bench import safety
+
+    calib = Path(__file__).parent / "data" / "calibration_paper_trial.json"
+    args = ["--trials", "20", "--jobs", "2", "--compute", "jitter", "--fragments", "2", "--json"]
+    assert safety.main([*args, "--calibration", str(calib)]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["trials"] == 20 and out["crashed"] == 0
+    assert out["collisions_arm_arm"] == 0 and out["collisions_receptacle"] == 0 and out["collisions_total"] == 0
+    assert out["fragments_total"] == 40 and out["tuning"]["trials"] == 20

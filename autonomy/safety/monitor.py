@@ -5,7 +5,7 @@ At each tick it takes each moving arm's servo setpoints now and ``horizon_s`` ah
 them into believed true joints through the arm's estimator (the brain's belief, never the
 sim's truth), and takes the arms' capsules at those poses, grown by the estimate's predicted
 tip error. When the predicted clearance between the arms, to the receptacle's walls, or of the
-shaft and wrist to the worksurface falls below ``safety.margin_m``, it halts the arms that
+shaft and wrist to the worksurface falls below ``safety.margin_m`` (``env_margin_m`` for the walls and the surface), it halts the arms that
 move, before the next tick, and reports the trip with the clearance it saw. Distances are its
 own closed forms (``autonomy.safety.distance``), with a box test first so that a tick far from
 everything costs little.
@@ -91,9 +91,9 @@ class SafetyMonitor:
         for arm in moving:
             s = swept[arm]
             for kind, (ahead, now) in (("receptacle", self._to_walls(s)), ("surface", self._to_surface(s))):
-                if ahead - cfg.max_growth_m < cfg.margin_m and ahead < now - CLOSING_M:
+                if ahead - cfg.max_growth_m < cfg.env_margin_m and ahead < now - CLOSING_M:
                     ahead -= self._growth(arm, s, t)
-                    if ahead < cfg.margin_m:
+                    if ahead < cfg.env_margin_m:
                         halt.setdefault(arm, (kind, ahead))
         if len(swept) == 2:
             (a, sa), (b, sb) = swept.items()
@@ -142,7 +142,7 @@ class SafetyMonitor:
         """Clearance of the arm's capsules to the receptacle's walls over the horizon, and now
         [m] (far: a lower bound, for both)."""
         far = box_gap(s.lo, s.hi, self._walls_lo, self._walls_hi)
-        if far > self.cfg.margin_m + self.cfg.max_growth_m:
+        if far > self.cfg.env_margin_m + self.cfg.max_growth_m:
             return far, np.inf
         d = (segment_box_distances(s.a, s.b, self._centres, self._sizes) - s.r[:, None]).min(axis=1)
         return float(d.min()), float(d[:N_CAPSULES].min())
