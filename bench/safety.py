@@ -1,7 +1,8 @@
 """Safety campaign: seeded trials over layouts, arm counts, profiles and compute charges, and
 every contact they make in the sim's truth, by kind.
 
-    debride bench safety [--trials N] [--jobs J] [--seed S] [--calibration PATH] [--csv PATH] [--json]
+    debride bench safety [--trials N] [--jobs J] [--seed S] [--compute C,...] [--fragments F]
+                         [--set K=V ...] [--calibration PATH] [--csv PATH] [--json]
 
 Trial k runs cell k mod 36 of (layout random, packed, edge) x (one arm, two) x (fast, paper) x
 (compute measured, fixed, jitter with camera latency jitter; ``--compute`` narrows it), the
@@ -44,7 +45,7 @@ def cells(charges: tuple[str, ...] = CHARGES) -> list[tuple[str, int, str, str]]
 
 
 def trial_plan(
-    n: int, seed: int, charges: tuple[str, ...] = CHARGES, fragments: int | None = None
+    n: int, seed: int, charges: tuple[str, ...] = CHARGES, fragments: int | None = None, sets: tuple[str, ...] = ()
 ) -> list[dict[str, Any]]:
     """The campaign's trials: each one's cell, range (tuning or held-out), scene seed and fragments."""
     grid = cells(charges)
@@ -64,14 +65,15 @@ def trial_plan(
                 "range": "held-out" if held else "tuning",
                 "seed": scene_seed,
                 "fragments": FRAGMENTS[profile] if fragments is None else fragments,
+                "set": sets,
             }
         )
     return out
 
 
 def overrides(trial: dict[str, Any]) -> tuple[str, ...]:
-    """The trial's settings on top of its profile."""
-    out = [f"sim.scene.layout={trial['layout']}", f"execution.compute_charge={trial['compute']}"]
+    """The trial's settings on top of its profile (and the campaign's ``--set``)."""
+    out = [f"sim.scene.layout={trial['layout']}", f"execution.compute_charge={trial['compute']}", *trial["set"]]
     if trial["compute"] == "jitter":
         out += ["sim.camera.latency_jitter_s=0.01", f"execution.jitter_seed={trial['k']}"]
     return tuple(out)
@@ -221,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
         "--compute", default=",".join(CHARGES), help="compute charges to run (default measured,fixed,jitter)"
     )
     p.add_argument("--fragments", type=int, help="fragments per trial (default: fast 4, paper 2)")
+    p.add_argument("--set", action="append", default=[], metavar="K=V", help="a setting for every trial (repeatable)")
     args = p.parse_args(argv)
     if args.trials < 1 or args.jobs < 1:
         p.error("--trials and --jobs must be at least 1")
@@ -231,10 +234,16 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--compute takes a comma-separated list of {', '.join(CHARGES)}, got {args.compute!r}")
     if args.fragments is not None and not 1 <= args.fragments <= 12:
         p.error("--fragments must be between 1 and 12")
+    try:
+        from autonomy.config import with_overrides
+
+        with_overrides(profile("paper"), list(args.set))
+    except ValueError as e:
+        p.error(str(e))
     started = time.time()
     calib_path = Path(args.calibration or DEFAULT_CALIBRATION)
     load_or_calibrate(calib_path, profile("paper"), say)
-    plan = trial_plan(args.trials, args.seed, charges, args.fragments)
+    plan = trial_plan(args.trials, args.seed, charges, args.fragments, tuple(args.set))
     jobs = [(t, str(calib_path)) for t in plan]
     rows: list[dict[str, Any]] = []
     out = _CsvRows(Path(args.csv)) if args.csv else None

@@ -5,8 +5,9 @@ At each tick it takes each moving arm's servo setpoints now and ``horizon_s`` ah
 them into believed true joints through the arm's estimator (the brain's belief, never the
 sim's truth), and takes the arms' capsules at those poses, grown by the estimate's predicted
 tip error. When the predicted clearance between the arms, to the receptacle's walls, or of the
-shaft and wrist to the worksurface falls below ``safety.margin_m`` (``env_margin_m`` for the walls and the surface), it halts the arms that
-move, before the next tick, and reports the trip with the clearance it saw. Distances are its
+shaft and wrist to the worksurface falls below ``safety.margin_m`` (``env_margin_m`` for the
+walls and the surface) while the motion comes nearer, it halts the arms that move, before the
+next tick, and reports the trip with the clearance it saw. Distances are its
 own closed forms (``autonomy.safety.distance``), with a box test first so that a tick far from
 everything costs little.
 """
@@ -29,6 +30,7 @@ from autonomy.safety.distance import box_gap, segment_box_distances, segment_dis
 from autonomy.scene import Receptacle
 
 N_CAPSULES = len(CAPSULE_NAMES)  # per pose; the first pose is the arm's now
+REUSE_Q = np.array([0.01, 0.01, 0.001, 0.01, 0.01, 0.01])  # rad, m: the correction is kept this near
 SAMPLES = 3  # poses along the horizon: now, halfway, at its end
 CLOSING_M = 1e-6  # a motion comes nearer when its least clearance ahead is this much below now's [m]
 SQRT2 = float(np.sqrt(2.0))  # two arms' growths at most combine to this times the largest
@@ -68,7 +70,8 @@ class SafetyMonitor:
         self._sizes = np.array([s for _, s in walls])
         self._walls_lo = (self._centres - self._sizes / 2).min(axis=0)
         self._walls_hi = (self._centres + self._sizes / 2).max(axis=0)
-        self._still: dict[ArmSide, tuple[bytes, float, _Swept]] = {}  # a still arm's capsules, kept
+        self._still: dict[ArmSide, tuple[bytes, float, Array, _Swept]] = {}  # a still arm's capsules, kept
+        self._corrections: dict[ArmSide, tuple[Array, Array, Array]] = {}
         self.trips = 0
 
     def attach(self) -> None:
@@ -115,11 +118,11 @@ class SafetyMonitor:
         grasp = drv.grasp()
         if not moving:
             kept = self._still.get(arm)
-            if kept is not None and kept[0] == now.tobytes() and kept[1] == grasp:
-                return kept[2]
+            if kept is not None and kept[:2] == (now.tobytes(), grasp) and np.array_equal(est.estimate(now), kept[2]):
+                return kept[3]
         steps = range(1, SAMPLES) if moving else range(0)
         Q = np.array([now] + [self.servo.setpoint_ahead(arm, self.cfg.horizon_s * k / (SAMPLES - 1)) for k in steps])
-        Q = Q + (est.joint_estimate(now) - now)  # the estimator's correction, one inverse per tick
+        Q = Q + self._correction(arm, now)
         geo = ArmGeometry(arm, est.T_world_rcm, grasp)
         a, b = geo.capsules(geo.world_frames(Q))
         a, b = a.reshape(-1, 3), b.reshape(-1, 3)
@@ -128,8 +131,23 @@ class SafetyMonitor:
         hi = np.maximum(a, b).max(axis=0) + r.max()
         out = _Swept(a, b, r, np.tile(ON_SURFACE, len(Q)), lo, hi, now)
         if not moving:
-            self._still[arm] = (now.tobytes(), grasp, out)
+            self._still[arm] = (now.tobytes(), grasp, est.estimate(now), out)
         return out
+
+    def _correction(self, arm: ArmSide, q: Array) -> Array:
+        """The estimator's correction (believed true joints less encoder joints) near ``q``:
+        kept while the arm stays within ``REUSE_Q`` of where it was worked out and the
+        estimator's belief there is unchanged (an inverse per tick would cost more than the
+        rest of the monitor)."""
+        est = self.estimators[arm]
+        kept = self._corrections.get(arm)
+        if kept is not None:
+            q_ref, pose, corr = kept
+            if np.all(np.abs(q - q_ref) <= REUSE_Q) and np.array_equal(est.estimate(q_ref), pose):
+                return corr
+        corr = est.joint_estimate(q) - q
+        self._corrections[arm] = (q.copy(), est.estimate(q), corr)
+        return corr
 
     def _growth(self, arm: ArmSide, s: _Swept, t: float) -> float:
         """How much the arm's capsules grow for its estimate's predicted tip error [m]."""
