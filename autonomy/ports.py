@@ -123,6 +123,10 @@ class ServoController(Protocol):
         """Stop the arm's motion at once where it is (the jaws as they are)."""
         ...
 
+    def revision(self, arm: ArmSide) -> int:
+        """A count that changes whenever the arm's commanded motion does (a new path, a halt)."""
+        ...
+
 
 @runtime_checkable
 class StereoCamera(Protocol):

@@ -1,7 +1,7 @@
 """The safety monitor: a check apart from the planner, at every servo tick, as a real robot's
 safety controller runs beside its planner.
 
-At each tick it takes each moving arm's servo setpoints now and ``horizon_s`` ahead, turns
+At each tick it takes each moving arm's servo setpoints from now to ``horizon_s`` ahead, turns
 them into believed true joints through the arm's estimator (the brain's belief, never the
 sim's truth), and takes the arms' capsules at those poses, grown by the estimate's predicted
 tip error. When the predicted clearance between the arms, to the receptacle's walls, or of the
@@ -9,7 +9,8 @@ shaft and wrist to the worksurface falls below ``safety.margin_m`` (``env_margin
 walls and the surface) while the motion comes nearer, it halts the arms that move, before the
 next tick, and reports the trip with the clearance it saw. Distances are its
 own closed forms (``autonomy.safety.distance``), with a box test first so that a tick far from
-everything costs little.
+everything costs little. A check covers its whole horizon, so while the commanded motions stay
+as they were checked, the ticks up to halfway along it need no new one.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from autonomy.scene import Receptacle
 
 N_CAPSULES = len(CAPSULE_NAMES)  # per pose; the first pose is the arm's now
 REUSE_Q = np.array([0.01, 0.01, 0.001, 0.01, 0.01, 0.01])  # rad, m: the correction is kept this near
-SAMPLES = 3  # poses along the horizon: now, halfway, at its end
+SAMPLES = 11  # poses along the horizon, now to its end (a servo tick apart at the default 5 ms)
 CLOSING_M = 1e-6  # a motion comes nearer when its least clearance ahead is this much below now's [m]
 SQRT2 = float(np.sqrt(2.0))  # two arms' growths at most combine to this times the largest
 ON_SURFACE = np.array([True, True, False, False])  # shaft and wrist; the jaws touch the surface to grasp
@@ -73,6 +74,7 @@ class SafetyMonitor:
         self._still: dict[ArmSide, tuple[bytes, float, Array, _Swept]] = {}  # a still arm's capsules, kept
         self._corrections: dict[ArmSide, tuple[Array, Array, Array]] = {}
         self.trips = 0
+        self._covered: tuple[object, float] | None = None  # (the motions checked, until when they are covered)
 
     def attach(self) -> None:
         """Run at every servo tick from now on."""
@@ -87,6 +89,13 @@ class SafetyMonitor:
         can part)."""
         moving = [arm for arm, d in self.drivers.items() if d.is_moving()]
         if not moving:
+            self._covered = None
+            return
+        # The last check covered the commanded motions over its whole horizon: while they are
+        # the same (no new command, no halt, the jaws as they were), the next check is due
+        # halfway along it, and the ticks between are covered by it.
+        motions = tuple((arm, arm in moving, self.servo.revision(arm), d.grasp()) for arm, d in self.drivers.items())
+        if self._covered is not None and self._covered[0] == motions and t < self._covered[1]:
             return
         cfg = self.cfg
         swept = {arm: self._swept(arm, arm in moving) for arm in self.drivers}
@@ -106,6 +115,7 @@ class SafetyMonitor:
                 if ahead < cfg.margin_m:
                     for arm in (x for x in (a, b) if x in moving):
                         halt.setdefault(arm, ("arm", ahead))
+        self._covered = None if halt else (motions, t + 0.5 * cfg.horizon_s)
         for arm, (kind, clearance) in halt.items():
             self.servo.halt(arm)
             self.trips += 1

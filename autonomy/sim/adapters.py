@@ -118,6 +118,9 @@ class SimArmGroup:
     def halt(self, arm: ArmSide) -> None:
         self._servo.halt(arm)
 
+    def revision(self, arm: ArmSide) -> int:
+        return self._servo.revisions[arm]
+
 
 class SimClock:
     """Clock: simulated seconds."""

@@ -96,6 +96,7 @@ class _Servo:
     def __init__(self, world: SimWorld) -> None:
         self._world = world
         self.on_tick: Callable[[float], None] | None = None
+        self.revisions: dict[ArmSide, int] = dict.fromkeys(ARMS, 0)  # counts changes of each arm's motion
 
     def setpoint_ahead(self, arm: ArmSide, dt: float) -> Array:
         st = self._world._arms[arm]
@@ -107,6 +108,7 @@ class _Servo:
     def halt(self, arm: ArmSide) -> None:
         st = self._world._arms[arm]
         st.traj = None  # the motor holds where the last tick left it
+        self.revisions[arm] += 1
 
 
 @dataclass
@@ -213,6 +215,7 @@ class SimWorld:
                 d_new = unit_direction(P[0] - q_now)
                 v0 = min(speed, corner_speed(d_now, d_new, np.asarray(sv.accel_max), sv.corner_blend_s))
         path = np.vstack([st.q_motor[None, :], P])
+        self.servo.revisions[arm] += 1
         st.traj = time_parameterize(
             path,
             np.asarray(sv.velocity_max),
@@ -256,6 +259,7 @@ class SimWorld:
             sv.corner_blend_s,
         )
         for i, a in enumerate(arms):
+            self.servo.revisions[a] += 1
             self._arms[a].traj = _Share(traj, slice(6 * i, 6 * i + 6))
             self._arms[a].traj_t0 = self.t
 
