@@ -1,12 +1,12 @@
 """Safety campaign: seeded trials over layouts, arm counts, profiles and compute charges, and
 every contact they make in the sim's truth, by kind.
 
-    debride bench safety [--trials N] [--jobs J] [--seed S] [--compute C,...] [--fragments F]
+    debride bench safety [--trials N] [--jobs J] [--seed S] [--compute C,...] [--profile P,...] [--fragments F]
                          [--set K=V ...] [--calibration PATH] [--csv PATH] [--json]
 
 Trial k runs cell k mod 36 of (layout random, packed, edge) x (one arm, two) x (fast, paper) x
 (compute measured, fixed, jitter with camera latency jitter; ``--compute`` narrows it), the
-layout varying fastest, so any N covers the cells evenly.
+layout varying fastest, so any N covers the cells evenly (``--profile`` narrows the profiles).
 Even trials draw their scene seed from the range the project was tuned on (from ``--seed``,
 default 0), odd ones from a held-out range (from 10,000), reported apart. Fast trials have
 four fragments, paper trials two (a paper trial moves at 1 cm/s and takes five times longer),
@@ -39,16 +39,21 @@ HELD_OUT = 10_000
 KINDS = ("arm_arm", "receptacle", "surface_shaft_wrist", "surface_jaws")
 
 
-def cells(charges: tuple[str, ...] = CHARGES) -> list[tuple[str, int, str, str]]:
+def cells(charges: tuple[str, ...] = CHARGES, profiles: tuple[str, ...] = PROFILES) -> list[tuple[str, int, str, str]]:
     """The campaign's cells: (layout, arms, profile, compute), the layout varying fastest."""
-    return [(lay, a, p, c) for c in charges for p in PROFILES for a in ARMS for lay in LAYOUTS]
+    return [(lay, a, p, c) for c in charges for p in profiles for a in ARMS for lay in LAYOUTS]
 
 
 def trial_plan(
-    n: int, seed: int, charges: tuple[str, ...] = CHARGES, fragments: int | None = None, sets: tuple[str, ...] = ()
+    n: int,
+    seed: int,
+    charges: tuple[str, ...] = CHARGES,
+    fragments: int | None = None,
+    sets: tuple[str, ...] = (),
+    profiles: tuple[str, ...] = PROFILES,
 ) -> list[dict[str, Any]]:
     """The campaign's trials: each one's cell, range (tuning or held-out), scene seed and fragments."""
-    grid = cells(charges)
+    grid = cells(charges, profiles)
     out = []
     for k in range(n):
         layout, arms, profile, charge = grid[k % len(grid)]
@@ -222,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--compute", default=",".join(CHARGES), help="compute charges to run (default measured,fixed,jitter)"
     )
+    p.add_argument("--profile", default=",".join(PROFILES), help="profiles to run (default fast,paper)")
     p.add_argument("--fragments", type=int, help="fragments per trial (default: fast 4, paper 2)")
     p.add_argument("--set", action="append", default=[], metavar="K=V", help="a setting for every trial (repeatable)")
     args = p.parse_args(argv)
@@ -232,6 +238,9 @@ def main(argv: list[str] | None = None) -> int:
     charges = tuple(args.compute.split(","))
     if not charges or any(c not in CHARGES for c in charges):
         p.error(f"--compute takes a comma-separated list of {', '.join(CHARGES)}, got {args.compute!r}")
+    profiles = tuple(args.profile.split(","))
+    if not profiles or any(x not in PROFILES for x in profiles):
+        p.error(f"--profile takes a comma-separated list of {', '.join(PROFILES)}, got {args.profile!r}")
     if args.fragments is not None and not 1 <= args.fragments <= 12:
         p.error("--fragments must be between 1 and 12")
     try:
@@ -243,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.time()
     calib_path = Path(args.calibration or DEFAULT_CALIBRATION)
     load_or_calibrate(calib_path, profile("paper"), say)
-    plan = trial_plan(args.trials, args.seed, charges, args.fragments, tuple(args.set))
+    plan = trial_plan(args.trials, args.seed, charges, args.fragments, tuple(args.set), profiles)
     jobs = [(t, str(calib_path)) for t in plan]
     rows: list[dict[str, Any]] = []
     out = _CsvRows(Path(args.csv)) if args.csv else None
