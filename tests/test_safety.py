@@ -99,3 +99,55 @@ def test_a_small_safety_campaign_with_jittered_compute_finds_no_collision(capsys
     assert out["trials"] == 20 and out["crashed"] == 0
     assert out["collisions_arm_arm"] == 0 and out["collisions_receptacle"] == 0 and out["collisions_total"] == 0
     assert out["fragments_total"] == 60 and out["tuning"]["trials"] == 12 and out["held_out"]["trials"] == 8
+
+
+def _believed_clearance(world, ests):
+    """The least clearance between the two arms' believed capsules, by python-fcl [m]."""
+    from autonomy.kinematics import capsules
+
+    objs = {}
+    for arm, drv in world.arms.items():
+        q = world.servo.setpoint_ahead(arm, 0.0)
+        objs[arm] = [(_capsule(c.a, c.b, c.radius)) for c in capsules(ests[arm].T_world_rcm, q, arm, drv.grasp())]
+    best = np.inf
+    for a in objs["left"]:
+        for b in objs["right"]:
+            res = fcl.DistanceResult()
+            best = min(best, fcl.distance(a, b, fcl.DistanceRequest(), res))
+    return best
+
+
+def test_the_monitor_halts_an_arm_driven_at_the_other_and_lets_it_back_away():
+    """The left arm is sent straight at the right arm's jaws (no planner): it is halted while
+    the arms' believed clearance, by fcl, still keeps the margin; sent home again, it goes."""
+    from fakes import FakeEstimator
+
+    from autonomy.events import ListSink, SafetyTripped
+    from autonomy.kinematics import reach_grasp
+    from autonomy.safety.monitor import SafetyMonitor
+    from autonomy.sim.world import SimWorld
+
+    world = SimWorld(SimConfig(), seed=0)
+    group = world.arm_group()
+    ests = {arm: FakeEstimator(arm, drv.T_world_rcm) for arm, drv in group.arms.items()}
+    sink, cfg = ListSink(), SafetyConfig()
+    monitor = SafetyMonitor(group, group.arms, ests, world.scene.receptacle, cfg, sink)
+    monitor.attach()
+    left = group.arms["left"]
+    q_home = left.joints()
+    tip = ests["right"].estimate(group.arms["right"].joints())[:3, 3]
+    q_at = reach_grasp("left", left.T_world_rcm, float(tip[0]), float(tip[1]), np.pi / 2, float(tip[2]))[1]
+    left.follow(np.linspace(q_home, q_at, 8))
+    while left.is_moving():
+        world.advance(0.05)
+    trips = [e for e in sink.events if isinstance(e, SafetyTripped)]
+    assert [(e.arm, e.kind) for e in trips] == [("left", "arm")] and trips[0].clearance_m < cfg.margin_m
+    assert np.linalg.norm(left.joints()[:2] - q_at[:2]) > 0.01  # stopped well short of the right arm
+    assert _believed_clearance(world, ests) >= cfg.margin_m - 1e-4
+    # (In truth they may touch: these estimators believe the raw encoders, millimetres off. The
+    # trial test above shows the truth with the profile's own estimator.)
+    left.follow(np.linspace(world.servo.setpoint_ahead("left", 0.0), q_home, 4))  # back away: not held
+    while left.is_moving():
+        world.advance(0.05)
+    assert len([e for e in sink.events if isinstance(e, SafetyTripped)]) == 1
+    assert np.allclose(world.servo.setpoint_ahead("left", 0.0), q_home, atol=1e-9)
