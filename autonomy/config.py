@@ -100,9 +100,9 @@ class CameraConfig:
     latency_jitter_s: float = 0.0  # extra latency per frame, uniform in [0, this), seeded [s]
 
     def __post_init__(self) -> None:
-        if not (self.latency_s >= 0 and self.latency_jitter_s >= 0):
+        if not (0 <= self.latency_s < np.inf and 0 <= self.latency_jitter_s < np.inf):
             raise ValueError(
-                f"camera latency_s and latency_jitter_s must be >= 0, got {self.latency_s}, {self.latency_jitter_s}"
+                f"camera latency_s and latency_jitter_s must be finite and >= 0, got {self.latency_s}, {self.latency_jitter_s}"
             )
 
     @property
@@ -296,7 +296,10 @@ class ExecutionConfig:
         if self.jitter_seed < 0:
             raise ValueError(f"execution.jitter_seed must be >= 0, got {self.jitter_seed}")
         for name in ("jitter_perception_s", "jitter_planning_s"):
-            median, p95 = getattr(self, name)
+            pair = getattr(self, name)
+            if len(pair) != 2 or not np.all(np.isfinite(pair)):
+                raise ValueError(f"execution.{name} must be two finite numbers (median, p95), got {pair}")
+            median, p95 = pair
             if not 0 < median <= p95:
                 raise ValueError(f"execution.{name} must be (median, p95) with 0 < median <= p95, got {(median, p95)}")
         if not 0.0 < self.min_step_m <= self.max_step_m:
@@ -364,10 +367,13 @@ class SafetyConfig:
     max_growth_m: float = 0.002
 
     def __post_init__(self) -> None:
-        if not self.horizon_s > 0:
-            raise ValueError(f"safety.horizon_s must be positive, got {self.horizon_s}")
-        if min(self.margin_m, self.env_margin_m, self.sigmas, self.max_growth_m) < 0:
-            raise ValueError("safety.margin_m, env_margin_m, sigmas and max_growth_m must be >= 0")
+        if not 0 < self.horizon_s <= 1.0:
+            raise ValueError(f"safety.horizon_s must be in (0, 1] s, got {self.horizon_s}")
+        values = (self.margin_m, self.env_margin_m, self.sigmas, self.max_growth_m)
+        if not all(0 <= v < np.inf for v in values):  # NaN fails too
+            raise ValueError(
+                f"safety.margin_m, env_margin_m, sigmas and max_growth_m must be finite and >= 0, got {values}"
+            )
 
 
 @dataclass(frozen=True)

@@ -336,6 +336,10 @@ class PaperEstimator:
     detection itself at zero travel and the paper's relative correction after.
     """
 
+    smooth_correction = (
+        True  # its correction (an inverse kinematics) varies smoothly with q: a monitor may reuse it nearby
+    )
+
     def __init__(self, arm: ArmSide, T_world_rcm: Array, alpha: float = 0.5) -> None:
         self.arm = arm
         self.T_world_rcm = T_world_rcm

@@ -55,7 +55,7 @@ def test_an_arm_at_the_receptacle_edge_waits_there_only_when_it_must_stop_short(
 
 
 def test_a_lone_half_planned_again_keeps_clear_of_the_other_arm_standing():
-    """The right arm's move across to where the left arm stands, planned alone, goes around it."""
+    """The right arm's move past the left arm, planned alone, goes around it."""
     clock = FakeClock()
     slots = {}
     for arm, x in (("left", -0.02), ("right", 0.04)):
@@ -67,8 +67,12 @@ def test_a_lone_half_planned_again_keeps_clear_of_the_other_arm_standing():
     look = Look(StereoFrame(blank, blank, 0.0), Detections(0.0, (), {}), 0.0, (), {}, CFG.under_jaws_m)
     q = {arm: s.driver.joints() for arm, s in slots.items()}
     T_right = nominal_mount(SimConfig().rig, "right")
-    goal = T_right @ fk(q_at("right", -0.005, 0.03, 0.04), "right")
+    q_goal = q_at("right", -0.035, 0.02, 0.04)  # beyond the left arm: straight there would hit it
+    goal = T_right @ fk(q_goal, "right")
+    straight = np.linspace(q["right"], q_goal, 10)  # the way a plan that thought the left arm gone would go
+    margin = PlanningConfig().arm_margin_m
+    assert swept_clearance(slots["right"].geometry(), straight, slots["left"].geometry(), q["left"][None]) < margin
     path = replan_alone(req, slots["right"], Move("approach", goal, 0.002, 0.05, None), look, [], q, q)
     assert path is not None and np.allclose(path[0], q["right"])
     clearance = swept_clearance(slots["right"].geometry(), path, slots["left"].geometry(), q["left"][None])
-    assert clearance >= PlanningConfig().arm_margin_m - 1e-4
+    assert clearance >= margin - 1e-4

@@ -28,6 +28,7 @@ def test_segment_distances_match_fcl_capsules():
     rng = np.random.default_rng(7)
     a0, a1, b0, b1 = (rng.normal(size=(300, 3)) * 0.02 for _ in range(4))
     b1[:20] = b0[:20] + 1e-3 * (a1[:20] - a0[:20])  # short and parallel to the other
+    b1[20:40] = b0[20:40] + 0.5 * (a1[20:40] - a0[20:40])  # parallel, half as long
     got = segment_distances(a0, a1, b0, b1)
     r = 0.0005
     for k in range(len(got)):
@@ -37,6 +38,15 @@ def test_segment_distances_match_fcl_capsules():
             assert got[k] - 2 * r == pytest.approx(res.min_distance, abs=1e-9)
         else:
             assert got[k] <= 2 * r + 1e-9
+
+
+def test_segment_distances_to_a_point_are_the_closed_form():
+    a0, a1 = np.array([[0.0, 0.0, 0.0]] * 3), np.array([[1.0, 0.0, 0.0]] * 3)
+    pts = np.array([[0.5, 1.0, 0.0], [-1.0, 0.0, 0.0], [2.0, 0.0, 2.0]])
+    want = [1.0, 1.0, np.hypot(1.0, 2.0)]
+    assert segment_distances(a0, a1, pts, pts) == pytest.approx(want)  # the second a point
+    assert segment_distances(pts, pts, a0, a1) == pytest.approx(want)  # the first a point
+    assert segment_distances(pts[:1], pts[:1], pts[1:2], pts[1:2]) == pytest.approx([np.hypot(1.5, 1.0)])
 
 
 def test_segment_box_distances_are_a_tight_lower_bound_and_box_gap_is_exact():

@@ -204,18 +204,16 @@ def test_the_arms_do_not_meet_where_half_of_a_two_arm_plan_ran_alone(charge):
     sim = SimConfig()
     path = Path(__file__).parent / "data" / "calibration_paper_trial.json"
     calib = StereoCalibration.load(path, f"sim-stereo-{sim.rig.seed}", (sim.camera.width, sim.camera.height))
-    spec = TrialSpec(arms=2, fragments=6, seed=1, profile="fast")
-    cfg = spec.config()
-    cfg = replace(cfg, execution=replace(cfg.execution, compute_charge=charge))
-    r = run_trial(spec, calib, config=cfg)
+    spec = TrialSpec(
+        2, 6, 1, "fast", (f"execution.compute_charge={charge}", "safety.monitor=false")
+    )  # the planner alone
+    r = run_trial(spec, calib)
     assert [c for c in r.contacts if c["kind"] in ("arm", "receptacle")] == [] and r.fragments_removed == 6
 
 
 def test_two_arms_keep_apart_on_the_seed_the_suite_calibration_met_them(calibrated_rig):
     """The same mechanism with the suite's own small calibration: fast, two arms, two fragments,
     seed 3 met arm on arm, 5.3 mm deep, before lone halves were planned again."""
-    spec = TrialSpec(arms=2, fragments=2, seed=3, profile="fast")
-    cfg = spec.config()
-    cfg = replace(cfg, execution=replace(cfg.execution, compute_charge="fixed"))
-    r = run_trial(spec, calibrated_rig, config=cfg)
+    spec = TrialSpec(2, 2, 3, "fast", ("execution.compute_charge=fixed", "safety.monitor=false"))  # the planner alone
+    r = run_trial(spec, calibrated_rig)
     assert [c for c in r.contacts if c["kind"] in ("arm", "receptacle")] == [] and r.fragments_removed == 2

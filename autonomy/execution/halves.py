@@ -40,6 +40,27 @@ def at_edge(slot: ArmSlot, move: Move, path: Array, receptacle: Receptacle, hold
     return receptacle_edge(path, slot.name, slot.est.T_world_rcm, receptacle, hold_back_m) <= 0.0
 
 
+def wait_at_edge(
+    slots: dict[ArmSide, ArmSlot],
+    planned: dict[ArmSide, Array],
+    moves: dict[ArmSide, Move],
+    reused: dict[ArmSide, KeptPath],
+    fresh: set[ArmSide],
+    receptacle: Receptacle,
+    hold_back_m: float,
+    among: set[ArmSide] | None = None,
+) -> None:
+    """Take the arms at the receptacle's edge (of ``among``, or all) out of ``planned``: they
+    wait there for the token, their paths kept (a fresh one counted as a plan made)."""
+    for arm in [a for a in planned if among is None or a in among]:
+        if at_edge(slots[arm], moves[arm], planned[arm], receptacle, hold_back_m):
+            approved = arm in reused and reused[arm].approved
+            slots[arm].kept[moves[arm].stage] = KeptPath(moves[arm].target, planned.pop(arm), approved)
+            reused.pop(arm, None)
+            if arm in fresh:
+                slots[arm].count_plan()
+
+
 def replan_alone(
     requests: PlanRequests,
     slot: ArmSlot,

@@ -26,7 +26,7 @@ from autonomy.events import EventSink, JawsCommanded, NullSink, PickupChecked
 from autonomy.execution.accounting import ArmAccount, CycleTimes, ExecutionSummary, PlannerBarrier, charge_cycle
 from autonomy.execution.arm_task import ArmTaskMachine, Beliefs, Check, Intent, Jaws, Move
 from autonomy.execution.charges import ComputeCharges
-from autonomy.execution.halves import at_edge, planned_with, replan_alone
+from autonomy.execution.halves import planned_with, replan_alone, wait_at_edge
 from autonomy.execution.kept import keep_rest, plan_ahead, runnable, wanders
 from autonomy.execution.look import Look, Looker
 from autonomy.execution.requests import Joints, PlanRequests
@@ -276,16 +276,11 @@ class MPCExecutor:
         for arm in fresh:
             slots[arm].kept.clear()  # a new plan replaces whatever was left of the last one
         planned.update(fixed)
-        for arm in [
-            a for a in planned if at_edge(slots[a], moves[a], planned[a], self.receptacle, self.cfg.hold_back_m)
-        ]:
-            approved = arm in reused and reused[arm].approved  # it waits there for the token, path kept
-            slots[arm].kept[moves[arm].stage] = KeptPath(moves[arm].target, planned.pop(arm), approved)
-            reused.pop(arm, None)
-            if arm in fresh:
-                slots[arm].count_plan()
-        for arm in [a for a in planned if partners[a] - set(planned)]:  # a lone half: again, alone
-            slots[arm].kept.pop(moves[arm].stage, None)
+        edge = (self.receptacle, self.cfg.hold_back_m)
+        wait_at_edge(slots, planned, moves, reused, fresh, *edge)
+        lone = [a for a in planned if partners[a] - set(planned)]
+        for arm in lone:  # half of a plan for both arms whose other half does not run: again, alone
+            slots[arm].kept.clear()
             reused.pop(arm, None)
             fresh.add(arm)
             path = replan_alone(req, slots[arm], moves[arm], look, obstacles, q_true, q_enc)
@@ -294,6 +289,7 @@ class MPCExecutor:
                 self._failed(slots[arm], f"the {moves[arm].stage} plan alone failed", look.t)
             else:
                 planned[arm] = path
+        wait_at_edge(slots, planned, moves, reused, fresh, *edge, among=set(lone))
         busy = [arm for arm in slots if arm not in ready]
         travel = self._step(planned, moves, q_enc, busy, reused, coplanned) if planned else {}
         for arm in [a for a in planned if a in fresh and a in travel]:  # in a fixed order: events replay

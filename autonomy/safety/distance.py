@@ -10,7 +10,8 @@ from autonomy.geometry import Array
 
 
 def segment_distances(a0: Array, a1: Array, b0: Array, b1: Array) -> Array:
-    """Shortest distance between segments a0-a1 and b0-b1, row by row ((N, 3) each -> (N,))."""
+    """Shortest distance between segments a0-a1 and b0-b1, row by row ((N, 3) each -> (N,));
+    either may be a point."""
     d1, d2, r = a1 - a0, b1 - b0, a0 - b0
     a = np.einsum("ij,ij->i", d1, d1)
     e = np.einsum("ij,ij->i", d2, d2)
@@ -18,16 +19,21 @@ def segment_distances(a0: Array, a1: Array, b0: Array, b1: Array) -> Array:
     c = np.einsum("ij,ij->i", d1, r)
     b = np.einsum("ij,ij->i", d1, d2)
     tiny = 1e-18
+    a_pt, b_pt = a <= tiny, e <= tiny
+    a_, e_ = np.maximum(a, tiny), np.maximum(e, tiny)
     denom = a * e - b * b
+    # Both segments: the closest points of the lines, s clamped, then t for that s and clamped,
+    # then s again for the clamped t (parallel lines: s = 0 to start).
     s = np.where(denom > tiny, np.clip((b * f - c * e) / np.maximum(denom, tiny), 0.0, 1.0), 0.0)
-    s = np.where(a > tiny, s, 0.0)
-    t = np.where(e > tiny, (b * s + f) / np.maximum(e, tiny), 0.0)
-    # t outside [0, 1]: clamp it and find s again for the clamped t.
-    t_lo, t_hi = t < 0.0, t > 1.0
+    t = (b * s + f) / e_
+    s = np.where(t < 0.0, np.clip(-c / a_, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / a_, 0.0, 1.0), s))
     t = np.clip(t, 0.0, 1.0)
-    s = np.where(t_lo, np.clip(-c / np.maximum(a, tiny), 0.0, 1.0), s)
-    s = np.where(t_hi, np.clip((b - c) / np.maximum(a, tiny), 0.0, 1.0), s)
-    s = np.where(a > tiny, s, 0.0)
+    # A point against a segment, and a point against a point.
+    s = np.where(b_pt, np.clip(-c / a_, 0.0, 1.0), s)
+    t = np.where(b_pt, 0.0, t)
+    t = np.where(a_pt, np.clip(f / e_, 0.0, 1.0), t)
+    s = np.where(a_pt, 0.0, s)
+    t = np.where(a_pt & b_pt, 0.0, t)
     p = a0 + s[:, None] * d1
     q = b0 + t[:, None] * d2
     return np.linalg.norm(p - q, axis=1)  # type: ignore[no-any-return]

@@ -32,7 +32,7 @@ from autonomy.scene import Receptacle
 
 N_CAPSULES = len(CAPSULE_NAMES)  # per pose; the first pose is the arm's now
 REUSE_Q = np.array([0.01, 0.01, 0.001, 0.01, 0.01, 0.01])  # rad, m: the correction is kept this near
-SAMPLES = 11  # poses along the horizon, now to its end (a servo tick apart at the default 5 ms)
+SAMPLE_EVERY_S = 0.005  # poses along the horizon this far apart in time (a servo tick at the default rate)
 CLOSING_M = 1e-6  # a motion comes nearer when its least clearance ahead is this much below now's [m]
 SQRT2 = float(np.sqrt(2.0))  # two arms' growths at most combine to this times the largest
 ON_SURFACE = np.array([True, True, False, False])  # shaft and wrist; the jaws touch the surface to grasp
@@ -75,6 +75,7 @@ class SafetyMonitor:
         self._corrections: dict[ArmSide, tuple[Array, Array, Array]] = {}
         self.trips = 0
         self._covered: tuple[object, float] | None = None  # (the motions checked, until when they are covered)
+        self._beliefs: dict[ArmSide, tuple[Array, Array]] = {}  # each arm's belief at the last check
 
     def attach(self) -> None:
         """Run at every servo tick from now on."""
@@ -95,7 +96,7 @@ class SafetyMonitor:
         # the same (no new command, no halt, the jaws as they were), the next check is due
         # halfway along it, and the ticks between are covered by it.
         motions = tuple((arm, arm in moving, self.servo.revision(arm), d.grasp()) for arm, d in self.drivers.items())
-        if self._covered is not None and self._covered[0] == motions and t < self._covered[1]:
+        if self._covered is not None and self._covered[0] == motions and t < self._covered[1] and self._same_beliefs():
             return
         cfg = self.cfg
         swept = {arm: self._swept(arm, arm in moving) for arm in self.drivers}
@@ -116,10 +117,16 @@ class SafetyMonitor:
                     for arm in (x for x in (a, b) if x in moving):
                         halt.setdefault(arm, ("arm", ahead))
         self._covered = None if halt else (motions, t + 0.5 * cfg.horizon_s)
+        self._beliefs = {arm: (sw.q, self.estimators[arm].estimate(sw.q)) for arm, sw in swept.items()}
         for arm, (kind, clearance) in halt.items():
             self.servo.halt(arm)
             self.trips += 1
             self.sink.emit(SafetyTripped(t, arm, kind, float(clearance)))
+
+    def _same_beliefs(self) -> bool:
+        """Whether every estimator believes what it did at the last check (a look since may
+        have moved a belief by millimetres)."""
+        return all(np.array_equal(self.estimators[arm].estimate(q), pose) for arm, (q, pose) in self._beliefs.items())
 
     def _swept(self, arm: ArmSide, moving: bool) -> _Swept:
         """The arm's capsules at its poses along the horizon (one pose when still)."""
@@ -129,9 +136,11 @@ class SafetyMonitor:
         if not moving:
             kept = self._still.get(arm)
             if kept is not None and kept[:2] == (now.tobytes(), grasp) and np.array_equal(est.estimate(now), kept[2]):
+                kept[3].growth = None  # the predicted error grows with time: worked out again when needed
                 return kept[3]
-        steps = range(1, SAMPLES) if moving else range(0)
-        Q = np.array([now] + [self.servo.setpoint_ahead(arm, self.cfg.horizon_s * k / (SAMPLES - 1)) for k in steps])
+        n = max(int(np.ceil(self.cfg.horizon_s / SAMPLE_EVERY_S)), 2)
+        steps = range(1, n + 1) if moving else range(0)
+        Q = np.array([now] + [self.servo.setpoint_ahead(arm, self.cfg.horizon_s * k / n) for k in steps])
         Q = Q + self._correction(arm, now)
         geo = ArmGeometry(arm, est.T_world_rcm, grasp)
         a, b = geo.capsules(geo.world_frames(Q))
@@ -145,12 +154,14 @@ class SafetyMonitor:
         return out
 
     def _correction(self, arm: ArmSide, q: Array) -> Array:
-        """The estimator's correction (believed true joints less encoder joints) near ``q``:
-        kept while the arm stays within ``REUSE_Q`` of where it was worked out and the
-        estimator's belief there is unchanged (an inverse per tick would cost more than the
-        rest of the monitor)."""
+        """The estimator's correction (believed true joints less encoder joints) at ``q``. An
+        estimator whose correction varies smoothly with q (``smooth_correction``: the paper's,
+        an inverse kinematics per call) has it kept while the arm stays within ``REUSE_Q`` of
+        where it was worked out and its belief there is unchanged."""
         est = self.estimators[arm]
         kept = self._corrections.get(arm)
+        if not getattr(est, "smooth_correction", False):  # e.g. a backlash term: exact, each tick
+            return est.joint_estimate(q) - q
         if kept is not None:
             q_ref, pose, corr = kept
             if np.all(np.abs(q - q_ref) <= REUSE_Q) and np.array_equal(est.estimate(q_ref), pose):

@@ -106,9 +106,13 @@ class _Servo:
         return st.traj.sample(t)[0]
 
     def halt(self, arm: ArmSide) -> None:
-        st = self._world._arms[arm]
-        st.traj = None  # the motor holds where the last tick left it
-        self.revisions[arm] += 1
+        traj = self._world._arms[arm].traj
+        # An arm moving in step with the other halts with it: the other's half assumed it moved.
+        shared = isinstance(traj, _Share)
+        for a, st in self._world._arms.items():
+            if a == arm or (shared and isinstance(st.traj, _Share) and st.traj.traj is traj.traj):  # type: ignore[union-attr]
+                st.traj = None  # the motor holds where the last tick left it
+                self.revisions[a] += 1
 
 
 @dataclass
