@@ -295,3 +295,17 @@ def test_a_tip_speed_cap_slows_a_motion_and_one_above_the_limit_is_refused():
         world.arms["left"].follow(q, limit * 1.5)
     with pytest.raises(ValueError, match="positive"):
         world.follow_together({"left": q, "right": world.truth.motor_joints("right")[None]}, 0.0)
+
+
+def test_jaws_that_close_on_a_fragment_the_other_arm_holds_take_nothing(make_world):
+    """Both arms' jaws close on one fragment (a two-arm scene can do it); the first to close
+    holds it, the other gets nothing, and the holder carries it on (the sim failed an
+    assertion here: the fragment was listed as carried by both)."""
+    world = make_world([block()])
+    grasp_at(world, "right", FX, FY, JAW)
+    world._capture("left", {0: 0.9})  # the left jaws, closing on it from where it was
+    assert world.truth.grasp_events()[-1].captured == {} and status(world).carried_by == "right"
+    lift_and_carry(world, "right", (0.0, -0.05), JAW)
+    world.arms["right"].set_grasp(False)
+    world.clock.wait_until_still()
+    assert status(world).status == "receptacle"

@@ -373,6 +373,8 @@ class SimWorld:
     def _capture(self, arm: ArmSide, captured: dict[int, float]) -> None:
         cfg = self.config.grasp
         T = self.truth.T_world_gripper(arm)
+        # A fragment the other arm's jaws closed on first stays in them.
+        captured = {fid: q for fid, q in captured.items() if self.fragments[fid].status == "surface"}
         self.grasp_events.append(GraspEvent(self.t, arm, dict(captured)))
         st = self._arms[arm]
         for fid, q in captured.items():
