@@ -357,9 +357,12 @@ class SafetyConfig:
     wrist; the jaws touch it to grasp) falls below ``margin_m`` (the arms) or ``env_margin_m``
     (the walls and the surface) while the motion comes nearer.
     Two arms' growths combine as the planner's do (root sum of squares), so the monitor trips
-    only below the planner's own margin."""
+    only below the planner's own margin. ``estimator``: the monitor's belief of where the arms
+    are: ``calibrated``, the learned cable model fed the same looks as the trial's estimator
+    (for a trial that runs another, the paper's), or ``trial``, the trial's own."""
 
     monitor: bool = True
+    estimator: str = "calibrated"  # its own belief, the learned model beside the trial's; "trial": the trial's
     horizon_s: float = 0.05
     margin_m: float = 0.0008
     env_margin_m: float = 0.0  # to the walls and the surface: the planner may pass nearer them than the other arm
@@ -367,6 +370,8 @@ class SafetyConfig:
     max_growth_m: float = 0.002
 
     def __post_init__(self) -> None:
+        if self.estimator not in ("calibrated", "trial"):
+            raise ValueError(f"safety.estimator must be 'calibrated' or 'trial', not {self.estimator!r}")
         if not 0 < self.horizon_s <= 1.0:
             raise ValueError(f"safety.horizon_s must be in (0, 1] s, got {self.horizon_s}")
         values = (self.margin_m, self.env_margin_m, self.sigmas, self.max_growth_m)

@@ -32,6 +32,7 @@ from autonomy.perception.calibration import CalibrationError, StereoCalibration
 from autonomy.perception.pipeline import Perception
 from autonomy.ports import Supervisor
 from autonomy.safety.monitor import SafetyMonitor
+from autonomy.safety.shadow import Shadowed, monitor_estimator
 from autonomy.sim.world import SimWorld
 
 LIVE_RATE_HZ = 40.0  # a paced or watched trial is looked at this often (wall): above the console's 30 Hz
@@ -183,6 +184,10 @@ def _brain(
 ) -> MPCExecutor:
     """The robot's brain for one trial, wired to the world's ports only (never to its truth)."""
     estimators = {arm: make_estimator(arm, calib, cfg.execution) for arm in ARMS}
+    own = cfg.safety.monitor and cfg.safety.estimator == "calibrated" and cfg.execution.estimator != "calibrated"
+    if own and all(arm in calib.models for arm in ARMS):  # the monitor's own belief, the learned model
+        calibrated = replace(cfg.execution, estimator="calibrated")
+        estimators = {arm: Shadowed(est, make_estimator(arm, calib, calibrated)) for arm, est in estimators.items()}
     perception = Perception(calib, cfg.perception, world.scene.receptacle)
     allocator = FragmentAllocator(bus, attempts_per_spot=cfg.execution.attempts_per_spot)
     token = ReceptacleToken(bus)
@@ -261,7 +266,7 @@ def run_trial(
     _watch(world, executor, pace, live)
     monitor = None
     if cfg.safety.monitor:
-        ests = {arm: slot.est for arm, slot in executor.slots.items()}
+        ests = {arm: monitor_estimator(slot.est) for arm, slot in executor.slots.items()}
         group = world.arm_group()
         monitor = SafetyMonitor(group, group.arms, ests, world.scene.receptacle, cfg.safety, bus)
         monitor.attach()

@@ -1,0 +1,47 @@
+"""A second estimator beside the trial's own, fed the same encoder readings and detections:
+the safety monitor's belief, kept apart from the planner's, so that a poor estimator in the
+planner's loop (the paper's, millimetres off after one step) cannot blind the monitor too."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from autonomy.estimation import Estimator
+from autonomy.geometry import Array
+
+
+class Shadowed:
+    """The trial's estimator (every answer is its own), with ``shadow`` told all it is told."""
+
+    def __init__(self, primary: Estimator, shadow: Estimator) -> None:
+        self.primary, self.shadow = primary, shadow
+        self.arm = primary.arm
+        self.T_world_rcm = primary.T_world_rcm
+
+    def track(self, q_encoder: Array) -> None:
+        self.primary.track(q_encoder)
+        self.shadow.track(q_encoder)
+
+    def observe(self, T_detected: Array, q_encoder: Array, t: float) -> None:
+        self.primary.observe(T_detected, q_encoder, t)
+        self.shadow.observe(T_detected, q_encoder, t)
+
+    def estimate(self, q_encoder: Array) -> Array:
+        return self.primary.estimate(q_encoder)
+
+    def joint_estimate(self, q_encoder: Array) -> Array:
+        return self.primary.joint_estimate(q_encoder)
+
+    def command_for(self, q_true: Array, q_seed: Array | None = None, iterations: int = 5) -> Array:
+        return self.primary.command_for(q_true, q_seed, iterations)
+
+    def sigma_m(self, q_encoder: Array, t: float) -> float:
+        return self.primary.sigma_m(q_encoder, t)
+
+    def __getattr__(self, name: str) -> Any:  # anything else the trial's estimator offers
+        return getattr(self.primary, name)
+
+
+def monitor_estimator(est: Estimator) -> Estimator:
+    """The belief the safety monitor uses for an arm: the shadow when there is one."""
+    return est.shadow if isinstance(est, Shadowed) else est
