@@ -161,3 +161,24 @@ def test_the_monitor_halts_an_arm_driven_at_the_other_and_lets_it_back_away():
         world.advance(0.05)
     assert len([e for e in sink.events if isinstance(e, SafetyTripped)]) == 1
     assert np.allclose(world.servo.setpoint_ahead("left", 0.0), q_home, atol=1e-9)
+
+
+def test_a_shadow_estimator_is_told_everything_and_answers_nothing():
+    """The monitor's own belief is fed the trial estimator's encoder readings and detections;
+    every answer the trial gets is its own estimator's."""
+    from fakes import FakeEstimator
+
+    from autonomy.safety.shadow import Shadowed, monitor_estimator
+    from autonomy.scene import nominal_mount
+
+    T = nominal_mount(SimConfig().rig, "left")
+    primary, shadow = FakeEstimator("left", T), FakeEstimator("left", T)
+    shadow.estimate = lambda q: np.eye(4)  # type: ignore[method-assign]
+    est = Shadowed(primary, shadow)
+    est.observe(np.eye(4), np.zeros(6), 1.5)
+    assert primary.observed == shadow.observed == [1.5]
+    q = np.array([0.5, 1.5, 0.1, 0.0, 0.0, 0.0])
+    assert np.allclose(est.estimate(q), primary.estimate(q)) and not np.allclose(est.estimate(q), np.eye(4))
+    assert monitor_estimator(est) is shadow and monitor_estimator(primary) is primary
+    with pytest.raises(ValueError, match="safety.estimator"):
+        SafetyConfig(estimator="truth")
