@@ -120,7 +120,11 @@ class ServoController(Protocol):
         ...
 
     def halt(self, arm: ArmSide) -> None:
-        """Stop the arm's motion at once where it is (the jaws as they are)."""
+        """Stop the arm's motion at once where it is, and jaws that open where they are."""
+        ...
+
+    def grasp_target(self, arm: ArmSide) -> float:
+        """The jaw opening the servo drives the jaws to [rad] (their opening now when still)."""
         ...
 
     def revision(self, arm: ArmSide) -> int:

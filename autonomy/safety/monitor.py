@@ -95,7 +95,10 @@ class SafetyMonitor:
         # The last check covered the commanded motions over its whole horizon: while they are
         # the same (no new command, no halt, the jaws as they were), the next check is due
         # halfway along it, and the ticks between are covered by it.
-        motions = tuple((arm, arm in moving, self.servo.revision(arm), d.grasp()) for arm, d in self.drivers.items())
+        motions = tuple(
+            (arm, arm in moving, self.servo.revision(arm), d.grasp(), self.servo.grasp_target(arm))
+            for arm, d in self.drivers.items()
+        )
         if self._covered is not None and self._covered[0] == motions and t < self._covered[1] and self._same_beliefs():
             return
         cfg = self.cfg
@@ -142,13 +145,18 @@ class SafetyMonitor:
         steps = range(1, n + 1) if moving else range(0)
         Q = np.array([now] + [self.servo.setpoint_ahead(arm, self.cfg.horizon_s * k / n) for k in steps])
         Q = Q + self._correction(arm, now)
-        geo = ArmGeometry(arm, est.T_world_rcm, grasp)
-        a, b = geo.capsules(geo.world_frames(Q))
-        a, b = a.reshape(-1, 3), b.reshape(-1, 3)
-        r = np.tile(CAPSULE_RADII, len(Q))
+        target = self.servo.grasp_target(arm)
+        # Jaws on their way to another opening: the capsules at it and halfway to it too (the
+        # first block, at the opening now, starts with the pose now).
+        openings = [grasp] + ([0.5 * (grasp + target), target] if abs(target - grasp) > 1e-6 else [])
+        F = ArmGeometry(arm, est.T_world_rcm, grasp).world_frames(Q)
+        ends = [ArmGeometry(arm, est.T_world_rcm, g).capsules(F) for g in openings]
+        a = np.concatenate([e[0].reshape(-1, 3) for e in ends])
+        b = np.concatenate([e[1].reshape(-1, 3) for e in ends])
+        r = np.tile(CAPSULE_RADII, len(Q) * len(openings))
         lo = np.minimum(a, b).min(axis=0) - r.max()
         hi = np.maximum(a, b).max(axis=0) + r.max()
-        out = _Swept(a, b, r, np.tile(ON_SURFACE, len(Q)), lo, hi, now)
+        out = _Swept(a, b, r, np.tile(ON_SURFACE, len(Q) * len(openings)), lo, hi, now)
         if not moving:
             self._still[arm] = (now.tobytes(), grasp, est.estimate(now), out)
         return out

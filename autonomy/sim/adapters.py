@@ -121,6 +121,9 @@ class SimArmGroup:
     def revision(self, arm: ArmSide) -> int:
         return self._servo.revisions[arm]
 
+    def grasp_target(self, arm: ArmSide) -> float:
+        return self._servo.grasp_target(arm)
+
 
 class SimClock:
     """Clock: simulated seconds."""

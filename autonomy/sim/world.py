@@ -105,8 +105,14 @@ class _Servo:
         t = min(self._world.t - st.traj_t0 + max(dt, 0.0), st.traj.duration)
         return st.traj.sample(t)[0]
 
+    def grasp_target(self, arm: ArmSide) -> float:
+        return float(self._world._arms[arm].grasp_target)
+
     def halt(self, arm: ArmSide) -> None:
-        traj = self._world._arms[arm].traj
+        held = self._world._arms[arm]
+        if held.grasp_target > held.grasp:  # opening jaws stop where they are (closing ones close on)
+            held.grasp_target = held.grasp
+        traj = held.traj
         # An arm moving in step with the other halts with it: the other's half assumed it moved.
         shared = isinstance(traj, _Share)
         for a, st in self._world._arms.items():
