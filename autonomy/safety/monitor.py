@@ -73,7 +73,6 @@ class SafetyMonitor:
         self._walls_hi = (self._centres + self._sizes / 2).max(axis=0)
         self._still: dict[ArmSide, tuple[bytes, float, Array, _Swept]] = {}  # a still arm's capsules, kept
         self._corrections: dict[ArmSide, tuple[Array, Array, Array]] = {}
-        self.trips = 0
         self._covered: tuple[object, float] | None = None  # (the motions checked, until when they are covered)
         self._beliefs: dict[ArmSide, tuple[Array, Array]] = {}  # each arm's belief at the last check
 
@@ -123,7 +122,6 @@ class SafetyMonitor:
         self._beliefs = {arm: (sw.q, self.estimators[arm].estimate(sw.q)) for arm, sw in swept.items()}
         for arm, (kind, clearance) in halt.items():
             self.servo.halt(arm)
-            self.trips += 1
             self.sink.emit(SafetyTripped(t, arm, kind, float(clearance)))
 
     def _same_beliefs(self) -> bool:
