@@ -26,6 +26,7 @@ D_co = TypeVar("D_co", covariant=True)
 
 __all__ = [
     "Answered",
+    "ArmsHalted",
     "ArmDriver",
     "ArmGroup",
     "ArmMode",
@@ -94,9 +95,15 @@ class ArmDriver(Protocol):
         ...
 
 
+class ArmsHalted(RuntimeError):
+    """The arms are halted (an e-stop, a cancel, a lost server): raised by every motion command
+    and every wait while the halt is latched, so that whatever was under way ends at once."""
+
+
 @runtime_checkable
 class ArmGroup(Protocol):
-    """The robot's arms: each one's driver by name, and the arms driven together."""
+    """The robot's arms: each one's driver by name, the arms driven together, and the latched
+    halt (the e-stop as the driver honours it, at its servo tick rather than the brain's cycle)."""
 
     @property
     def arms(self) -> Mapping[ArmSide, ArmDriver]: ...
@@ -104,6 +111,25 @@ class ArmGroup(Protocol):
     def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None:
         """Each arm follows its joint path (all with the same number of waypoints), every arm
         reaching each waypoint at the same instant, from rest."""
+        ...
+
+    def halt(self) -> None:
+        """Latch a halt, honoured at the next servo tick: the commanded joints and jaws freeze
+        where they are, the wait in progress raises :class:`ArmsHalted`, and so does every motion
+        command until :meth:`clear_halt`."""
+        ...
+
+    def clear_halt(self) -> None:
+        """Release the latch (the operator's reset); nothing moves until commanded again."""
+        ...
+
+    def halted(self) -> bool:
+        """True while the halt is latched."""
+        ...
+
+    def halt_when(self, signal: Callable[[], bool] | None) -> None:
+        """Poll ``signal()`` at every servo tick (and whenever time passes with the arms still);
+        True latches the halt. The e-stop's channel into a robot process (None: no channel)."""
         ...
 
 
@@ -119,8 +145,9 @@ class ServoController(Protocol):
         """The joint setpoint (encoder joints, no noise) the servo commands ``dt`` seconds from now."""
         ...
 
-    def halt(self, arm: ArmSide) -> None:
-        """Stop the arm's motion at once where it is, and jaws that open where they are."""
+    def halt_arm(self, arm: ArmSide) -> None:
+        """Stop the arm's motion at once where it is, and jaws that open where they are (not
+        latched: the arm may be commanded again at once)."""
         ...
 
     def grasp_target(self, arm: ArmSide) -> float:

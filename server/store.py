@@ -108,6 +108,7 @@ class DbSink:
             self.seq = int(s.scalar(select(func.max(EventRow.seq)).where(EventRow.trial_id == trial_id)) or 0)
 
     def emit(self, event: Event) -> None:
+        """Commit the event; ``TrialGone`` once the trial is no longer running (a late process)."""
         self.seq += 1
         payload = plain(event)
         row = EventRow(
@@ -119,6 +120,9 @@ class DbSink:
             payload=payload,
         )
         with self.factory() as s:
+            status = s.scalar(select(Trial.status).where(Trial.id == self.trial_id))
+            if status in ("done", "failed", "cancelled"):
+                raise TrialGone(f"trial {self.trial_id} is {status}: its events are not stored")
             s.add(row)
             s.commit()
         if self.on_event is not None:
@@ -131,6 +135,8 @@ def finish_trial(session: Session, trial_id: int, result: TrialResult) -> None:
     trial = session.get(Trial, trial_id)
     if trial is None:
         raise KeyError(f"no trial {trial_id}")
+    if trial.status != "running":  # failed by a server after a crash: a late process rewrites nothing
+        raise TrialGone(f"trial {trial_id} is {trial.status}: its end is not stored")
     metrics = plain(result.metrics())
     trial.metrics = metrics
     if result.summary.reason == "stopped":  # whoever stopped it wrote why (see mark_stopping)
@@ -160,17 +166,24 @@ def finish_trial(session: Session, trial_id: int, result: TrialResult) -> None:
 
 
 def mark_stopping(session: Session, trial_id: int, why: str) -> None:
-    """Record why a running trial is about to be stopped, before it is; it ends ``cancelled``."""
+    """Record why a trial about to run, or running, is stopped, before it is; it ends ``cancelled``."""
     trial = session.get(Trial, trial_id)
-    if trial is not None and trial.status == "running":
+    if trial is not None and trial.status in ("queued", "running"):
         trial.error = why
         session.commit()
 
 
+class TrialGone(RuntimeError):
+    """The trial has ended already (failed after a crash, cancelled): nothing more is written to it."""
+
+
 def fail_trial(session: Session, trial_id: int, error: str, status: str = "failed") -> None:
+    """End a queued or running trial with ``status`` and ``error`` (an ended one is left as it is)."""
     trial = session.get(Trial, trial_id)
     if trial is None:
         raise KeyError(f"no trial {trial_id}")
+    if trial.status not in ("queued", "running"):
+        return
     trial.status = status
     trial.error = error
     trial.finished_at = utcnow()
@@ -199,6 +212,8 @@ def run_and_store(
         trial = s.get(Trial, trial_id) if trial_id is not None else create_trial(s, spec, cfg, supervision)
         if trial is None:
             raise KeyError(f"no trial {trial_id}")
+        if trial.status != "queued":
+            raise TrialGone(f"trial {trial_id} is {trial.status}, not queued: it does not run")
         trial.status, trial.started_at = "running", utcnow()
         s.commit()
         tid = trial.id

@@ -309,3 +309,62 @@ def test_jaws_that_close_on_a_fragment_the_other_arm_holds_take_nothing(make_wor
     world.arms["right"].set_grasp(False)
     world.clock.wait_until_still()
     assert status(world).status == "receptacle"
+
+
+def test_a_latched_halt_stops_a_follow_at_the_next_servo_tick_and_holds_until_cleared():
+    import pytest
+
+    from autonomy.config import SimConfig
+    from autonomy.ports import ArmsHalted
+    from autonomy.sim.world import SimWorld
+
+    world = SimWorld(SimConfig(), seed=3)
+    group, step = world.arm_group(), SimConfig().servo.step_s
+    q0 = world.truth.motor_joints("left")
+    path = q0 + np.linspace(0, 1, 30)[1:, None] * np.array([0.3, -0.2, 0.02, 0.0, 0.0, 0.0])
+    world.arms["left"].follow(path)
+    world.arms["right"].set_grasp(True)  # jaws closing too: they freeze with the joints
+    t_stop = 0.4
+    group.halt_when(lambda: world.t >= t_stop)  # the e-stop's channel, as a robot process polls it
+    with pytest.raises(ArmsHalted):
+        world.clock.sleep(5.0)  # a wait in progress ends at the tick that sees the stop
+    assert t_stop <= world.t <= t_stop + step + 1e-9 and group.halted()
+    q_halt, jaw = world.truth.joints("left"), world.truth.grasp("right")
+    assert np.linalg.norm(q_halt - q0) > 0.05  # it was halted mid-path, not at its end
+    np.testing.assert_allclose(world.truth.motor_joints("left"), world.servo.setpoint_ahead("left", 1.0))
+    for command in (
+        lambda: world.arms["left"].follow(path),
+        lambda: world.arms["left"].set_grasp(True),
+        lambda: group.follow_together({a: world.truth.motor_joints(a)[None] for a in ("left", "right")}),
+        lambda: world.clock.wait_until_still(),
+    ):
+        with pytest.raises(ArmsHalted):
+            command()
+    np.testing.assert_array_equal(world.truth.joints("left"), q_halt)
+    assert world.truth.grasp("right") == jaw
+    group.halt_when(None)
+    group.clear_halt()  # the operator's reset: nothing moves by itself, and it may move again
+    world.clock.sleep(0.5)
+    np.testing.assert_array_equal(world.truth.joints("left"), q_halt)
+    world.arms["left"].follow(path[-1:])
+    world.clock.wait_until_still()
+    np.testing.assert_allclose(world.truth.motor_joints("left"), path[-1], atol=1e-9)
+
+
+def test_a_halt_asked_from_outside_is_latched_at_the_next_tick():
+    import pytest
+
+    from autonomy.config import SimConfig
+    from autonomy.ports import ArmsHalted
+    from autonomy.sim.world import SimWorld
+
+    world = SimWorld(SimConfig(), seed=3)
+    group = world.arm_group()
+    q0 = world.truth.motor_joints("left")
+    world.arms["left"].follow((q0 + np.array([0.3, -0.2, 0.02, 0, 0, 0]))[None])
+    world.advance(0.2)
+    group.halt()
+    q = world.truth.motor_joints("left")
+    with pytest.raises(ArmsHalted):
+        world.advance(0.2)
+    np.testing.assert_array_equal(world.truth.motor_joints("left"), q)

@@ -219,10 +219,14 @@ $$(".arm button").forEach((b) => b.addEventListener("click", async () => {
 // ---- e-stop ------------------------------------------------------------------------------------
 $("#estop").addEventListener("click", () => act("e-stop", async () => { const s = await api("POST", "/api/estop"); showEstop(s); return { detail: "engaged" }; }));
 $("#estop-reset").addEventListener("click", () => act("e-stop", async () => { const s = await api("POST", "/api/estop/reset"); showEstop(s); return { detail: "reset" }; }));
+$("#queue-resume").addEventListener("click", () => act("queue", async () => { const s = await api("POST", "/api/queue/resume"); showEstop(s); return { detail: "queue resumed" }; }));
 function showEstop(s) {
   const b = $("#estop-state");
-  b.textContent = s.engaged ? `e-stop ENGAGED by ${s.by}` : "e-stop: clear";
+  const paused = s.queue_paused ? ` · queue paused${s.queued ? ` (${s.queued} waiting)` : ""}` : "";
+  b.textContent = (s.engaged ? `e-stop ENGAGED by ${s.by}` : "e-stop: clear") + paused;
+  b.title = s.paused_why || "";
   b.className = s.engaged ? "badge engaged" : "badge";
+  $("#queue-resume").hidden = !(s.queue_paused && !s.engaged);
 }
 
 // ---- start a trial -----------------------------------------------------------------------------

@@ -37,7 +37,7 @@ class ArmAccount:
 class ExecutionSummary:
     """How execution ended, and its accounting."""
 
-    reason: str  # "clear", "time limit", "stalled", "stopped"
+    reason: str  # "clear", "time limit", "stalled", "stopped" (asked to, or the arms were halted)
     cycles: int
     accounts: dict[ArmSide, ArmAccount]
     t_end: float

@@ -11,7 +11,9 @@ the cycle's time to each arm (Table I). The pieces live beside this loop, one co
 Plans are made in the arms' estimated true joints and turned into encoder commands through
 the estimator's inverse, so that the true jaws follow the plan despite the cable errors. A
 question to a person holds only the arm it is about: the loop goes on for the other arm (and
-lets sim time pass while every arm that could act waits), so a stop is seen at the next cycle.
+lets sim time pass while every arm that could act waits). A stop halts the arms at the driver's
+next servo tick (the latched halt of ``ArmGroup``): the wait or command under way raises
+``ArmsHalted`` and the run ends there, with nothing more planned or started.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from autonomy.geometry import Array
 from autonomy.kinematics import GRASP_OPEN, ArmSide
 from autonomy.perception.pipeline import Perception
 from autonomy.planning.collision import receptacle_walls
-from autonomy.ports import ArmGroup, AutoSupervisor, Clock, PlanDecision, StereoCamera, Supervisor
+from autonomy.ports import ArmGroup, ArmsHalted, AutoSupervisor, Clock, PlanDecision, StereoCamera, Supervisor
 from autonomy.scene import Receptacle
 
 
@@ -84,7 +86,8 @@ class MPCExecutor:
     def run(self, time_limit_s: float | None = None, stop: Any = None) -> ExecutionSummary:
         """Cycle until every arm's task is idle with nothing left to fetch, or the time limit.
 
-        ``stop``: an object with an ``is_set()`` method (a threading.Event) to end early; the
+        ``stop``: an object with an ``is_set()`` method (a threading.Event) to end early, seen
+        between cycles; the halt latched in the arms' driver ends the run at once, mid-cycle. The
         questions still waiting are withdrawn however the run ends."""
         limit = self.cfg.time_limit_s if time_limit_s is None else time_limit_s
         cycles = stalled = 0
@@ -103,6 +106,8 @@ class MPCExecutor:
                 if stalled >= self.cfg.stall_cycles and all(s.mode == "auto" for s in self.slots.values()):
                     reason = "stalled"
                     break
+        except ArmsHalted:
+            reason = "stopped"
         finally:
             for slot in self.slots.values():
                 self.review.withdraw(slot)

@@ -29,6 +29,7 @@ from autonomy.perception.calibration import (
     register_arm,
     register_world,
 )
+from autonomy.ports import ArmsHalted
 from autonomy.scene import (
     BRACKET_BOARD_SQUARE_M,
     BRACKET_BOARD_SQUARES,
@@ -213,10 +214,23 @@ DEFAULT_CALIBRATION = Path("out") / "calibration.json"
 
 
 def load_or_calibrate(
-    path: Path | str | None, config: Config, progress: Progress | None = None, poses: int | None = None
+    path: Path | str | None,
+    config: Config,
+    progress: Progress | None = None,
+    poses: int | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> StereoCalibration:
-    """The rig's calibration from ``path``, or made now on an empty copy of the rig and saved there."""
-    say = progress or (lambda _m: None)
+    """The rig's calibration from ``path``, or made now on an empty copy of the rig and saved there.
+
+    ``stop``: polled at every servo tick of the calibration's motions; True halts the arms there
+    and raises ``ArmsHalted`` (nothing is saved)."""
+    told = progress or (lambda _m: None)
+
+    def say(message: str) -> None:  # the board views move no arm: the stop is seen between them too
+        if stop is not None and stop():
+            raise ArmsHalted("the calibration was stopped")
+        told(message)
+
     p = Path(path) if path is not None else DEFAULT_CALIBRATION
     serial = f"sim-stereo-{config.sim.rig.seed}"
     size = (config.sim.camera.width, config.sim.camera.height)
@@ -227,6 +241,7 @@ def load_or_calibrate(
         say(f"{p} has no kinematic error models: calibrating again")
     say(f"calibrating the rig (once; saved to {p}) ...")
     world = SimWorld(replace(config.sim, scene=replace(config.sim.scene, fragments=0)), seed=0)
+    world.arm_group().halt_when(stop)
     calib = calibrate_sim_rig(world, progress=say)
     calibrate_error_models(world, calib, ERROR_POSES if poses is None else poses, progress=say)
     p.parent.mkdir(parents=True, exist_ok=True)

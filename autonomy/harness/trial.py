@@ -247,6 +247,8 @@ def run_trial(
 ) -> TrialResult:
     """Run one trial; events go to ``sink`` (after truth labelling) as they happen.
 
+    ``stop``: has ``is_set()``, polled at every servo tick: True halts the arms there and ends the
+    trial ``stopped``; a ``bind(arm_group)`` method, if it has one, is handed the arms first.
     ``pace``: hold sim time to this multiple of real time (a console trial a person follows);
     None runs as fast as the computer allows. ``live``: called with snapshots of belief and
     truth (:class:`autonomy.harness.live.LiveFeed`), the first being the static scene.
@@ -263,6 +265,11 @@ def run_trial(
     bus = EventBus(labeller, record, sink)
     executor = _brain(world, calib, cfg, active, bus, supervisor)
     bound = motion_lower_bound(world, active, cfg.execution)
+    if stop is not None:  # polled by the servo at every tick: a stop halts the arms there
+        group = world.arm_group()
+        if hasattr(stop, "bind"):  # a channel that also holds the arms itself (a server's watchdog)
+            stop.bind(group)
+        group.halt_when(stop.is_set)  # type: ignore[attr-defined]
     _watch(world, executor, pace, live)
     monitor = None
     if cfg.safety.monitor:

@@ -203,7 +203,9 @@ class StereoCalibration:
         }
 
     def save(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_json(), indent=1))
+        """Write the file whole or not at all (a temporary file, fsynced, renamed over it), so
+        that a crash mid-write never leaves a truncated calibration for every later trial."""
+        write_atomic(Path(path), json.dumps(self.to_json(), indent=1).encode())
 
     @classmethod
     def load(
@@ -330,3 +332,26 @@ def _resolve_half_turn(T_measured: Array, board: Board, T_expected: Array) -> Ar
         return float(np.arccos(np.clip((np.trace(T[:3, :3].T @ T_expected[:3, :3]) - 1) / 2, -1, 1)))
 
     return alt if ang(alt) < ang(T_measured) else T_measured
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """``data`` into ``path`` atomically: a temporary file beside it, fsynced, then renamed."""
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+    dfd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dfd)  # the rename itself survives a power cut
+    finally:
+        os.close(dfd)

@@ -121,7 +121,7 @@ class SafetyMonitor:
         self._covered = None if halt else (motions, t + 0.5 * cfg.horizon_s)
         self._beliefs = {arm: (sw.q, self.estimators[arm].estimate(sw.q)) for arm, sw in swept.items()}
         for arm, (kind, clearance) in halt.items():
-            self.servo.halt(arm)
+            self.servo.halt_arm(arm)
             self.sink.emit(SafetyTripped(t, arm, kind, float(clearance)))
 
     def _same_beliefs(self) -> bool:

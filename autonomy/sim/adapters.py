@@ -108,6 +108,19 @@ class SimArmGroup:
     def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None:
         self._follow_together(paths, tip_speed_mps)
 
+    # The latched halt (the e-stop).
+    def halt(self) -> None:
+        self._servo.requested = True
+
+    def clear_halt(self) -> None:
+        self._servo.clear()
+
+    def halted(self) -> bool:
+        return self._servo.latched or self._servo.requested
+
+    def halt_when(self, signal: Callable[[], bool] | None) -> None:
+        self._servo.signal = signal
+
     # ServoController: the arms' controller, for the safety monitor.
     def on_servo_tick(self, fn: Callable[[float], None] | None) -> None:
         self._servo.on_tick = fn
@@ -115,7 +128,7 @@ class SimArmGroup:
     def setpoint_ahead(self, arm: ArmSide, dt: float) -> Array:
         return self._servo.setpoint_ahead(arm, dt)
 
-    def halt(self, arm: ArmSide) -> None:
+    def halt_arm(self, arm: ArmSide) -> None:
         self._servo.halt(arm)
 
     def revision(self, arm: ArmSide) -> int:
@@ -137,10 +150,12 @@ class SimClock:
     def sleep(self, seconds: float) -> None:
         if seconds < 0:
             raise ValueError("cannot sleep a negative time")
+        self._world.servo.check()
         self._world.advance(seconds)
 
     def wait_until_still(self, timeout_s: float = 60.0) -> float:
         w = self._world
+        w.servo.check()
         t0 = w.t
         while any(w._arm_busy(a) for a in ARMS) and w.t - t0 < timeout_s:
             remaining = max((w._remaining(a) for a in ARMS), default=0.0)

@@ -17,6 +17,7 @@ import numpy as np
 from autonomy.config import SimConfig
 from autonomy.geometry import Array, invert, make, rot_z, transform_points
 from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, JointLimits, capsules, fk, frames, jacobian, reach_grasp
+from autonomy.ports import ArmsHalted
 from autonomy.scene import (
     BRACKET_BOARD_SQUARE_M,
     BRACKET_BOARD_SQUARES,
@@ -97,6 +98,25 @@ class _Servo:
         self._world = world
         self.on_tick: Callable[[float], None] | None = None
         self.revisions: dict[ArmSide, int] = dict.fromkeys(ARMS, 0)  # counts changes of each arm's motion
+        self.signal: Callable[[], bool] | None = None  # the e-stop's channel, polled at every tick
+        self.requested = False  # halt() asked (from any thread): latched at the next tick
+        self.latched = False
+
+    def check(self) -> None:
+        """At a servo tick, and before any motion command: latch a halt that was asked for or
+        signalled, and raise :class:`ArmsHalted` while it is latched."""
+        if not self.latched and (self.requested or (self.signal is not None and self.signal())):
+            self.latched = True
+            for a, st in self._world._arms.items():  # commanded joints and jaws freeze where they are
+                st.traj = None
+                st.grasp_target = st.grasp
+                st.closing_on = None
+                self.revisions[a] += 1
+        if self.latched:
+            raise ArmsHalted("the arms are halted: nothing moves until the halt is cleared")
+
+    def clear(self) -> None:
+        self.requested = self.latched = False
 
     def setpoint_ahead(self, arm: ArmSide, dt: float) -> Array:
         st = self._world._arms[arm]
@@ -214,6 +234,7 @@ class SimWorld:
         return float(requested)
 
     def _start_path(self, arm: ArmSide, P: Array, tip_speed_mps: float) -> None:
+        self.servo.check()
         st = self._arms[arm]
         sv = self.config.servo
         v0 = 0.0
@@ -244,6 +265,7 @@ class SimWorld:
     def follow_together(self, paths: dict[ArmSide, Array], tip_speed_mps: float | None = None) -> None:
         """The arms follow their paths (same number of waypoints) in step, reaching
         each waypoint at the same instant, as a centralized plan assumes. The arms must be still."""
+        self.servo.check()
         cap = self.tip_speed_cap(tip_speed_mps)
         arms = list(paths)
         P = {a: self.arms[a].checked(paths[a]) for a in arms}
@@ -274,6 +296,7 @@ class SimWorld:
             self._arms[a].traj_t0 = self.t
 
     def _set_grasp(self, arm: ArmSide, closed: bool) -> None:
+        self.servo.check()
         st = self._arms[arm]
         if closed:
             st.grasp_target = 0.0
@@ -302,14 +325,18 @@ class SimWorld:
         end = self.t + max(dt, 0.0)
         h = self.config.servo.step_s
         while self.t < end - 1e-12:
+            self.servo.check()  # the e-stop's channel, at every tick
             step = min(h, end - self.t)
             if not any(self._arm_busy(a) for a in ARMS):
                 # Nothing moves: skip ahead to the end, telling a watcher of the ticks passed (its
-                # looks must not change the sim's own arithmetic of time).
+                # looks must not change the sim's own arithmetic of time; a paced watcher sleeps, so
+                # the channel is polled after each of its looks too).
                 while self._watch is not None and self._watch_next <= end + 1e-12:
                     tick = max(self._watch_next, self.t)
                     self._watch_next = tick + self._watch_period
                     self._watch(tick)
+                    self.t = max(self.t, min(tick, end))
+                    self.servo.check()
                 self.t = end
                 break
             if self.servo.on_tick is not None:  # the safety controller sees the setpoints before they run

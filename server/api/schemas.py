@@ -135,9 +135,14 @@ class DecisionOut(BaseModel):
 
 
 class EstopState(BaseModel):
+    """The e-stop, and the queue it pauses: a reset leaves the queue paused until it is resumed."""
+
     engaged: bool
     by: str
     running_trial: int | None
+    queue_paused: bool = False
+    paused_why: str = ""
+    queued: int = 0
 
 
 class Message(BaseModel):

@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import argparse
 
-BENCHMARKS = ("world", "perception", "estimation", "planning", "api", "scene", "safety")  # each bench/<name>.py has main(argv)
+BENCHMARKS = (
+    "world",
+    "perception",
+    "estimation",
+    "planning",
+    "api",
+    "scene",
+    "safety",
+)  # each bench/<name>.py has main(argv)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:

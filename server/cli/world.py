@@ -7,14 +7,17 @@ import json
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # the heavy modules load in each command: a robot process imports this parser first
+    from autonomy.config import SimConfig
 
-from autonomy.config import SimConfig
-from autonomy.harness.rig_calibration import ERROR_POSES
+ERROR_POSES_DEFAULT = 120  # autonomy.harness.rig_calibration.ERROR_POSES (a test keeps them equal)
 
 
 def _scene_config(args: argparse.Namespace) -> SimConfig:
+    from autonomy.config import SimConfig
+
     base = SimConfig()
     return replace(base, scene=replace(base.scene, fragments=args.fragments, layout=args.layout))
 
@@ -77,6 +80,9 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """Calibrate the simulated rig, print the figures, save the calibration file."""
+    import numpy as np
+
+    from autonomy.config import SimConfig
     from autonomy.geometry import pose_error
     from autonomy.harness.rig_calibration import calibrate_error_models, calibrate_sim_rig
     from autonomy.kinematics import ARMS
@@ -143,7 +149,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     c.add_argument(
         "--error-poses",
         type=int,
-        default=ERROR_POSES,
-        help=f"poses per arm to learn the kinematic error from (0: skip; default {ERROR_POSES})",
+        default=ERROR_POSES_DEFAULT,
+        help=f"poses per arm to learn the kinematic error from (0: skip; default {ERROR_POSES_DEFAULT})",
     )
     c.set_defaults(func=cmd_calibrate)

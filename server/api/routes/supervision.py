@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends, HTTPException, Request
 from autonomy.ports import DetectionDecision, PlanDecision
 from server.api.auth import OPERATE, READ
 from server.api.routes.common import trial_or_404, worker_of
-from server.api.schemas import Decision, DecisionOut, EstopState, PendingList, PendingOut
+from server.api.schemas import Decision, DecisionOut, EstopState, Message, PendingList, PendingOut
 
 router = APIRouter()
 
@@ -65,7 +65,14 @@ def decide(trial_id: int, body: Decision, request: Request, role: str = Depends(
 
 def _estop_state(request: Request) -> EstopState:
     w = worker_of(request)
-    return EstopState(engaged=w.estop.is_set(), by=w.estop_by, running_trial=w.running)
+    return EstopState(
+        engaged=w.estop.is_set(),
+        by=w.estop_by,
+        running_trial=w.running,
+        queue_paused=w.paused.is_set(),
+        paused_why=w.paused_why,
+        queued=w.queued(),
+    )
 
 
 @router.post("/api/estop", response_model=EstopState, tags=["e-stop"])
@@ -77,7 +84,23 @@ def estop(request: Request, role: str = Depends(OPERATE)) -> EstopState:
 
 @router.post("/api/estop/reset", response_model=EstopState, tags=["e-stop"])
 def estop_reset(request: Request, _role: str = Depends(OPERATE)) -> EstopState:
+    """Release the e-stop. Nothing starts by itself: queued trials wait for ``/api/queue/resume``."""
     worker_of(request).reset_estop()
+    return _estop_state(request)
+
+
+@router.post(
+    "/api/queue/resume",
+    response_model=EstopState,
+    tags=["e-stop"],
+    responses={409: {"model": Message, "description": "the e-stop is engaged"}},
+)
+def queue_resume(request: Request, _role: str = Depends(OPERATE)) -> EstopState:
+    """Let queued trials start again, in order (after an e-stop's reset, or a restart)."""
+    try:
+        worker_of(request).resume()
+    except RuntimeError as e:
+        raise HTTPException(409, str(e)) from None
     return _estop_state(request)
 
 
