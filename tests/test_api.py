@@ -109,8 +109,16 @@ def test_bad_input_is_refused_with_a_reason(server):
         ("POST", "/api/trials", {"arms": 1, "manual_arms": ["right"]}, 422),
         ("POST", "/api/trials", {"pace": 0}, 422),
         ("POST", "/api/trials", {"supervision": "sometimes"}, 422),
+        ("POST", "/api/trials", {"overrides": ["sim.scene.layout=bogus"]}, 422),  # refused before it queues
+        ("POST", "/api/trials", {"overrides": ["x"] * 101}, 422),
         ("GET", "/api/trials/987", None, 404),
         ("GET", "/api/trials/abc", None, 422),
+        ("GET", f"/api/trials/{2**64}", None, 422),  # beyond SQLite's integers: bounded, never a 500
+        ("GET", f"/api/trials/1/events?after={2**70}", None, 422),
+        ("GET", f"/api/trials/1/stream?after={2**70}", None, 422),
+        ("GET", f"/api/export/trials.csv?trials=1,{2**64}", None, 422),
+        ("POST", "/api/trials/1/labels", {"mode": "grasp_failure", "fragment": 2**64}, 422),
+        ("POST", "/api/trials/1/decisions", {"pending_id": 2**64, "action": "approve"}, 422),
         ("GET", "/api/trials/987/events", None, 404),
         ("GET", "/api/trials/1/events?after=-3", None, 422),
         ("POST", "/api/trials/987/cancel", None, 404),
@@ -374,3 +382,75 @@ def test_a_paced_trial_keeps_to_its_multiple_of_real_time(server):
     # Held back to a quarter of its sim time at least: a lower bound (a slow machine only makes
     # it longer; unpaced, this trial takes a fraction of it).
     assert m["wall_seconds"] >= 0.95 * m["sim_seconds"] / 4
+
+
+def _raw(port: int, head: bytes, body: bytes = b"") -> tuple[int, dict[str, str], bytes]:
+    """Send ``head`` and ``body`` on a socket and read the answer (status, headers, body)."""
+    import socket
+
+    with socket.create_connection(("127.0.0.1", port), timeout=30) as c:
+        c.sendall(head + body)
+        data = b""
+        while b"\r\n\r\n" not in data:
+            chunk = c.recv(65536)
+            if not chunk:
+                break
+            data += chunk
+        head_out, _, rest = data.partition(b"\r\n\r\n")
+        lines = head_out.decode("latin-1").split("\r\n")
+        headers = {k.lower(): v.strip() for k, v in (line.split(":", 1) for line in lines[1:] if ":" in line)}
+        n = int(headers.get("content-length", "0"))
+        while len(rest) < n:
+            chunk = c.recv(65536)
+            if not chunk:
+                break
+            rest += chunk
+    return int(lines[0].split()[1]), headers, rest
+
+
+def test_a_body_is_not_read_without_a_token_nor_past_its_limit(server):
+    big = 100 * 1024 * 1024
+    head = (
+        f"POST /api/trials HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+        f"Content-Length: {big}\r\n\r\n"
+    ).encode()
+    status, _, body = _raw(server.port, head, b"{" + b" " * 1000)  # 1 kB of the 100 MB sent: answered anyway
+    assert status == 401 and b"token" in body
+    authed = head.replace(b"Host:", f"Authorization: Bearer {OP}\r\nHost:".encode())
+    status, _, body = _raw(server.port, authed, b"{")
+    assert status == 413 and b"at most 1048576 bytes" in body
+    chunked = (
+        f"POST /api/trials HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer {OP}\r\n"
+        "Content-Type: application/json\r\nTransfer-Encoding: chunked\r\n\r\n"
+    ).encode()
+    piece = b"%x\r\n%s\r\n" % (65536, b" " * 65536)
+    status, _, body = _raw(server.port, chunked, piece * 17 + b"0\r\n\r\n")  # no length given: counted as read
+    assert status == 413, body
+
+
+def test_answers_carry_security_headers_and_a_foreign_host_is_refused(server):
+    for path in ("/", "/api/health"):
+        status, headers, _ = _raw(server.port, f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n".encode())
+        assert status == 200 and headers["x-content-type-options"] == "nosniff"
+        assert "frame-ancestors 'none'" in headers["content-security-policy"]
+    status, _, body = _raw(server.port, b"GET /api/health HTTP/1.1\r\nHost: evil.example\r\n\r\n")
+    assert status == 400 and b"Host" in body
+
+
+def test_nan_is_refused_and_times_are_utc_with_z(server):
+    import urllib.request
+
+    req = urllib.request.Request(
+        f"http://127.0.0.1:{server.port}/api/arms/left/target",
+        data=b'{"position": [NaN, 0.0, 0.02]}',
+        method="POST",
+        headers={"Content-Type": "application/json", "Authorization": f"Bearer {OP}"},
+    )
+    try:
+        urllib.request.urlopen(req, timeout=30)
+        raise AssertionError("NaN was accepted")
+    except urllib.error.HTTPError as e:
+        assert e.code == 422
+    status, created = server.call("POST", "/api/trials", {"arms": 1, "fragments": 0, "seed": 2})
+    _, trial = server.call("GET", f"/api/trials/{created['id']}", token=RE)  # type: ignore[index]
+    assert trial["created_at"].endswith("Z")  # type: ignore[index]

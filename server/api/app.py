@@ -19,6 +19,7 @@ from fastapi.staticfiles import StaticFiles
 
 from server.api import auth
 from server.api.auth import Tokens, load_or_create_tokens
+from server.api.guard import MAX_BODY, Guard
 from server.api.routes import arms, console, exports, labels, supervision, trials
 from server.api.schemas import Message
 from server.db import open_db
@@ -36,6 +37,8 @@ class Settings:
     calibration: Path | None = None
     viser_host: str = "127.0.0.1"
     viser_port: int | None = None  # the 3D console's port; None: no console
+    hosts: tuple[str, ...] | None = ("127.0.0.1", "localhost", "[::1]")  # Host names answered; None: any
+    max_body: int = MAX_BODY  # bytes a request body may have
 
 
 def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -> FastAPI:
@@ -47,15 +50,15 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         engine, factory = open_db(cfg.db)  # migrations applied at start-up
         app.state.factory = factory
-        app.state.tokens = tokens or load_or_create_tokens(cfg.tokens)
         app.state.worker = TrialWorker(factory, cfg.db, cfg.calibration)
+        app.state.worker.start()  # takes the robot first: a second server stops here, having printed nothing
+        app.state.tokens = tokens or load_or_create_tokens(cfg.tokens)
         app.state.scene = None
         if cfg.viser_port is not None:
             from server.scene import ConsoleScene
 
             app.state.scene = ConsoleScene(cfg.viser_host, cfg.viser_port, app.state.tokens, app.state.worker)
             app.state.worker.on_live = app.state.scene.update
-        app.state.worker.start()
         try:
             yield
         finally:
@@ -72,6 +75,12 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
         responses={401: {"model": Message}, 403: {"model": Message}},
     )
     app.add_exception_handler(RequestValidationError, _invalid)  # type: ignore[arg-type]
+    app.add_middleware(
+        Guard,  # type: ignore[arg-type]
+        role_of=lambda token: app.state.tokens.role_of(token),
+        hosts=cfg.hosts,
+        max_body=cfg.max_body,
+    )
     for router in ROUTERS:
         app.include_router(router)
     web = Path(__file__).resolve().parents[2] / "web"

@@ -2,18 +2,33 @@
 
 from __future__ import annotations
 
-from datetime import datetime
-from typing import Any, Literal
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PlainSerializer, field_validator, model_validator
 
 from autonomy.harness.labelling import FailureMode
 
+MAX_INT = 2**63 - 1  # SQLite's integers
 
-class TrialRequest(BaseModel):
+
+def _iso_z(d: datetime) -> str:
+    """A stored time (UTC, kept naive by SQLite) as ISO 8601 with ``Z``."""
+    aware = d.replace(tzinfo=UTC) if d.tzinfo is None else d.astimezone(UTC)
+    return aware.isoformat().replace("+00:00", "Z")
+
+
+UtcTime = Annotated[datetime, PlainSerializer(_iso_z, return_type=str, when_used="json")]
+
+
+class Body(BaseModel):
+    """A request body: no unknown fields, no NaN or infinity anywhere."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class TrialRequest(Body):
     """A trial to run: arms (1: the left arm alone), fragments, seed, profile, supervision, overrides."""
-
-    model_config = ConfigDict(extra="forbid")
 
     arms: Literal[1, 2] = 2
     fragments: int = Field(6, ge=0, le=12)
@@ -45,7 +60,9 @@ class TrialRequest(BaseModel):
             raise ValueError("a one-arm trial has only the left arm to drive")
         return self
 
-    overrides: list[str] = Field(default_factory=list, description="config overrides, e.g. execution.max_step_m=0.05")
+    overrides: list[Annotated[str, Field(max_length=200)]] = Field(
+        default_factory=list, max_length=100, description="config overrides, e.g. execution.max_step_m=0.05"
+    )
 
     @field_validator("overrides")
     @classmethod
@@ -54,6 +71,21 @@ class TrialRequest(BaseModel):
 
         with_overrides(profile("fast"), v)  # raises ValueError with the reason
         return v
+
+    @model_validator(mode="after")
+    def _the_trial_can_be_made(self) -> TrialRequest:
+        """The whole trial's configuration and its scene, made now: a bad value is a 422 here,
+        never a failure after the trial was queued."""
+        from autonomy.harness.trial import TrialSpec
+        from autonomy.sim.scene_gen import generate_scene
+
+        spec = TrialSpec(self.arms, self.fragments, self.seed, self.profile, tuple(self.overrides))
+        try:
+            config = spec.config()
+            generate_scene(config.sim.scene, spec.seed)
+        except (TypeError, KeyError, OverflowError) as e:
+            raise ValueError(f"overrides: {e}") from None
+        return self
 
 
 class TrialCreated(BaseModel):
@@ -65,9 +97,9 @@ class TrialOut(BaseModel):
 
     id: int
     status: Literal["queued", "running", "done", "failed", "cancelled"]
-    created_at: datetime
-    started_at: datetime | None
-    finished_at: datetime | None
+    created_at: UtcTime
+    started_at: UtcTime | None
+    finished_at: UtcTime | None
     arms: int
     fragments: int
     seed: int
@@ -92,7 +124,7 @@ class EventOut(BaseModel):
     kind: str
     arm: str | None
     payload: dict[str, Any]
-    created_at: datetime
+    created_at: UtcTime
 
 
 class EventList(BaseModel):
@@ -114,16 +146,16 @@ class PendingList(BaseModel):
     pending: list[PendingOut]
 
 
-class Decision(BaseModel):
+class Decision(Body):
     """An answer to a pending item: approve, reject or (detections only) edit."""
 
-    model_config = ConfigDict(extra="forbid")
-
-    pending_id: int
+    pending_id: int = Field(ge=1, le=MAX_INT)
     action: Literal["approve", "reject", "edit"]
-    drop: list[int] = Field(default_factory=list, description="edit: indices of detections that are not fragments")
-    add: list[tuple[float, float]] = Field(
-        default_factory=list, description="edit: world (x, y) of missed fragments [m]"
+    drop: list[Annotated[int, Field(ge=0, le=10_000)]] = Field(
+        default_factory=list, max_length=1000, description="edit: indices of detections that are not fragments"
+    )
+    add: list[tuple[Annotated[float, Field(ge=-1, le=1)], Annotated[float, Field(ge=-1, le=1)]]] = Field(
+        default_factory=list, max_length=100, description="edit: world (x, y) of missed fragments [m]"
     )
     note: str = Field("", max_length=500)
 
@@ -149,18 +181,14 @@ class Message(BaseModel):
     detail: str
 
 
-class ArmModeBody(BaseModel):
+class ArmModeBody(Body):
     """Hand an arm to a person (``manual``) or back to autonomy (``auto``)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     mode: Literal["auto", "manual"]
 
 
-class ArmTargetBody(BaseModel):
+class ArmTargetBody(Body):
     """Where a person wants the jaws: tip position in the world [m], jaw angle about z [rad]."""
-
-    model_config = ConfigDict(extra="forbid")
 
     position: tuple[float, float, float]
     jaw_angle: float = Field(1.5707963267948966, ge=-3.141592653589793, le=3.141592653589793)
@@ -170,15 +198,13 @@ class ArmTargetBody(BaseModel):
     )
 
 
-class LabelIn(BaseModel):
+class LabelIn(Body):
     """A failure mode a person observed (for trials with no sim truth, or to correct it)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     mode: FailureMode
     t: float | None = Field(None, ge=0, description="trial seconds, if known")
     arm: Literal["left", "right", ""] = ""
-    fragment: int = Field(-1, ge=-1)
+    fragment: int = Field(-1, ge=-1, le=MAX_INT)
     detail: str = Field("", max_length=2000)
 
 
@@ -191,7 +217,7 @@ class FailureOut(BaseModel):
     detail: str
     source: str
     by: str
-    created_at: datetime
+    created_at: UtcTime
 
 
 class FailureList(BaseModel):
@@ -199,9 +225,7 @@ class FailureList(BaseModel):
     failures: list[FailureOut]
 
 
-class NoteIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
+class NoteIn(Body):
     text: str = Field(min_length=1, max_length=10000)
 
 
@@ -209,7 +233,7 @@ class NoteOut(BaseModel):
     id: int
     by: str
     text: str
-    created_at: datetime
+    created_at: UtcTime
 
 
 class NoteList(BaseModel):
@@ -227,10 +251,8 @@ class ConsoleInfo(BaseModel):
     activity: str = Field("", description="what the robot is busy with before the next trial can start")
 
 
-class JawsBody(BaseModel):
+class JawsBody(Body):
     """Close or open a manual arm's jaws where it is."""
-
-    model_config = ConfigDict(extra="forbid")
 
     closed: bool
 

@@ -15,12 +15,25 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     db = Path(args.db)
     viser_port = None if args.no_console else args.viser_port
+    for port, flag, host in (
+        (args.port, "--port", args.host),
+        (viser_port, "--viser-port", args.viser_host or args.host),
+    ):
+        if port is not None and not _free(host, port):
+            print(f"error: port {port} on {host} is taken: choose another with {flag}", file=sys.stderr)
+            return 2
+    busy = _robot_holder(db)
+    if busy is not None:
+        print(f"error: another server (pid {busy}) runs the robot of {db}: stop it first", file=sys.stderr)
+        return 2
+    hosts = None if args.host in ("0.0.0.0", "::") and not args.allowed_host else _hosts(args.host, args.allowed_host)
     settings = Settings(
         db=db,
         tokens=db.parent / "tokens.json",
         calibration=args.calibration,
         viser_host=args.viser_host or args.host,
         viser_port=viser_port,
+        hosts=hosts,
     )
     print(
         f"debride: the console at http://{args.host}:{args.port}/ (API docs at /docs), database {db}", file=sys.stderr
@@ -29,6 +42,44 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"debride: the 3D scene at http://{settings.viser_host}:{viser_port}/", file=sys.stderr)
     uvicorn.run(create_app(settings), host=args.host, port=args.port, workers=1, log_level=args.log_level)
     return 0
+
+
+def _free(host: str, port: int) -> bool:
+    """Whether ``port`` can be bound on ``host`` now (checked before anything is printed)."""
+    import socket
+
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def _robot_holder(db: Path) -> str | None:
+    """The pid of the server that holds the robot of ``db`` (its lock beside it), or None."""
+    import fcntl
+    import os
+
+    lock = Path(f"{db}.server.lock")
+    if not lock.exists():
+        return None
+    fd = os.open(lock, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+    finally:
+        os.close(fd)
+    return None
+
+
+def _hosts(host: str, extra: list[str] | None) -> tuple[str, ...]:
+    """The Host names the server answers to: its address, this machine's loopback names, and more."""
+    names = {host.lower(), "127.0.0.1", "localhost", "[::1]"} if host in ("127.0.0.1", "localhost", "::1") else {host}
+    return tuple(sorted(names | {h.lower() for h in extra or ()}))
 
 
 def cmd_db(args: argparse.Namespace) -> int:
@@ -52,6 +103,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     v.add_argument("--viser-port", type=int, default=8080, help="the 3D console's port (default 8080)")
     v.add_argument("--viser-host", help="address the 3D console binds (default: as --host)")
     v.add_argument("--no-console", action="store_true", help="serve the API and page without the 3D console")
+    v.add_argument(
+        "--allowed-host",
+        action="append",
+        metavar="NAME",
+        help="another Host name the server answers to (repeatable; with --host 0.0.0.0 and none given: any)",
+    )
     v.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
     v.set_defaults(func=cmd_serve)
     d = sub.add_parser("db", help="the trial database")

@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
-from fastapi import HTTPException, Request
+from typing import Annotated
+
+from fastapi import HTTPException, Path, Query, Request
 from sqlalchemy import select
 
 from server.api.schemas import EventOut, TrialOut
 from server.models import EventRow, Trial
 from server.worker import TrialWorker
+
+MAX_ID = 2**63 - 1  # SQLite's integers: a larger id is a 422, never an overflow
+TrialId = Annotated[int, Path(ge=1, le=MAX_ID, description="a trial's id")]
+After = Annotated[int, Query(ge=0, le=MAX_ID, description="only events after this sequence number")]
 
 
 def trial_or_404(request: Request, trial_id: int) -> Trial:

@@ -13,6 +13,7 @@ from fastapi.responses import PlainTextResponse
 
 from autonomy.harness.report import table1
 from server.api.auth import READ
+from server.api.routes.common import MAX_ID
 from server.export import TABLES, TrialFilter, export
 
 router = APIRouter(tags=["export"])
@@ -25,7 +26,7 @@ def _naive(d: datetime | None) -> datetime | None:
 
 
 def trial_filter(
-    trials: str | None = Query(None, description="comma-separated trial ids"),
+    trials: str | None = Query(None, max_length=200_000, description="comma-separated trial ids"),
     profile: str | None = None,
     arms: int | None = Query(None, ge=1, le=2, description="1 or 2"),
     since: datetime | None = Query(None, description="created at or after (UTC, ISO 8601)"),
@@ -33,9 +34,11 @@ def trial_filter(
 ) -> TrialFilter:
     try:
         ids = tuple(int(x) for x in trials.split(",")) if trials else ()
-        return TrialFilter(ids, profile, arms, _naive(since), _naive(until))
     except ValueError as e:
         raise HTTPException(422, f"trials: expected comma-separated ids ({e})") from None
+    if len(ids) > 10000 or any(not 1 <= i <= MAX_ID for i in ids):
+        raise HTTPException(422, f"trials: at most 10000 ids, each from 1 to {MAX_ID}")
+    return TrialFilter(ids, profile, arms, _naive(since), _naive(until))
 
 
 @router.get("/api/export/{table}.csv", response_class=PlainTextResponse)

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Depends, Request
 from sqlalchemy import select
 
 from server.api.auth import OPERATE, READ
-from server.api.routes.common import trial_or_404
+from server.api.routes.common import TrialId, trial_or_404
 from server.api.schemas import FailureList, FailureOut, LabelIn, NoteIn, NoteList, NoteOut
 from server.models import FailureRow, NoteRow
 
@@ -14,7 +14,7 @@ router = APIRouter(tags=["labels"])
 
 
 @router.get("/api/trials/{trial_id}/failures", response_model=FailureList)
-def failures(trial_id: int, request: Request, _role: str = Depends(READ)) -> FailureList:
+def failures(trial_id: TrialId, request: Request, _role: str = Depends(READ)) -> FailureList:
     """Every failure mode of the trial: labelled by the sim's truth or by a person."""
     trial_or_404(request, trial_id)
     q = select(FailureRow).where(FailureRow.trial_id == trial_id).order_by(FailureRow.id)
@@ -24,7 +24,7 @@ def failures(trial_id: int, request: Request, _role: str = Depends(READ)) -> Fai
 
 
 @router.post("/api/trials/{trial_id}/labels", status_code=201, response_model=FailureOut)
-def add_label(trial_id: int, body: LabelIn, request: Request, role: str = Depends(OPERATE)) -> FailureOut:
+def add_label(trial_id: TrialId, body: LabelIn, request: Request, role: str = Depends(OPERATE)) -> FailureOut:
     trial_or_404(request, trial_id)
     row = FailureRow(trial_id=trial_id, source="person", by=role, **body.model_dump())
     with request.app.state.factory() as s:
@@ -34,7 +34,7 @@ def add_label(trial_id: int, body: LabelIn, request: Request, role: str = Depend
 
 
 @router.get("/api/trials/{trial_id}/notes", response_model=NoteList)
-def notes(trial_id: int, request: Request, _role: str = Depends(READ)) -> NoteList:
+def notes(trial_id: TrialId, request: Request, _role: str = Depends(READ)) -> NoteList:
     trial_or_404(request, trial_id)
     q = select(NoteRow).where(NoteRow.trial_id == trial_id).order_by(NoteRow.id)
     with request.app.state.factory() as s:
@@ -44,7 +44,7 @@ def notes(trial_id: int, request: Request, _role: str = Depends(READ)) -> NoteLi
 
 
 @router.post("/api/trials/{trial_id}/notes", status_code=201, response_model=NoteOut)
-def add_note(trial_id: int, body: NoteIn, request: Request, role: str = Depends(OPERATE)) -> NoteOut:
+def add_note(trial_id: TrialId, body: NoteIn, request: Request, role: str = Depends(OPERATE)) -> NoteOut:
     trial_or_404(request, trial_id)
     row = NoteRow(trial_id=trial_id, by=role, text=body.text)
     with request.app.state.factory() as s:

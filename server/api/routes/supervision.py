@@ -8,7 +8,7 @@ from fastapi import APIRouter, Depends, HTTPException, Request
 
 from autonomy.ports import DetectionDecision, PlanDecision
 from server.api.auth import OPERATE, READ
-from server.api.routes.common import trial_or_404, worker_of
+from server.api.routes.common import TrialId, trial_or_404, worker_of
 from server.api.schemas import Decision, DecisionOut, EstopState, Message, PendingList, PendingOut
 
 router = APIRouter()
@@ -23,7 +23,7 @@ def _supervisor(request: Request, trial_id: int) -> Any:
 
 
 @router.get("/api/trials/{trial_id}/pending", response_model=PendingList, tags=["supervision"])
-def pending(trial_id: int, request: Request, _role: str = Depends(READ)) -> PendingList:
+def pending(trial_id: TrialId, request: Request, _role: str = Depends(READ)) -> PendingList:
     t = trial_or_404(request, trial_id)
     worker = worker_of(request)
     if t.status != "running" or worker.running != trial_id or worker.supervisor is None:
@@ -33,7 +33,7 @@ def pending(trial_id: int, request: Request, _role: str = Depends(READ)) -> Pend
 
 
 @router.post("/api/trials/{trial_id}/decisions", response_model=DecisionOut, tags=["supervision"])
-def decide(trial_id: int, body: Decision, request: Request, role: str = Depends(OPERATE)) -> DecisionOut:
+def decide(trial_id: TrialId, body: Decision, request: Request, role: str = Depends(OPERATE)) -> DecisionOut:
     sup = _supervisor(request, trial_id)
     try:
         kind = sup.kind_of(body.pending_id)

@@ -13,7 +13,7 @@ from sqlalchemy import select
 
 from autonomy.harness.trial import TrialSpec
 from server.api.auth import OPERATE, READ
-from server.api.routes.common import events_after, trial_or_404, trial_out, worker_of
+from server.api.routes.common import After, TrialId, events_after, trial_or_404, trial_out, worker_of
 from server.api.schemas import EventList, Message, TrialCreated, TrialList, TrialOut, TrialRequest
 from server.models import Trial
 from server.store import create_trial
@@ -50,7 +50,7 @@ def list_trials(
 
 
 @router.get("/api/trials/{trial_id}", response_model=TrialOut, responses={404: {"model": Message}})
-def get_trial(trial_id: int, request: Request, _role: str = Depends(READ)) -> TrialOut:
+def get_trial(trial_id: TrialId, request: Request, _role: str = Depends(READ)) -> TrialOut:
     return trial_out(trial_or_404(request, trial_id))
 
 
@@ -59,7 +59,7 @@ def get_trial(trial_id: int, request: Request, _role: str = Depends(READ)) -> Tr
     response_model=TrialOut,
     responses={404: {"model": Message}, 409: {"model": Message}},
 )
-def cancel_trial(trial_id: int, request: Request, _role: str = Depends(OPERATE)) -> TrialOut:
+def cancel_trial(trial_id: TrialId, request: Request, _role: str = Depends(OPERATE)) -> TrialOut:
     t = trial_or_404(request, trial_id)
     if not worker_of(request).cancel(trial_id):
         raise HTTPException(409, f"trial {trial_id} is {t.status}: only a queued or running trial can be cancelled")
@@ -68,9 +68,9 @@ def cancel_trial(trial_id: int, request: Request, _role: str = Depends(OPERATE))
 
 @router.get("/api/trials/{trial_id}/events", response_model=EventList, responses={404: {"model": Message}})
 def trial_events(
-    trial_id: int,
+    trial_id: TrialId,
     request: Request,
-    after: int = Query(0, ge=0, description="only events after this sequence number"),
+    after: After = 0,
     limit: int = Query(1000, ge=1, le=10000),
     _role: str = Depends(READ),
 ) -> EventList:
@@ -81,7 +81,7 @@ def trial_events(
 
 @router.get("/api/trials/{trial_id}/stream", responses={404: {"model": Message}})
 async def trial_stream(
-    trial_id: int, request: Request, after: int = Query(0, ge=0), _role: str = Depends(READ)
+    trial_id: TrialId, request: Request, after: After = 0, _role: str = Depends(READ)
 ) -> StreamingResponse:
     """Server-Sent Events: each stored event as it is committed, until the trial ends."""
     trial_or_404(request, trial_id)
