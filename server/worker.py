@@ -32,6 +32,7 @@ from server.store import fail_trial, mark_stopping, run_and_store
 from server.supervision import ServerSideSupervisor, TrialSideSupervisor
 
 _SPAWN = mp.get_context("spawn")  # a fresh interpreter: forking a threaded server is not safe
+TRUTH_TAP = "DEBRIDE_TRUTH_TAP"  # a folder for a benchmark's record of the true arms (autonomy.harness.truth_tap)
 HALTED = 4  # the exit code of a robot process that the e-stop halted
 LIVE_QUEUE = 90  # snapshots in flight to the console (3 s at 30 Hz) before the newest are dropped
 
@@ -52,6 +53,7 @@ def trial_process(
 
     ``channel``: the e-stop and the heartbeat, polled at every servo tick. ``live``: a queue for
     the console's snapshots of the trial (dropped when the console lags)."""
+    import os
     import queue as queues
     import sys
 
@@ -92,6 +94,10 @@ def trial_process(
             pass  # the console is behind: it gets the next one
 
     kw: dict[str, Any] = {"pace": pace, "live": publish if live is not None else None}
+    if os.environ.get(TRUTH_TAP):  # a benchmark watching the true arms from outside (bench/estop.py)
+        from autonomy.harness.truth_tap import TruthTap
+
+        kw["tap"] = TruthTap(Path(os.environ[TRUTH_TAP]) / f"trial-{tid}.tap")
     try:
         run_and_store(factory, spec, calib, config, trial_id=tid, supervisor=sup, stop=stop, on_event=progress, **kw)
     finally:
@@ -115,8 +121,13 @@ def calibration_process(
 
     stop = RobotSide(channel, parent_alive)
     config = TrialSpec(*spec).config()
+    tap = None
+    if os.environ.get(TRUTH_TAP):
+        from autonomy.harness.truth_tap import TruthTap
+
+        tap = TruthTap(Path(os.environ[TRUTH_TAP]) / "calibration.tap")
     try:
-        load_or_calibrate(path, config, lambda m: progress.put(m), stop=stop.is_set)
+        load_or_calibrate(path, config, lambda m: progress.put(m), stop=stop.is_set, tap=tap)
     except ArmsHalted:
         os._exit(HALTED)
 

@@ -219,11 +219,12 @@ def load_or_calibrate(
     progress: Progress | None = None,
     poses: int | None = None,
     stop: Callable[[], bool] | None = None,
+    tap: Callable[[SimWorld, float], None] | None = None,
 ) -> StereoCalibration:
     """The rig's calibration from ``path``, or made now on an empty copy of the rig and saved there.
 
     ``stop``: polled at every servo tick of the calibration's motions; True halts the arms there
-    and raises ``ArmsHalted`` (nothing is saved)."""
+    and raises ``ArmsHalted`` (nothing is saved). ``tap``: told after every servo tick (a benchmark)."""
     told = progress or (lambda _m: None)
 
     def say(message: str) -> None:  # the board views move no arm: the stop is seen between them too
@@ -242,6 +243,8 @@ def load_or_calibrate(
     say(f"calibrating the rig (once; saved to {p}) ...")
     world = SimWorld(replace(config.sim, scene=replace(config.sim.scene, fragments=0)), seed=0)
     world.arm_group().halt_when(stop)
+    if tap is not None:
+        world.tap = lambda t: tap(world, t)
     calib = calibrate_sim_rig(world, progress=say)
     calibrate_error_models(world, calib, ERROR_POSES if poses is None else poses, progress=say)
     p.parent.mkdir(parents=True, exist_ok=True)

@@ -244,6 +244,7 @@ def run_trial(
     config: Config | None = None,
     pace: float | None = None,
     live: Callable[[LiveMessage], None] | None = None,
+    tap: Callable[[SimWorld, float], None] | None = None,
 ) -> TrialResult:
     """Run one trial; events go to ``sink`` (after truth labelling) as they happen.
 
@@ -251,7 +252,8 @@ def run_trial(
     trial ``stopped``; a ``bind(arm_group)`` method, if it has one, is handed the arms first.
     ``pace``: hold sim time to this multiple of real time (a console trial a person follows);
     None runs as fast as the computer allows. ``live``: called with snapshots of belief and
-    truth (:class:`autonomy.harness.live.LiveFeed`), the first being the static scene.
+    truth (:class:`autonomy.harness.live.LiveFeed`), the first being the static scene. ``tap``:
+    called with the world and sim time after every servo tick (a benchmark watching the truth).
     """
     wall0 = time.perf_counter()
     cfg = config or spec.config()
@@ -271,6 +273,8 @@ def run_trial(
             stop.bind(group)
         group.halt_when(stop.is_set)  # type: ignore[attr-defined]
     _watch(world, executor, pace, live)
+    if tap is not None:
+        world.tap = lambda t: tap(world, t)
     monitor = None
     if cfg.safety.monitor:
         ests = {arm: monitor_estimator(slot.est) for arm, slot in executor.slots.items()}

@@ -181,6 +181,7 @@ class SimWorld:
         self._spans: dict[int, float] = {}
         self._checker = ContactChecker(self.scene.receptacle.walls())
         self._watch: Callable[[float], None] | None = None
+        self.tap: Callable[[float], None] | None = None  # harness: told after every servo tick (a bench's truth)
         self._watch_period, self._watch_next = 1 / 30, 0.0
         self._arms: dict[ArmSide, _ArmState] = {}
         for i, arm in enumerate(ARMS):
@@ -343,6 +344,8 @@ class SimWorld:
                 self.servo.on_tick(self.t)
             self.t += step
             self._step(step)
+            if self.tap is not None:
+                self.tap(self.t)
             self._notify()
         for a in ARMS:
             self._arms[a].cable.advance_drift(self.t)

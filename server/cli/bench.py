@@ -12,6 +12,7 @@ BENCHMARKS = (
     "api",
     "scene",
     "safety",
+    "estop",
 )  # each bench/<name>.py has main(argv)
 
 
