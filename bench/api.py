@@ -57,6 +57,19 @@ class ServerProcess:
         self.proc: subprocess.Popen[bytes] | None = None
 
     def start(self) -> ServerProcess:
+        """Start the server and wait until it answers."""
+        self.launch()
+        for _ in range(400):
+            try:
+                if self.call("GET", "/api/health")[0] == 200:
+                    return self
+            except OSError:
+                pass
+            time.sleep(0.05)
+        raise RuntimeError("the server did not come up")
+
+    def launch(self) -> None:
+        """Start the server's process, without waiting for it."""
         env = {**os.environ, "DEBRIDE_OPERATOR_TOKEN": self.tokens[0], "DEBRIDE_RESEARCHER_TOKEN": self.tokens[1]}
         cmd = [
             sys.executable,
@@ -72,14 +85,6 @@ class ServerProcess:
             cmd += ["--calibration", str(self.calibration)]
         cmd += ["--viser-port", str(self.viser_port)] if self.viser_port is not None else ["--no-console"]
         self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        for _ in range(400):
-            try:
-                if self.call("GET", "/api/health")[0] == 200:
-                    return self
-            except OSError:
-                pass
-            time.sleep(0.05)
-        raise RuntimeError("the server did not come up")
 
     def stop(self, sig: int = signal.SIGTERM) -> None:
         assert self.proc is not None

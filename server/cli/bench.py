@@ -13,6 +13,7 @@ BENCHMARKS = (
     "scene",
     "safety",
     "estop",
+    "kill",
 )  # each bench/<name>.py has main(argv)
 
 
