@@ -1,6 +1,7 @@
 """The 3D console (viser): the robot, the worksurface and what the robot believes, live.
 
-Runs in the server's process on its own port (127.0.0.1 by default). The static geometry (the
+Runs in the server's process on a port of this machine only, behind the API's door
+(``server.api.scene_door``): a browser reaches it at the API's ``/scene/``. The static geometry (the
 worksurface, the receptacle) is sent once; after that each frame moves a few nodes: each
 arm's shaft, wrist and jaws at their estimated pose and, faint, at their true pose (sim
 only), the plans under way with the current step bright, the detections, the true fragments,
@@ -79,9 +80,17 @@ CLOUD = (30, 30, 220)
 class ConsoleScene:
     """The live 3D view of the running trial, and the gizmos a person drives a manual arm with."""
 
-    def __init__(self, host: str, port: int, tokens: Tokens, worker: Any) -> None:
+    def __init__(self, host: str, port: int, tokens: Tokens, worker: Any, door: Any = None) -> None:
+        """``door``: a ``server.api.scene_door.Door`` whose secret viser then requires of every
+        request (the API's relay has it; no page can send it). None: viser answers anyone (tests)."""
         self.tokens, self.worker = tokens, worker
-        self.viser = GuardedViser(host, port)
+        if door is None:
+            self.viser = GuardedViser(host, port)
+        else:
+            from server.api.scene_door import viser_behind
+
+            with viser_behind(door):
+                self.viser = GuardedViser(host, port)
         self.port = self.viser.get_port()
         self._lock = threading.Lock()
         self._tokens: dict[int, str] = {}  # client id -> the token that client entered

@@ -155,3 +155,39 @@ def test_a_drag_out_of_reach_is_brought_back_along_the_line_and_a_request_is_ref
 
     assert reachable(p) and not reachable(a + min(s + 0.01, 1.0) * (b - a))  # as far as it goes, no further
     assert worker.supervisor.modes["right"].target is not None
+
+
+def test_the_scene_is_behind_the_api_with_a_ticket_and_the_consoles_origin(tmp_path):
+    import urllib.error
+    import urllib.request
+
+    from websockets.exceptions import InvalidStatus
+
+    from bench.api import ServerProcess
+
+    op, re_ = "operator-token-for-scene", "researcher-token-for-scene"
+    server = ServerProcess(tmp_path, None, op, re_, console=True).start()
+    try:
+        base = f"127.0.0.1:{server.port}"
+        _, info = server.call("GET", "/api/console")
+        url = info["scene_url"]  # type: ignore[index]
+        assert url.startswith("/scene/?ticket=") and op not in url
+        assert server.call("GET", "/api/console", token="researcher")[1]["scene_url"] is None  # type: ignore[index]
+        with urllib.request.urlopen(f"http://{base}{url}", timeout=30) as r:  # the client page, with its ticket
+            assert r.status == 200 and b'<div id="root">' in r.read()
+        with pytest.raises(urllib.error.HTTPError) as no_ticket:
+            urllib.request.urlopen(f"http://{base}/scene/", timeout=30)
+        assert no_ticket.value.code == 401
+        sub = [f"viser-v{viser.__version__}"]
+        with connect(f"ws://{base}{url}", subprotocols=sub, origin=f"http://{base}") as ws:  # as the page's iframe
+            assert len(ws.recv(timeout=30)) > 0  # viser speaks, through the relay
+        for target, origin in ((f"ws://{base}{url}", "http://evil.example"), (f"ws://{base}/scene/", f"http://{base}")):
+            with pytest.raises(Exception) as refused:  # a foreign page, or no ticket
+                with connect(target, subprotocols=sub, origin=origin) as ws:
+                    ws.recv(timeout=10)
+            assert not isinstance(refused.value, TimeoutError)
+        with pytest.raises(InvalidStatus) as direct:  # viser's own port: only the relay gets in
+            connect(f"ws://127.0.0.1:{server.viser_port}/", subprotocols=sub)
+        assert direct.value.response.status_code == 403
+    finally:
+        server.stop()

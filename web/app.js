@@ -66,10 +66,10 @@ async function checkToken() {
     badge.className = `badge ${me.role}`;
     const info = await api("GET", "/api/console");
     state.workspace = info.workspace;
-    if (info.port) {
-      const url = `${location.protocol}//${location.hostname}:${info.port}/`;
+    if (info.scene_url) {  // same origin, with a ticket: the token never goes into a URL
+      const url = new URL(info.scene_url, location.href).href;
       $("#console-link").href = url;
-      if ($("#console").src !== url) $("#console").src = url;
+      if (!$("#console").src.startsWith(url.split("?")[0]) || !state.sceneOpen) { $("#console").src = url; state.sceneOpen = true; }
     }
     drawMap();
   } catch (e) {

@@ -17,10 +17,11 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from server.api import auth
+from server.api import auth, scene_door
 from server.api.auth import Tokens, load_or_create_tokens
 from server.api.guard import MAX_BODY, Guard
 from server.api.routes import arms, console, exports, labels, supervision, trials
+from server.api.scene_door import Door
 from server.api.schemas import Message
 from server.db import open_db
 from server.worker import TrialWorker
@@ -35,8 +36,8 @@ class Settings:
     db: Path = Path("out") / "debride.sqlite"
     tokens: Path = Path("out") / "tokens.json"
     calibration: Path | None = None
-    viser_host: str = "127.0.0.1"
-    viser_port: int | None = None  # the 3D console's port; None: no console
+    viser_port: int | None = None  # viser's own port on 127.0.0.1 (0: any free one); None: no 3D console
+    scene_viewers: str = "operator"  # who may watch the 3D scene: operator, researcher or anyone
     hosts: tuple[str, ...] | None = ("127.0.0.1", "localhost", "[::1]")  # Host names answered; None: any
     max_body: int = MAX_BODY  # bytes a request body may have
 
@@ -54,10 +55,13 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
         app.state.worker.start()  # takes the robot first: a second server stops here, having printed nothing
         app.state.tokens = tokens or load_or_create_tokens(cfg.tokens)
         app.state.scene = None
+        app.state.door = Door(cfg.scene_viewers)
         if cfg.viser_port is not None:
             from server.scene import ConsoleScene
 
-            app.state.scene = ConsoleScene(cfg.viser_host, cfg.viser_port, app.state.tokens, app.state.worker)
+            app.state.scene = ConsoleScene(
+                "127.0.0.1", cfg.viser_port, app.state.tokens, app.state.worker, app.state.door
+            )
             app.state.worker.on_live = app.state.scene.update
         try:
             yield
@@ -83,6 +87,7 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
     )
     for router in ROUTERS:
         app.include_router(router)
+    app.include_router(scene_door.router)
     web = Path(__file__).resolve().parents[2] / "web"
     if web.is_dir():  # the page: static files, no build step
         app.mount("/", StaticFiles(directory=web, html=True), name="web")

@@ -15,7 +15,7 @@ MAX_BODY = 1 << 20  # bytes a request body may have (1 MiB)
 BODY_METHODS = {b"POST", b"PUT", b"PATCH", b"DELETE"}
 CSP = (
     "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; "
-    "connect-src 'self'; frame-src 'self' http: https:; object-src 'none'; base-uri 'none'; "
+    "connect-src 'self'; frame-src 'self'; object-src 'none'; base-uri 'none'; "
     "form-action 'self'; frame-ancestors 'none'"
 )
 HEADERS = [

@@ -242,9 +242,10 @@ class NoteList(BaseModel):
 
 
 class ConsoleInfo(BaseModel):
-    """The 3D console: its port on the server's host (None: not running), snapshots drawn, their rate."""
+    """The 3D console: where its scene is (None: not running, or not for this role), snapshots
+    drawn, their rate."""
 
-    port: int | None
+    scene_url: str | None = Field(description="the 3D scene on this server, with a ticket for the caller's role")
     frames: int
     rate_hz: float
     workspace: list[list[float]] = Field(description="x, y, z ranges [m] a manual target may take")

@@ -15,11 +15,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     db = Path(args.db)
     viser_port = None if args.no_console else args.viser_port
-    for port, flag, host in (
-        (args.port, "--port", args.host),
-        (viser_port, "--viser-port", args.viser_host or args.host),
-    ):
-        if port is not None and not _free(host, port):
+    for port, flag, host in ((args.port, "--port", args.host), (viser_port, "--viser-port", "127.0.0.1")):
+        if port and not _free(host, port):
             print(f"error: port {port} on {host} is taken: choose another with {flag}", file=sys.stderr)
             return 2
     busy = _robot_holder(db)
@@ -31,15 +28,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
         db=db,
         tokens=db.parent / "tokens.json",
         calibration=args.calibration,
-        viser_host=args.viser_host or args.host,
         viser_port=viser_port,
         hosts=hosts,
+        scene_viewers=args.scene_viewers,
     )
     print(
         f"debride: the console at http://{args.host}:{args.port}/ (API docs at /docs), database {db}", file=sys.stderr
     )
     if viser_port is not None:
-        print(f"debride: the 3D scene at http://{settings.viser_host}:{viser_port}/", file=sys.stderr)
+        print(
+            f"debride: the 3D scene in the console (for {args.scene_viewers}), at /scene/ with a ticket",
+            file=sys.stderr,
+        )
     uvicorn.run(create_app(settings), host=args.host, port=args.port, workers=1, log_level=args.log_level)
     return 0
 
@@ -100,8 +100,18 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     v.add_argument("--port", type=int, default=8000, help="port (default 8000)")
     v.add_argument("--db", default="out/debride.sqlite", help="SQLite file (default out/debride.sqlite)")
     v.add_argument("--calibration", help="calibration file (default out/calibration.json; made if missing)")
-    v.add_argument("--viser-port", type=int, default=8080, help="the 3D console's port (default 8080)")
-    v.add_argument("--viser-host", help="address the 3D console binds (default: as --host)")
+    v.add_argument(
+        "--viser-port",
+        type=int,
+        default=0,
+        help="viser's own port, on 127.0.0.1 and behind the API (default 0: any free one)",
+    )
+    v.add_argument(
+        "--scene-viewers",
+        choices=("operator", "researcher", "anyone"),
+        default="operator",
+        help="who may watch the 3D scene (default operator)",
+    )
     v.add_argument("--no-console", action="store_true", help="serve the API and page without the 3D console")
     v.add_argument(
         "--allowed-host",

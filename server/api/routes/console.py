@@ -19,11 +19,13 @@ def health() -> Message:
 
 
 @router.get("/api/console", response_model=ConsoleInfo)
-def console(request: Request, _role: str = Depends(READ)) -> ConsoleInfo:
-    """Where the 3D console is (its port on this host), and how fast it is drawing."""
-    scene = request.app.state.scene
+def console(request: Request, role: str = Depends(READ)) -> ConsoleInfo:
+    """Where the 3D scene is (a URL on this server, with a ticket for this role when it may
+    watch), and how fast it is drawing."""
+    scene, door = request.app.state.scene, request.app.state.door
     workspace = [list(r) for r in teleop.WORKSPACE_M]
-    port, frames, rate = (None, 0, 0.0) if scene is None else (scene.port, scene.applied, scene.rate_hz())
+    frames, rate = (0, 0.0) if scene is None else (scene.applied, scene.rate_hz())
+    url = f"/scene/?ticket={door.ticket(role)}" if scene is not None and door.allowed(role) else None
     return ConsoleInfo(
-        port=port, frames=frames, rate_hz=rate, workspace=workspace, activity=worker_of(request).activity
+        scene_url=url, frames=frames, rate_hz=rate, workspace=workspace, activity=worker_of(request).activity
     )
