@@ -19,6 +19,7 @@ from typing import Any
 BEAT_S = 0.02  # the server beats this often [s]
 WATCHDOG_S = 0.1  # a robot process holds its arms when the last beat is older than this [s]
 _STOP, _BEAT, _LIMIT = 0, 1, 2
+_HOLD = {"left": 3, "right": 4}  # an arm to halt at the next tick (a manual arm whose driver went quiet)
 
 
 class Channel:
@@ -28,7 +29,7 @@ class Channel:
     def __init__(self, ctx: Any, watchdog_s: float = WATCHDOG_S) -> None:
         if not watchdog_s >= 0:
             raise ValueError(f"a watchdog limit is >= 0 s (0: none), not {watchdog_s!r}")
-        self.mem = ctx.RawArray("d", 3)
+        self.mem = ctx.RawArray("d", 5)
         self.mem[_BEAT], self.mem[_LIMIT] = time.monotonic(), float(watchdog_s)
 
     # the server's side
@@ -42,11 +43,17 @@ class Channel:
     def beat(self) -> None:
         self.mem[_BEAT] = time.monotonic()
 
+    def hold(self, arm: str) -> None:
+        """Halt one arm at the robot process's next servo tick (not latched)."""
+        self.mem[_HOLD[arm]] = 1.0
+
 
 class Heart:
-    """The server's heartbeat: a thread that beats every channel it is given, every ``BEAT_S``."""
+    """The server's heartbeat: a thread that beats every channel it is given, every ``BEAT_S``,
+    and calls ``on_beat`` (the manual arms' deadman) as often."""
 
-    def __init__(self) -> None:
+    def __init__(self, on_beat: Callable[[], None] | None = None) -> None:
+        self.on_beat = on_beat
         self._channels: list[Channel] = []
         self._lock = threading.Lock()
         self._closed = threading.Event()
@@ -73,6 +80,11 @@ class Heart:
             with self._lock:
                 for ch in self._channels:
                     ch.beat()
+            if self.on_beat is not None:
+                try:
+                    self.on_beat()
+                except Exception as e:  # noqa: BLE001 - the heartbeat never stops
+                    print(f"heartbeat: {type(e).__name__}: {e}")
 
 
 class RobotSide:
@@ -102,6 +114,11 @@ class RobotSide:
     def is_set(self) -> bool:
         if self.mem[_STOP] != 0.0:
             return True
+        for arm, k in _HOLD.items():
+            if self.mem[k] != 0.0:
+                self.mem[k] = 0.0
+                if self.group is not None and arm in self.group.arms:
+                    self.group.halt_arm(arm)
         limit = self.mem[_LIMIT]
         if limit > 0 and self.clock() - self.mem[_BEAT] > limit:
             self._hold(limit)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import itertools
 import queue
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -184,6 +185,7 @@ class ServerSideSupervisor:
         self._lock = threading.Lock()
         self._pending: dict[int, Pending] = {}
         self._modes: dict[str, ArmMode] = {"left": ArmMode(), "right": ArmMode()}
+        self.last_word: dict[str, float] = {"left": 0.0, "right": 0.0}  # monotonic s of each arm's driver's last word
         self._closed = threading.Event()
         self._reader = threading.Thread(target=self._read, name="supervision-reader", daemon=True)
         self._reader.start()
@@ -230,4 +232,15 @@ class ServerSideSupervisor:
     def set_mode(self, arm: str, mode: ArmMode) -> None:
         with self._lock:
             self._modes[arm] = mode
+            self.last_word[arm] = time.monotonic()
         self.modes.put(_mode_message(arm, mode))
+
+    def keep_alive(self, arm: str) -> None:
+        """The person driving a manual arm is still there (the deadman's word, without a new target)."""
+        with self._lock:
+            self.last_word[arm] = time.monotonic()
+
+    def quiet_for(self, arm: str) -> float:
+        """Seconds since the last word about ``arm`` [s]."""
+        with self._lock:
+            return time.monotonic() - self.last_word[arm]

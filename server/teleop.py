@@ -114,3 +114,14 @@ def set_jaws(worker: Any, arm: str, closed: bool, role: str) -> str:
         raise Refused(409, f"the {arm} arm is under autonomy: switch it to manual first")
     sup.set_mode(arm, ArmMode("manual", current.target, closed, role, current.speed_mps))
     return f"{arm} arm: jaws {'closed' if closed else 'open'}"
+
+
+def keep_alive(worker: Any, arm: str) -> str:
+    """The person driving a manual arm is still there: it goes on to its target (the deadman's
+    word; without one for ``worker.deadman_s`` the arm holds where it is)."""
+    _arm(arm)
+    sup = _supervisor(worker)
+    if sup.arm_mode(arm).mode != "manual":
+        raise Refused(409, f"the {arm} arm is under autonomy: only a manual arm is kept going")
+    sup.keep_alive(arm)
+    return f"{arm} arm: still driven"

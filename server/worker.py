@@ -31,6 +31,7 @@ from server.models import Trial
 from server.store import fail_trial, mark_stopping, run_and_store
 from server.supervision import ServerSideSupervisor, TrialSideSupervisor
 
+DEADMAN_S = 0.5  # a manual arm holds when the person driving it has said nothing for this long [s]
 _SPAWN = mp.get_context("spawn")  # a fresh interpreter: forking a threaded server is not safe
 TRUTH_TAP = "DEBRIDE_TRUTH_TAP"  # a folder for a benchmark's record of the true arms (autonomy.harness.truth_tap)
 HALTED = 4  # the exit code of a robot process that the e-stop halted
@@ -148,6 +149,7 @@ class TrialWorker:
         say: Callable[[str], None] = print,
         on_live: Callable[[int, LiveMessage], None] | None = None,
         watchdog_s: float = WATCHDOG_S,
+        deadman_s: float = DEADMAN_S,
     ):
         self.factory = factory
         self.on_live = on_live  # the console: each running trial's snapshots, in the server's process
@@ -155,6 +157,7 @@ class TrialWorker:
         self.calibration_path = calibration
         self.say = say
         self.watchdog_s = watchdog_s
+        self.deadman_s = deadman_s  # a manual arm holds when its driver is quiet this long (0: never)
         self.activity = ""  # what the robot is busy with before a trial can start (shown in the console)
         self._queue: queue.Queue[int | None] = queue.Queue()
         self._calib: Any = None
@@ -168,7 +171,7 @@ class TrialWorker:
         self.estop_by = ""
         self.paused = threading.Event()  # the queue waits for an operator to resume it
         self.paused_why = ""
-        self.heart = Heart()
+        self.heart = Heart(self._deadman)
         self._server_lock: int | None = None
         self._thread = threading.Thread(target=self._loop, name="trial-worker", daemon=True)
 
@@ -230,6 +233,20 @@ class TrialWorker:
             fcntl.flock(pfd, fcntl.LOCK_UN)
         finally:
             os.close(pfd)
+
+    def _deadman(self) -> None:
+        """Hold a manual arm that is on its way to a target when its driver has been quiet for
+        more than ``deadman_s``: halted at the next servo tick, its target dropped."""
+        with self._lock:
+            sup, channel = self.supervisor, self._channel
+        if sup is None or channel is None or self.deadman_s <= 0:
+            return
+        for arm in ("left", "right"):
+            mode = sup.arm_mode(arm)
+            if mode.mode == "manual" and mode.target is not None and sup.quiet_for(arm) > self.deadman_s:
+                channel.hold(arm)
+                sup.set_mode(arm, ArmMode("manual", None, mode.closed, "deadman", mode.speed_mps))
+                self.say(f"the {arm} arm holds: no word from the person driving it for {self.deadman_s:.1f} s")
 
     def submit(self, trial_id: int) -> None:
         self._queue.put(trial_id)

@@ -215,6 +215,7 @@ def test_a_person_drives_one_arm_while_the_other_works(server):
     assert status == 422 and "cannot reach" in out["detail"]  # type: ignore[index]
     t0, modes, steps = time.time(), [], []
     while time.time() - t0 < 120 and not (modes and steps):
+        server.call("POST", "/api/arms/right/alive")  # the deadman: still driving
         _, events = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
         modes = [e["payload"] for e in events["events"] if e["kind"] == "ModeChanged"]  # type: ignore[index]
         steps = [
@@ -286,6 +287,7 @@ def test_a_question_about_one_arm_leaves_the_other_to_the_person_driving_it(serv
     assert status == 200, out
     steps, t0 = [], time.time()
     while not steps and time.time() - t0 < 120:
+        server.call("POST", "/api/arms/right/alive")  # the deadman: still driving
         steps = [e for e in events("StepExecuted") if e["arm"] == "right" and e["stage"] == "manual"]
         time.sleep(0.2)
     assert steps  # the right arm moved by hand ...

@@ -69,3 +69,44 @@ def test_the_heart_beats_every_channel_it_holds():
         assert time.monotonic() - ch.mem[1] < 0.1
     finally:
         heart.close()
+
+
+def test_a_hold_halts_one_arm_at_the_next_poll_and_only_once():
+    ch = Channel(mp.get_context("spawn"), watchdog_s=0)
+    side, arms = RobotSide(ch), Arms()
+    side.bind(arms)
+    ch.hold("right")
+    assert not side.is_set() and arms.halted == ["right"]  # held, not stopped
+    assert not side.is_set() and arms.halted == ["right"]
+
+
+def test_a_manual_arm_whose_driver_goes_quiet_holds_and_loses_its_target(tmp_path):
+    import queue
+
+    import numpy as np
+
+    from autonomy.ports import ArmMode
+    from server.db import open_db
+    from server.supervision import ServerSideSupervisor
+    from server.worker import TrialWorker
+
+    engine, factory = open_db(tmp_path / "d.sqlite")
+    worker = TrialWorker(factory, tmp_path / "d.sqlite", None, say=lambda m: None, deadman_s=0.3)
+    modes: queue.Queue = queue.Queue()
+    sup = ServerSideSupervisor(queue.Queue(), queue.Queue(), modes)
+    ch = Channel(mp.get_context("spawn"), watchdog_s=0)
+    worker.supervisor, worker._channel = sup, ch  # as while a trial runs
+    try:
+        sup.set_mode("left", ArmMode("manual", np.eye(4), False, "operator", None))
+        for _ in range(10):  # the person keeps speaking: it goes on
+            time.sleep(0.1)
+            sup.keep_alive("left")
+        assert ch.mem[3] == 0 and sup.arm_mode("left").target is not None
+        time.sleep(0.6)  # quiet for longer than 0.3 s
+        assert ch.mem[3] == 1 and sup.arm_mode("left").target is None
+        assert sup.arm_mode("left").mode == "manual" and sup.arm_mode("left").by == "deadman"
+        assert ch.mem[4] == 0  # the other arm is left alone
+    finally:
+        sup.close()
+        worker.heart.close()
+        engine.dispose()

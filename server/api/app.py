@@ -23,8 +23,9 @@ from server.api.guard import MAX_BODY, Guard
 from server.api.routes import arms, console, exports, labels, supervision, trials
 from server.api.scene_door import Door
 from server.api.schemas import Message
+from server.channel import WATCHDOG_S
 from server.db import open_db
-from server.worker import TrialWorker
+from server.worker import DEADMAN_S, TrialWorker
 
 ROUTERS = (trials.router, labels.router, supervision.router, arms.router, exports.router, console.router, auth.router)
 
@@ -40,6 +41,8 @@ class Settings:
     scene_viewers: str = "operator"  # who may watch the 3D scene: operator, researcher or anyone
     hosts: tuple[str, ...] | None = ("127.0.0.1", "localhost", "[::1]")  # Host names answered; None: any
     max_body: int = MAX_BODY  # bytes a request body may have
+    watchdog_s: float = WATCHDOG_S  # a robot process holds its arms without a heartbeat for this long
+    deadman_s: float = DEADMAN_S  # a manual arm holds when the person driving it is quiet this long
 
 
 def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -> FastAPI:
@@ -51,7 +54,9 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         engine, factory = open_db(cfg.db)  # migrations applied at start-up
         app.state.factory = factory
-        app.state.worker = TrialWorker(factory, cfg.db, cfg.calibration)
+        app.state.worker = TrialWorker(
+            factory, cfg.db, cfg.calibration, watchdog_s=cfg.watchdog_s, deadman_s=cfg.deadman_s
+        )
         app.state.worker.start()  # takes the robot first: a second server stops here, having printed nothing
         app.state.tokens = tokens or load_or_create_tokens(cfg.tokens)
         app.state.scene = None

@@ -14,6 +14,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from server.api import Settings, create_app
 
     db = Path(args.db)
+    if not (args.watchdog_ms > 0 and args.deadman_ms >= 0):
+        print("error: --watchdog-ms must be > 0 and --deadman-ms >= 0 (0: no deadman)", file=sys.stderr)
+        return 2
     viser_port = None if args.no_console else args.viser_port
     for port, flag, host in ((args.port, "--port", args.host), (viser_port, "--viser-port", "127.0.0.1")):
         if port and not _free(host, port):
@@ -31,6 +34,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         viser_port=viser_port,
         hosts=hosts,
         scene_viewers=args.scene_viewers,
+        watchdog_s=args.watchdog_ms / 1e3,
+        deadman_s=args.deadman_ms / 1e3,
     )
     print(
         f"debride: the console at http://{args.host}:{args.port}/ (API docs at /docs), database {db}", file=sys.stderr
@@ -118,6 +123,18 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         action="append",
         metavar="NAME",
         help="another Host name the server answers to (repeatable; with --host 0.0.0.0 and none given: any)",
+    )
+    v.add_argument(
+        "--watchdog-ms",
+        type=float,
+        default=100.0,
+        help="a trial holds its arms after this long without the server's heartbeat (default 100)",
+    )
+    v.add_argument(
+        "--deadman-ms",
+        type=float,
+        default=500.0,
+        help="a manual arm holds after this long without a word from its driver (default 500; 0: never)",
     )
     v.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
     v.set_defaults(func=cmd_serve)

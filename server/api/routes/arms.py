@@ -32,9 +32,17 @@ def arm_mode(arm: str, body: ArmModeBody, request: Request, role: str = Depends(
 
 @router.post("/api/arms/{arm}/target", response_model=Message)
 def arm_target(arm: str, body: ArmTargetBody, request: Request, role: str = Depends(OPERATE)) -> Message:
-    """Send a manual arm's jaws somewhere (checked against workspace, reach, joint limits and speed)."""
+    """Send a manual arm's jaws somewhere (checked against workspace, reach, joint limits and
+    speed). It goes while its driver speaks at least every 0.5 s (``/alive``), else it holds."""
     worker = worker_of(request)
     return _teleop(teleop.drive, worker, arm, body.position, role, body.jaw_angle, body.closed, body.speed_mps)
+
+
+@router.post("/api/arms/{arm}/alive", response_model=Message)
+def arm_alive(arm: str, request: Request, role: str = Depends(OPERATE)) -> Message:
+    """The deadman: a manual arm goes on to its target only while its driver speaks (a target,
+    jaws, or this) at least every 0.5 s; otherwise it holds where it is."""
+    return _teleop(teleop.keep_alive, worker_of(request), arm)
 
 
 @router.post("/api/arms/{arm}/jaws", response_model=Message)
