@@ -93,6 +93,7 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
     for router in ROUTERS:
         app.include_router(router)
     app.include_router(scene_door.router)
+    app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     web = Path(__file__).resolve().parents[2] / "web"
     if web.is_dir():  # the page: static files, no build step
         app.mount("/", StaticFiles(directory=web, html=True), name="web")
@@ -103,3 +104,35 @@ async def _invalid(_request: Request, exc: RequestValidationError) -> JSONRespon
     """Invalid bodies and parameters: 422 with where and what, in plain JSON."""
     errors = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")} for e in exc.errors()]
     return JSONResponse(status_code=422, content={"detail": errors})
+
+
+def _openapi(app: FastAPI) -> dict[str, object]:
+    """The OpenAPI document with every status an operation can answer: 400 and 413 from the
+    door (a malformed request, a body over the limit), 404 and 409 where an id or a state can
+    refuse, and 422 as either the validator's list or our one-line message."""
+    if app.openapi_schema is not None:
+        return app.openapi_schema
+    from fastapi.openapi.utils import get_openapi
+
+    doc = get_openapi(title=app.title, version=app.version, summary=app.summary, routes=app.routes)
+    message = {"content": {"application/json": {"schema": {"$ref": "#/components/schemas/Message"}}}}
+    either = {"anyOf": [{"$ref": "#/components/schemas/Message"}, {"$ref": "#/components/schemas/HTTPValidationError"}]}
+    for path, ops in doc.get("paths", {}).items():
+        for method, op in ops.items():
+            responses = op.setdefault("responses", {})
+            extra = {"400": "a malformed request", "413": "a body over the size limit"}
+            if "{" in path or method == "post":
+                extra |= {"404": "no such trial, arm or export", "409": "the robot's state forbids it now"}
+            for code, why in extra.items():
+                responses.setdefault(code, {"description": why, **message})
+            responses["400"]["content"]["text/plain"] = {}  # the HTTP server's own answer to a malformed request
+            if "422" in responses or "{" in path or method == "post" or op.get("parameters"):
+                responses["422"] = {
+                    "description": "invalid input",
+                    "content": {"application/json": {"schema": either}},
+                }
+    doc.setdefault("components", {}).setdefault("schemas", {}).setdefault(
+        "HTTPValidationError", {"type": "object", "properties": {"detail": {"type": "array"}}}
+    )
+    app.openapi_schema = doc
+    return doc

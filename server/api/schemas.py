@@ -40,7 +40,7 @@ class TrialRequest(Body):
         "every new plan (replans inside an approved plan's corridor pass); supervised: detections and every plan",
     )
     pace: float | None = Field(
-        None, gt=0, le=20, description="hold sim time to this multiple of real time (1: real time); none: full speed"
+        None, ge=0.05, le=20, description="hold sim time to this multiple of real time (1: real time); none: full speed"
     )
     manual_arms: list[Literal["left", "right"]] = Field(
         default_factory=list,

@@ -38,10 +38,17 @@ def trial_filter(
         raise HTTPException(422, f"trials: expected comma-separated ids ({e})") from None
     if len(ids) > 10000 or any(not 1 <= i <= MAX_ID for i in ids):
         raise HTTPException(422, f"trials: at most 10000 ids, each from 1 to {MAX_ID}")
-    return TrialFilter(ids, profile, arms, _naive(since), _naive(until))
+    try:
+        return TrialFilter(ids, profile, arms, _naive(since), _naive(until))
+    except ValueError as e:
+        raise HTTPException(422, str(e)) from None
 
 
-@router.get("/api/export/{table}.csv", response_class=PlainTextResponse)
+@router.get(
+    "/api/export/{table}.csv",
+    response_class=PlainTextResponse,
+    responses={200: {"content": {"text/csv": {}}, "description": "one row per trial, fragment, failure or event"}},
+)
 def export_csv(
     table: str, request: Request, which: TrialFilter = Depends(trial_filter), _role: str = Depends(READ)
 ) -> PlainTextResponse:
@@ -56,7 +63,10 @@ def _flat(v: Any) -> Any:
     return json.dumps(v) if isinstance(v, (dict, list)) else v
 
 
-@router.get("/api/reports/table1")
+@router.get(
+    "/api/reports/table1",
+    responses={200: {"content": {"application/json": {}, "text/csv": {}}, "description": "Table I, by group"}},
+)
 def report_table1(
     request: Request,
     format: Literal["json", "csv"] = "json",

@@ -79,7 +79,14 @@ def trial_events(
     return EventList(trial_id=trial_id, events=events, last_seq=events[-1].seq if events else after)
 
 
-@router.get("/api/trials/{trial_id}/stream", responses={404: {"model": Message}})
+@router.get(
+    "/api/trials/{trial_id}/stream",
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {"text/event-stream": {}}, "description": "Server-Sent Events"},
+        404: {"model": Message},
+    },
+)
 async def trial_stream(
     trial_id: TrialId, request: Request, after: After = 0, _role: str = Depends(READ)
 ) -> StreamingResponse:

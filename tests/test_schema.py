@@ -1,0 +1,34 @@
+"""Schemathesis against a live server: no input it can make gets a 500, and every answer's
+status, content type and body are those the OpenAPI document declares."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bench.api import ServerProcess
+
+OP, RE = "operator-token-for-schema", "researcher-token-for-schema"
+CHECKS = "not_a_server_error,response_schema_conformance,status_code_conformance,content_type_conformance"
+
+
+@pytest.mark.slow
+def test_no_generated_request_breaks_the_api_or_its_document(tmp_path, calibration_file):
+    exe = shutil.which("schemathesis") or str(Path(sys.executable).parent / "schemathesis")
+    server = ServerProcess(tmp_path, calibration_file, OP, RE).start()
+    try:
+        server.call("POST", "/api/estop")  # the queue pauses: the trials it makes are stored, none runs
+        server.call("POST", "/api/estop/reset")
+        out = subprocess.run(
+            [exe, "run", f"http://127.0.0.1:{server.port}/openapi.json", "--checks", CHECKS,
+             "--header", f"Authorization: Bearer {OP}", "--max-examples", "10",
+             "--phases", "examples,coverage,fuzzing", "--workers", "1", "--max-time", "45",
+             "--seed", "1", "--no-color"],
+            capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert out.returncode == 0, out.stdout[-6000:]
+        assert " passed" in out.stdout
+    finally:
+        server.stop()
