@@ -51,11 +51,15 @@ def load_or_create_tokens(path: Path | str, say: Callable[[str], None] = print) 
             stored[role] = os.environ[ENV[role]]
         elif role not in stored:
             stored[role] = made[role] = secrets.token_urlsafe(24)
-    if made:
-        p.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w") as f:
-            json.dump({r: stored[r] for r in ROLES if not os.environ.get(ENV[r])}, f)
+    if made:  # written whole or not at all (a temporary file, fsynced, renamed), owner-only
+        from autonomy.perception.calibration import write_atomic
+
+        old = os.umask(0o077)
+        try:
+            write_atomic(p, json.dumps({r: stored[r] for r in ROLES if not os.environ.get(ENV[r])}).encode())
+        finally:
+            os.umask(old)
+        os.chmod(p, 0o600)
         for role, token in made.items():
             say(f"{role} token (shown once; kept in {p}): {token}")
     if stored["operator"] == stored["researcher"]:
