@@ -18,13 +18,14 @@ RUN pip install -e . && chown -R debride:debride /app
 
 USER debride
 VOLUME ["/data"]
-EXPOSE 8000 8080
+EXPOSE 8000
 
 # Slim images have no curl: the health check is Python.
 HEALTHCHECK --interval=30s --timeout=5s --start-period=20s --retries=3 \
   CMD ["python", "-c", "import sys, urllib.request; r = urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=4); sys.exit(0 if r.status == 200 else 1)"]
 
-# Inside the container the server listens on every interface so that the ports can be
-# published; publish them on the host's loopback only (see the README).
+# Inside the container the server listens on every interface so that its port can be
+# published; publish it on the host's loopback only (see the README). The 3D scene is served
+# by the same port at /scene/ (viser itself listens on the container's loopback).
 CMD ["debride", "serve", "--host", "0.0.0.0", "--port", "8000", "--viser-port", "8080", \
      "--db", "/data/debride.sqlite", "--calibration", "/data/calibration.json"]
