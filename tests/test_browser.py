@@ -8,6 +8,7 @@ trial finish and its row in the CSV export. Screenshots are kept in ``test-artif
 from __future__ import annotations
 
 import os
+import re
 import time
 from pathlib import Path
 
@@ -49,6 +50,12 @@ def _open(browser, server, token):
     page.fill("#token", token)
     page.dispatch_event("#token", "change")
     return page
+
+
+def _says(page, text: str, timeout: float = 30000) -> None:
+    """Wait until the page's message line says ``text`` (a locator, not an evaluated string: the
+    page's Content-Security-Policy refuses eval, as it should)."""
+    page.locator("#message", has_text=text).wait_for(timeout=timeout)
 
 
 def _shot(page, name: str) -> None:
@@ -97,9 +104,7 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
             box = page.query_selector("#map").bounding_box()
             page.mouse.click(box["x"] + box["width"] * 0.8, box["y"] + box["height"] * 0.25)  # right, towards the back
             try:
-                page.wait_for_function(
-                    "document.querySelector('#message').textContent.includes('going to')", timeout=5000
-                )
+                _says(page, "going to", timeout=5000)
                 moved = True
                 _shot(page, "3-right-arm-manual")
             except PlaywrightTimeout:
@@ -122,9 +127,10 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
                 page.wait_for_selector("#map path.added")
                 _shot(page, "2b-detections-edited")
                 edited = True
-            button.click()
-            page.wait_for_function("document.querySelector('#message').textContent.includes('done')")
-            decided[kind] += 1
+            page.evaluate("() => { document.querySelector('#message').textContent = ''; }")
+            button.click()  # counted when the page says it was taken (a question withdrawn meanwhile is not)
+            page.locator("#message", has_text=re.compile("done|refused")).wait_for(timeout=30000)
+            decided[kind] += "refused" not in page.inner_text("#message")
         time.sleep(0.1)
     _shot(page, "4-finished")
     _, trial = server.call("GET", f"/api/trials/{tid}", token=RE)
@@ -142,7 +148,12 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
     gap = np.hypot(kept[0][0] - shown[0][0], kept[0][1] - shown[0][1])
     assert 0.002 < gap < 0.012  # ...where the surgeon clicked, beside it
     reviews = _events(server, tid, "PlanReviewed")
-    assert sum(r["by"] == "operator (api)" for r in reviews) == decided["plan"]
+    # Each approval the page saw taken is a review by the operator, but for one race: a plan of the
+    # right arm approved just as the arm is taken by hand is withdrawn by the trial (the answer,
+    # already on its way, is then not used), so at most one per hand-over goes unrecorded.
+    by_api = sum(r["by"] == "operator (api)" for r in reviews)
+    handovers = sum(m["mode"] == "manual" for m in _events(server, tid, "ModeChanged"))
+    assert by_api <= decided["plan"] <= by_api + handovers
     assert {r["by"] for r in reviews} <= {"operator (api)", "corridor", "operator (by hand)"}
     assert {r["arm"] for r in reviews if r["by"] == "operator (by hand)"} <= {"right"}  # the arm taken, never asked
     assert [(m["arm"], m["mode"]) for m in _events(server, tid, "ModeChanged")] == [
@@ -170,14 +181,14 @@ def test_a_page_action_without_the_operator_token_moves_nothing(server, browser)
     page = _open(browser, server, RE)
     page.wait_for_selector("#role.researcher")
     page.click(".arm[data-arm=left] button[data-act=manual]")
-    page.wait_for_function("document.querySelector('#message').textContent.includes('refused')")
+    _says(page, "refused")
     assert "403" in page.inner_text("#message")
     page.click("#estop")
-    page.wait_for_function("document.querySelector('#message').textContent.includes('e-stop refused')")
+    _says(page, "e-stop refused")
     page.fill("#token", "")
     page.dispatch_event("#token", "change")
     page.click(".arm[data-arm=left] button[data-act=manual]")
-    page.wait_for_function("document.querySelector('#message').textContent.includes('401')")
+    _says(page, "401")
     _shot(page, "6-refused-without-operator-token")
     server.call("POST", f"/api/trials/{tid}/cancel")
     server.wait_for(tid, ("cancelled", "done"))

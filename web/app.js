@@ -392,3 +392,12 @@ $("#token").addEventListener("change", (ev) => {
 drawMap();
 checkToken().then(refresh);
 setInterval(refresh, 700);
+
+// The deadman: while this page is open and shown, each arm it drives is kept going (a manual arm
+// holds 500 ms after its driver goes quiet: a closed tab, a lost network, a hidden page).
+setInterval(() => {
+  if (document.visibilityState !== "visible" || state.role !== "operator") return;
+  for (const arm of ["left", "right"]) {
+    if (state.modes && state.modes[arm] === "manual") api("POST", `/api/arms/${arm}/alive`).catch(() => {});
+  }
+}, 150);
