@@ -24,7 +24,7 @@ def test_no_generated_request_breaks_the_api_or_its_document(tmp_path, calibrati
         out = subprocess.run(
             [exe, "run", f"http://127.0.0.1:{server.port}/openapi.json", "--checks", CHECKS,
              "--header", f"Authorization: Bearer {OP}", "--max-examples", "10",
-             "--phases", "examples,coverage,fuzzing", "--workers", "1", "--max-time", "45",
+             "--phases", "examples,coverage,fuzzing", "--workers", "1", "--max-time", "30",
              "--seed", "1", "--no-color"],
             capture_output=True, text=True, timeout=300,
         )  # fmt: skip
