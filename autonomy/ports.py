@@ -145,9 +145,10 @@ class ServoController(Protocol):
         """The joint setpoint (encoder joints, no noise) the servo commands ``dt`` seconds from now."""
         ...
 
-    def halt_arm(self, arm: ArmSide) -> None:
+    def halt_arm(self, arm: ArmSide, jaws: bool = False) -> None:
         """Stop the arm's motion at once where it is, and jaws that open where they are (not
-        latched: the arm may be commanded again at once)."""
+        latched: the arm may be commanded again at once). ``jaws``: closing jaws stop too (they
+        close into the other arm; the grasp is given up)."""
         ...
 
     def grasp_target(self, arm: ArmSide) -> float:

@@ -217,3 +217,22 @@ def test_two_arms_keep_apart_on_the_seed_the_suite_calibration_met_them(calibrat
     spec = TrialSpec(2, 2, 3, "fast", ("execution.compute_charge=fixed", "safety.monitor=false"))  # the planner alone
     r = run_trial(spec, calibrated_rig)
     assert [c for c in r.contacts if c["kind"] in ("arm", "receptacle")] == [] and r.fragments_removed == 2
+
+
+@pytest.mark.slow
+def test_jaws_that_close_into_the_other_arm_are_halted_by_the_monitor():
+    """Found by the 1,000-trial safety campaign: paper, two arms, packed, seed 10. The left jaws
+    closed on a fragment into the right jaws, 0.23 mm deep, while the monitor halted the left
+    arm at every tick in vain (a halt stopped only opening jaws); jaws that close into the other
+    arm now stop too."""
+    from pathlib import Path
+
+    from autonomy.config import SimConfig
+    from autonomy.perception.calibration import StereoCalibration
+
+    sim = SimConfig()
+    path = Path(__file__).parent / "data" / "calibration_paper_trial.json"
+    calib = StereoCalibration.load(path, f"sim-stereo-{sim.rig.seed}", (sim.camera.width, sim.camera.height))
+    r = run_trial(TrialSpec(2, 2, 10, "paper", ("sim.scene.layout=packed", "execution.compute_charge=fixed")), calib)
+    assert [c for c in r.contacts if c["kind"] == "arm"] == [] and r.min_clearances["arm"] > 0
+    assert any(type(e).__name__ == "SafetyTripped" and e.kind == "arm" for e in r.events)  # it was the monitor

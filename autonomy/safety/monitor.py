@@ -121,7 +121,9 @@ class SafetyMonitor:
         self._covered = None if halt else (motions, t + 0.5 * cfg.horizon_s)
         self._beliefs = {arm: (sw.q, self.estimators[arm].estimate(sw.q)) for arm, sw in swept.items()}
         for arm, (kind, clearance) in halt.items():
-            self.servo.halt_arm(arm)
+            # Jaws that close into the other arm stop too (seen: paper, two arms, packed, seed 10,
+            # the left jaws closing on a fragment 0.23 mm into the right jaws, halted in vain).
+            self.servo.halt_arm(arm, jaws=kind == "arm")
             self.sink.emit(SafetyTripped(t, arm, kind, float(clearance)))
 
     def _same_beliefs(self) -> bool:

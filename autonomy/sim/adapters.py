@@ -128,8 +128,8 @@ class SimArmGroup:
     def setpoint_ahead(self, arm: ArmSide, dt: float) -> Array:
         return self._servo.setpoint_ahead(arm, dt)
 
-    def halt_arm(self, arm: ArmSide) -> None:
-        self._servo.halt(arm)
+    def halt_arm(self, arm: ArmSide, jaws: bool = False) -> None:
+        self._servo.halt(arm, jaws)
 
     def revision(self, arm: ArmSide) -> int:
         return self._servo.revisions[arm]

@@ -128,10 +128,12 @@ class _Servo:
     def grasp_target(self, arm: ArmSide) -> float:
         return float(self._world._arms[arm].grasp_target)
 
-    def halt(self, arm: ArmSide) -> None:
+    def halt(self, arm: ArmSide, jaws: bool = False) -> None:
         held = self._world._arms[arm]
-        if held.grasp_target > held.grasp:  # opening jaws stop where they are (closing ones close on)
-            held.grasp_target = held.grasp
+        if held.grasp_target > held.grasp or (jaws and held.grasp_target != held.grasp):
+            held.grasp_target = held.grasp  # opening jaws stop where they are (closing ones close on, unless told)
+            if jaws:
+                held.closing_on = None
         traj = held.traj
         # An arm moving in step with the other halts with it: the other's half assumed it moved.
         shared = isinstance(traj, _Share)
