@@ -26,7 +26,7 @@ def test_no_generated_request_breaks_the_api_or_its_document(tmp_path, calibrati
              "--header", f"Authorization: Bearer {OP}", "--max-examples", "10",
              "--phases", "examples,coverage,fuzzing", "--workers", "1", "--max-time", "30",
              "--seed", "1", "--no-color"],
-            capture_output=True, text=True, timeout=300,
+            capture_output=True, text=True, timeout=300, cwd=tmp_path,
         )  # fmt: skip
         assert out.returncode == 0, out.stdout[-6000:]
         assert " passed" in out.stdout
