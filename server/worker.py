@@ -336,14 +336,14 @@ class TrialWorker:
         the e-stop halts as it would a trial); ``ArmsHalted`` when it was halted."""
         if self._calib is not None:
             return self._calib
-        from autonomy.harness.rig_calibration import DEFAULT_CALIBRATION
+        from autonomy.harness.rig_calibration import DEFAULT_CALIBRATION, rig_identity
         from autonomy.perception.calibration import CalibrationError, StereoCalibration
         from autonomy.ports import ArmsHalted
         from server.robot_process import calibration_main
 
         config = spec.config()
         path = Path(self.calibration_path) if self.calibration_path is not None else DEFAULT_CALIBRATION
-        serial, size = f"sim-stereo-{config.sim.rig.seed}", (config.sim.camera.width, config.sim.camera.height)
+        serial, size = rig_identity(config)
         try:
             calib = StereoCalibration.load(path, serial, size)
             if all(arm in calib.models for arm in ("left", "right")):

@@ -213,6 +213,11 @@ def calibrate_error_models(
 DEFAULT_CALIBRATION = Path("out") / "calibration.json"
 
 
+def rig_identity(config: Config) -> tuple[str, tuple[int, int]]:
+    """The camera pair's serial and image size a calibration must have been made for."""
+    return f"sim-stereo-{config.sim.rig.seed}", (config.sim.camera.width, config.sim.camera.height)
+
+
 def load_or_calibrate(
     path: Path | str | None,
     config: Config,
@@ -233,10 +238,8 @@ def load_or_calibrate(
         told(message)
 
     p = Path(path) if path is not None else DEFAULT_CALIBRATION
-    serial = f"sim-stereo-{config.sim.rig.seed}"
-    size = (config.sim.camera.width, config.sim.camera.height)
     if p.exists():
-        calib = StereoCalibration.load(p, serial, size)
+        calib = StereoCalibration.load(p, *rig_identity(config))
         if all(arm in calib.models for arm in ARMS):
             return calib
         say(f"{p} has no kinematic error models: calibrating again")
