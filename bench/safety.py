@@ -2,7 +2,7 @@
 every contact they make in the sim's truth, by kind.
 
     debride bench safety [--trials N] [--jobs J] [--seed S] [--compute C,...] [--profile P,...] [--fragments F]
-                         [--set K=V ...] [--calibration PATH] [--csv PATH] [--json]
+                         [--set K=V ...] [--calibration PATH] [--csv PATH [--resume]] [--json]
 
 Trial k runs cell k mod 36 of (layout random, packed, edge) x (one arm, two) x (fast, paper) x
 (compute measured, fixed, jitter with camera latency jitter; ``--compute`` narrows it), the
@@ -15,6 +15,8 @@ Reported: contacts by kind (arm on arm, arm on receptacle, shaft or wrist on the
 the jaws' touches of the surface by a grasp, apart), the distribution of each trial's least
 true clearance between the arms and to the receptacle, the safety monitor's trips, fragments
 removed and failure modes. With ``--json`` the last line holds the figures.
+With ``--resume`` a campaign stopped part-way goes on: the trials already in ``--csv`` (same
+plan) are kept and reported with the rest, and only the missing ones run.
 """
 
 from __future__ import annotations
@@ -204,11 +206,54 @@ class _CsvRows:
         "error",
     )
 
-    def __init__(self, path: Path) -> None:
+    INTS = (
+        "k",
+        "seed",
+        "arms",
+        "fragments",
+        *KINDS,
+        "monitor_trips",
+        "fragments_total",
+        "fragments_removed",
+        "failures",
+    )
+    FLOATS = ("min_clearance_arm_m", "min_clearance_receptacle_m", "wall_seconds")
+    PLAN = ("k", "range", "seed", "layout", "arms", "profile", "compute", "fragments")
+
+    def __init__(self, path: Path, append: bool = False) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(path, "w", newline="")  # noqa: SIM115 - open for the campaign's length
+        self._f = open(path, "a" if append else "w", newline="")  # noqa: SIM115 - open for the campaign's length
         self._w = csv.DictWriter(self._f, fieldnames=self.FIELDS, extrasaction="ignore")
-        self._w.writeheader()
+        if not append:
+            self._w.writeheader()
+
+    @classmethod
+    def read(cls, path: Path, plan: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """The rows a stopped campaign wrote, typed again; each must be the plan's trial of its k."""
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            if tuple(reader.fieldnames or ()) != cls.FIELDS:
+                raise ValueError(f"{path} is not a safety campaign's CSV (its columns differ)")
+            raw = list(reader)
+        rows = []
+        for n, r in enumerate(raw, start=2):
+            row: dict[str, Any] = dict(r)
+            if not r["error"]:
+                for key in cls.INTS:
+                    row[key] = int(r[key])
+                for key in cls.FLOATS:
+                    row[key] = float(r[key]) if r[key] else None
+            else:
+                for key in ("k", "seed", "arms", "fragments"):
+                    row[key] = int(r[key])
+            k = row["k"]
+            if not 0 <= k < len(plan) or any(str(plan[k][f]) != str(r[f]) for f in cls.PLAN):
+                raise ValueError(
+                    f"{path} line {n}: trial {k} is not this campaign's (other --trials, --seed, "
+                    "--compute, --profile or --fragments?)"
+                )
+            rows.append(row)
+        return rows
 
     def write(self, row: dict[str, Any]) -> None:
         self._w.writerow(row)
@@ -230,7 +275,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--profile", default=",".join(PROFILES), help="profiles to run (default fast,paper)")
     p.add_argument("--fragments", type=int, help="fragments per trial (default: fast 4, paper 2)")
     p.add_argument("--set", action="append", default=[], metavar="K=V", help="a setting for every trial (repeatable)")
+    p.add_argument("--resume", action="store_true", help="keep the trials already in --csv and run only the rest")
     args = p.parse_args(argv)
+    if args.resume and not args.csv:
+        p.error("--resume needs --csv: the file of the campaign to go on with")
     if args.trials < 1 or args.jobs < 1:
         p.error("--trials and --jobs must be at least 1")
     if args.seed < 0 or args.seed >= HELD_OUT:
@@ -253,25 +301,33 @@ def main(argv: list[str] | None = None) -> int:
     calib_path = Path(args.calibration or DEFAULT_CALIBRATION)
     load_or_calibrate(calib_path, profile("paper"), say)
     plan = trial_plan(args.trials, args.seed, charges, args.fragments, tuple(args.set), profiles)
-    jobs = [(t, str(calib_path)) for t in plan]
     rows: list[dict[str, Any]] = []
-    out = _CsvRows(Path(args.csv)) if args.csv else None
+    if args.resume and Path(args.csv).exists():
+        try:
+            rows = _CsvRows.read(Path(args.csv), plan)
+        except ValueError as e:
+            p.error(str(e))
+        say(f"resuming: {len(rows)} of {len(plan)} trials already in {args.csv}")
+    have = {r["k"] for r in rows}
+    jobs = [(t, str(calib_path)) for t in plan if t["k"] not in have]
+    kept = len(rows)
+    out = _CsvRows(Path(args.csv), append=args.resume and Path(args.csv).exists()) if args.csv else None
     pool = ProcessPoolExecutor(args.jobs)
     try:
         for row in pool.map(run_one, jobs):
             rows.append(row)
             if out is not None:
                 out.write(row)  # as it comes: a campaign stopped keeps every trial that finished
-            done = len(rows)
+            done = len(rows) - kept
             left = (time.time() - started) / done * (len(jobs) - done)
             hits = sum(row.get(k, 0) for k in ("arm_arm", "receptacle", "surface_shaft_wrist"))
             say(
-                f"[{done}/{len(jobs)}] {row['profile']} {row['arms']} arm(s) {row['layout']} {row['compute']} "
+                f"[{len(rows)}/{len(plan)}] {row['profile']} {row['arms']} arm(s) {row['layout']} {row['compute']} "
                 f"seed {row['seed']}: {hits} contact(s), {row.get('monitor_trips', 0)} trip(s) "
                 f"{row.get('error', '')} (about {left / 60:.0f} min left)"
             )
     except KeyboardInterrupt:
-        say(f"stopped: {len(rows)} of {len(jobs)} trials finished; reporting those")
+        say(f"stopped: {len(rows)} of {len(plan)} trials finished; reporting those (--resume goes on)")
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
     result = summary(rows)
