@@ -430,6 +430,19 @@ def test_a_body_is_not_read_without_a_token_nor_past_its_limit(server):
     assert status == 413, body
 
 
+def test_a_long_url_is_answered_414_not_cut_off(server):
+    from server.api.guard import MAX_URL
+
+    for n in (MAX_URL + 1, 500_000):  # past h11's own 16 KiB head too, where it would close on the client
+        query = "after=" + "%5D" * (n // 3)
+        status, _, body = _raw(
+            server.port, f"GET /api/trials/1/events?{query} HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n".encode()
+        )
+        assert status == 414 and f"at most {MAX_URL} bytes".encode() in body
+    status, _, _ = _raw(server.port, f"GET /api/health?x={'a' * 4000} HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n".encode())
+    assert status == 200
+
+
 def test_answers_carry_security_headers_and_a_foreign_host_is_refused(server):
     for path in ("/", "/api/health"):
         status, headers, _ = _raw(server.port, f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n".encode())

@@ -107,8 +107,8 @@ async def _invalid(_request: Request, exc: RequestValidationError) -> JSONRespon
 
 
 def _openapi(app: FastAPI) -> dict[str, object]:
-    """The OpenAPI document with every status an operation can answer: 400 and 413 from the
-    door (a malformed request, a body over the limit), 404 and 409 where an id or a state can
+    """The OpenAPI document with every status an operation can answer: 400, 413 and 414 from the
+    door (a malformed request, a body or a URL over the limit), 404 and 409 where an id or a state can
     refuse, and 422 as either the validator's list or our one-line message."""
     if app.openapi_schema is not None:
         return app.openapi_schema
@@ -120,7 +120,11 @@ def _openapi(app: FastAPI) -> dict[str, object]:
     for path, ops in doc.get("paths", {}).items():
         for method, op in ops.items():
             responses = op.setdefault("responses", {})
-            extra = {"400": "a malformed request", "413": "a body over the size limit"}
+            extra = {
+                "400": "a malformed request",
+                "413": "a body over the size limit",
+                "414": "a URL over the length limit",
+            }
             if "{" in path or method == "post":
                 extra |= {"404": "no such trial, arm or export", "409": "the robot's state forbids it now"}
             for code, why in extra.items():

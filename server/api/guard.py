@@ -12,6 +12,8 @@ from collections.abc import Awaitable, Callable, Iterable
 from typing import Any
 
 MAX_BODY = 1 << 20  # bytes a request body may have (1 MiB)
+MAX_URL = 8 << 10  # bytes a request's path and query may have (8 KiB); the HTTP server reads up to MAX_HEAD
+MAX_HEAD = 1 << 20  # bytes of request line and headers the HTTP server reads before it gives up (with a 400)
 BODY_METHODS = {b"POST", b"PUT", b"PATCH", b"DELETE"}
 CSP = (
     "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; "
@@ -59,6 +61,10 @@ class Guard:
             return
         if scope["type"] == "websocket":
             await self.app(scope, receive, send)
+            return
+        url = len(scope.get("raw_path") or scope["path"].encode()) + len(scope.get("query_string", b""))
+        if url > MAX_URL:
+            await _refuse(scope, send, 414, f"a URL is at most {MAX_URL} bytes, not {url}")
             return
         length = headers.get(b"content-length")
         has_body = scope["method"].encode() in BODY_METHODS or (length not in (None, b"0"))

@@ -45,7 +45,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
             f"debride: the 3D scene in the console (for {args.scene_viewers}), at /scene/ with a ticket",
             file=sys.stderr,
         )
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, workers=1, log_level=args.log_level)
+    from server.api.guard import MAX_HEAD
+
+    # h11 reads 16 KiB of head by default and, past it, answers 400 and closes with the rest unread,
+    # which the client sees as a reset: a long URL gets the door's 414 instead
+    uvicorn.run(
+        create_app(settings),
+        host=args.host,
+        port=args.port,
+        workers=1,
+        log_level=args.log_level,
+        h11_max_incomplete_event_size=MAX_HEAD,
+    )
     return 0
 
 
