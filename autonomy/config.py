@@ -274,17 +274,26 @@ class ExecutionConfig:
     limit_margin: Vec6 = (0.02, 0.02, 0.002, 0.05, 0.05, 0.05)  # kept inside the limits along a plan (rad; m)
     extra_margin_max: Vec6 = (0.1, 0.1, 0.01, 0.3, 0.3, 0.3)  # at most this much more after an overshoot
     plan_failures_before_giving_up: int = 3  # failed plans in a row before an arm gives its move up
+    plan_timeouts_before_giving_up: int = 12  # ... and plans out of the planning budget in a row
     stall_cycles: int = 40  # cycles in a row with nothing done before a trial ends as stalled
     still_poll_s: float = 0.01  # granularity of waiting for an arm that runs longer than its timing [s]
     review_poll_s: float = 0.1  # sim time let pass while every arm that could act waits for a person [s]
     stuck_after_s: float = 120.0  # an arm still moving this long after its step should have ended is stuck [s]
+    # Faults noticed through the ports (ours; issue 17).
+    max_frame_age_s: float = 1.0  # a frame older than this when it arrives is stale: the arms hold [s]
+    innovation_gate_m: float = 0.003  # a detected gripper this far (or innovation_sigmas sigmas) off is doubted [m]
+    innovation_sigmas: float = 6.0
+    arm_fault_m: float = 0.008  # a gripper seen this far from its estimate: the arm is faulty and halts [m]
+    encoder_tol_rad: float = 0.02  # a still arm's encoder reading that jumps more than this is a glitch [rad; m/10]
 
     def __post_init__(self) -> None:
         for name in ("still_poll_s", "review_poll_s", "stuck_after_s", "same_fragment_m", "reuse_tol_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"execution.{name} must be positive, got {getattr(self, name)}")
-        if self.plan_failures_before_giving_up < 1 or self.stall_cycles < 1:
-            raise ValueError("execution.plan_failures_before_giving_up and stall_cycles must be at least 1")
+        if min(self.plan_failures_before_giving_up, self.plan_timeouts_before_giving_up, self.stall_cycles) < 1:
+            raise ValueError(
+                "execution.plan_failures_before_giving_up, plan_timeouts_before_giving_up and stall_cycles must be at least 1"
+            )
         if self.estimator not in ("adjustment", "calibrated"):
             raise ValueError(f"execution.estimator must be 'adjustment' or 'calibrated', not {self.estimator!r}")
         if self.step_policy not in ("fixed", "uncertainty"):
@@ -336,6 +345,11 @@ class PlanningConfig:
     arm_extra_m: float = 0.0  # the two arms keep this much more than the margin from each other
     avoid_arms: bool = True  # off only to test the safety monitor: plans (and steps) ignore the other arm
     avoid_walls: bool = True  # ... and the receptacle's walls
+    budget_ms: float = 0.0  # a plan's compute time budget [ms]: a plan not done in it has failed; 0: none
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.budget_ms < np.inf:
+            raise ValueError(f"planning.budget_ms must be finite and >= 0 (0: no budget), got {self.budget_ms}")
 
     @property
     def arm_margin_m(self) -> float:
@@ -381,6 +395,75 @@ class SafetyConfig:
             )
 
 
+ARM_NAMES = ("left", "right")
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """Faults the sim injects, each off by default and drawn from the trial's seed (ours; issue 17).
+
+    Camera: lost frames (the camera delivers the next one), extra latency with jitter, a frozen
+    camera (one frame, its timestamp too, repeated for ``camera_freeze_s``), one camera out
+    (black images), specular glare (saturated blobs), and blood over part of one jaw mark.
+    Arms: a cable that slips (a sudden insertion offset), a joint that stalls (its motor turns,
+    the joint does not), one encoder reading far off. Fragments: a grasped one that slips from
+    the jaws on the lift, a grasp that pushes its fragment aside. Times are the world's sim
+    time [s]; each one-off fault happens once, at its ``*_at_s``.
+    """
+
+    frame_drop_rate: float = 0.0  # share of frames lost, each drawn alone
+    frame_latency_s: float = 0.0  # extra latency of every frame [s] ...
+    frame_latency_jitter_s: float = 0.0  # ... plus uniform [0, this) [s]
+    camera_freeze_s: float = 0.0  # the camera repeats one frame for this long [s]
+    camera_freeze_at_s: float = 6.0
+    camera_out_s: float = 0.0  # one camera delivers black images for this long [s]
+    camera_out_at_s: float = 6.0
+    camera_out: str = "right"  # which camera goes out
+    glare_blobs: int = 0  # saturated glare blobs in every image
+    mark_smear: float = 0.0  # share (0-1) of one jaw mark's diameter under a blood smear
+    mark_smear_arm: str = "left"
+    cable_slip_m: float = 0.0  # a sudden offset of the arm's insertion [m]
+    cable_slip_at_s: float = 8.0
+    cable_slip_arm: str = "left"
+    stall_joint: int = -1  # the joint (0-5) that stalls; -1: none
+    stall_at_s: float = 8.0
+    stall_arm: str = "left"
+    encoder_glitch_rad: float = 0.0  # one shoulder encoder reading this far off [rad]
+    encoder_glitch_at_s: float = 8.0
+    encoder_glitch_arm: str = "left"
+    fragment_slip_rate: float = 0.0  # share of grasped fragments that slip out on the lift
+    fragment_push_rate: float = 0.0  # share of grasps that push the fragment aside instead
+    fragment_push_m: float = 0.006  # how far a push moves it [m]
+
+    def __post_init__(self) -> None:
+        for name in ("frame_drop_rate", "fragment_slip_rate", "fragment_push_rate", "mark_smear"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"faults.{name} is a share in [0, 1], got {v}")
+        if self.frame_drop_rate >= 0.95:
+            raise ValueError(
+                f"faults.frame_drop_rate must be below 0.95 (a camera that delivers), got {self.frame_drop_rate}"
+            )
+        for name in (
+            "frame_latency_s", "frame_latency_jitter_s", "camera_freeze_s", "camera_out_s", "camera_freeze_at_s",
+            "camera_out_at_s", "cable_slip_at_s", "stall_at_s", "encoder_glitch_at_s", "fragment_push_m",
+        ):  # fmt: skip
+            v = getattr(self, name)
+            if not 0.0 <= v < np.inf:
+                raise ValueError(f"faults.{name} must be finite and >= 0 [s or m], got {v}")
+        if not abs(self.cable_slip_m) <= 0.02:
+            raise ValueError(f"faults.cable_slip_m must be within +-0.02 m, got {self.cable_slip_m}")
+        if not abs(self.encoder_glitch_rad) <= 3.0:
+            raise ValueError(f"faults.encoder_glitch_rad must be within +-3 rad, got {self.encoder_glitch_rad}")
+        if not -1 <= self.stall_joint <= 5:
+            raise ValueError(f"faults.stall_joint is a joint 0-5, or -1 for none, got {self.stall_joint}")
+        if not 0 <= self.glare_blobs <= 50:
+            raise ValueError(f"faults.glare_blobs must be 0-50, got {self.glare_blobs}")
+        for name in ("camera_out", "mark_smear_arm", "cable_slip_arm", "stall_arm", "encoder_glitch_arm"):
+            if getattr(self, name) not in ARM_NAMES:
+                raise ValueError(f"faults.{name} is 'left' or 'right', not {getattr(self, name)!r}")
+
+
 @dataclass(frozen=True)
 class Config:
     """Everything a trial depends on besides its seed."""
@@ -391,6 +474,7 @@ class Config:
     execution: ExecutionConfig = field(default_factory=ExecutionConfig)
     planning: PlanningConfig = field(default_factory=PlanningConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    faults: FaultConfig = field(default_factory=FaultConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

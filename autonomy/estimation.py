@@ -54,6 +54,11 @@ class Estimator(Protocol):
         """Predicted tip error at ``q_encoder`` [m] (inf when the estimator cannot tell)."""
         ...
 
+    def reset(self) -> None:
+        """Forget what the detections so far taught: the next one sets the estimate (after a
+        fault that moved the arm from where the estimate put it)."""
+        ...
+
 
 class AdjustmentEstimator:
     """The paper's estimator: left and right adjustment matrices updated alternately.
@@ -247,7 +252,8 @@ class CalibratedEstimator:
         self.arm = model.arm
         self.T_world_rcm = T_world_rcm
         self.offset = np.zeros(6)
-        self.P = np.diag(np.maximum(model.residual_rad, 1e-4) ** 2 * 25.0)
+        self.P0 = np.diag(np.maximum(model.residual_rad, 1e-4) ** 2 * 25.0)
+        self.P = self.P0.copy()
         self.Q = drift_rad_per_sqrt_s**2
         r = model.detection_noise_rad if detection_noise_rad is None else detection_noise_rad
         self.R = np.diag(np.maximum(r, 1e-5) ** 2)
@@ -305,6 +311,13 @@ class CalibratedEstimator:
         for _ in range(iterations):
             q = target - (self._joint_estimate(q) - q)
         return q
+
+    def reset(self) -> None:
+        """The offset's certainty back to where it started, and as wide as the arm's reach
+        on the insertion, so that the next detection sets the offset (a slipped cable)."""
+        self.P = self.P0.copy()
+        self.P[2, 2] = max(self.P[2, 2], 0.01**2)
+        self._last_q = self._last_t = None
 
     def sigma_m(self, q_encoder: Array, t: float) -> float:
         """Predicted 1-sigma tip position error [m] at encoder joints q and time t."""
@@ -379,3 +392,6 @@ class PaperEstimator:
 
     def sigma_m(self, q_encoder: Array, t: float) -> float:
         return float("inf")
+
+    def reset(self) -> None:
+        self.adjustment = AdjustmentEstimator(self.adjustment.alpha)

@@ -219,3 +219,40 @@ class SafetyTripped(Event):
     arm: ArmSide
     kind: str
     clearance_m: float
+
+
+@dataclass(frozen=True)
+class FrameStale(Event):
+    """A look whose frame is not to act on (``why``: repeated, too old, a camera out): the still
+    arms held instead of moving on old sight."""
+
+    why: str
+    frame_t: float
+
+
+@dataclass(frozen=True)
+class SightDoubted(Event):
+    """A detected gripper ``error_m`` from its estimate, beyond the estimate's ``bound_m``: not
+    taken, and the arm held for the next look to confirm it [m]."""
+
+    arm: ArmSide
+    error_m: float
+    bound_m: float
+
+
+@dataclass(frozen=True)
+class EstimateReset(Event):
+    """Two looks in a row put the gripper ``error_m`` from its estimate: the estimate starts
+    again from the detection (a cable that slipped) [m]."""
+
+    arm: ArmSide
+    error_m: float
+
+
+@dataclass(frozen=True)
+class ArmFaulted(Event):
+    """An arm halted for a fault seen through the ports (a stalled joint, an encoder glitch):
+    it stays still, gives its fragment up, and waits for a person; the other arm goes on."""
+
+    arm: ArmSide
+    why: str

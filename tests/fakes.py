@@ -124,6 +124,9 @@ class FakeEstimator:
     def sigma_m(self, q_encoder: Array, t: float) -> float:
         return 0.0
 
+    def reset(self) -> None:
+        return None
+
 
 @dataclass
 class FakeQuestion:

@@ -291,6 +291,15 @@ class ArmTaskMachine:
         self._enter("fetch", t)
         return out
 
+    def fault(self, why: str, t: float) -> None:
+        """The arm halted for a fault: the attempt ends where it is (the jaws stay as they are:
+        a faulty arm does not move), the fragment and the token go back, and the task is over."""
+        if self.attempt is not None:
+            self._end(False, self.stage, f"arm fault: {why}", t)
+        if self.token.holder == self.arm:
+            self.token.release(self.arm, t)
+        self._enter("idle", t)
+
     @property
     def finished(self) -> bool:
         return self.stage == "idle"

@@ -4,22 +4,26 @@ surface, and where low jaws hide part of the surface from one camera.
 A look waits for the camera (its latency is the clock's), charges the perception compute to
 the clock (measured, or fixed for exact replay), and hands each still arm's estimator its
 detected gripper pose; a moving arm's joints, read after the latency, no longer match its pose
-in the frame, so its estimator only tracks the encoders.
+in the frame, so its estimator only tracks the encoders. A frame not to act on (``stale``) is
+not perceived at all; a detected gripper far from its estimate is doubted, confirmed, or taken
+as an arm fault (``autonomy.execution.vigilance``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from autonomy.config import ExecutionConfig
-from autonomy.events import EventSink, Looked
+from autonomy.events import EstimateReset, EventSink, FrameStale, Looked, SightDoubted
 from autonomy.execution.charges import ComputeCharges
 from autonomy.execution.slots import ArmSlot
+from autonomy.execution.vigilance import frame_stale
 from autonomy.geometry import Array
 from autonomy.kinematics import ArmSide
 from autonomy.perception.fragments import FragmentDetection
+from autonomy.perception.markers import GripperDetection
 from autonomy.perception.pipeline import Detections, Perception
 from autonomy.ports import Clock, StereoCamera, StereoFrame
 from autonomy.scene import Receptacle
@@ -37,6 +41,9 @@ class Look:
     surface: tuple[FragmentDetection, ...]
     low_jaws: dict[ArmSide, Array]
     under_jaws_m: float
+    stale: str | None = None  # why the frame is not to act on (nothing was perceived), or None
+    doubted: frozenset[ArmSide] = frozenset()  # arms whose detected pose waits for the next look
+    faults: dict[ArmSide, str] = field(default_factory=dict)  # arms seen far from their estimate
 
     def under_jaws(self, d: FragmentDetection, arms: list[ArmSide] | None = None) -> bool:
         """Whether a detection lies under an arm's low jaws, which hide part of it from one
@@ -69,23 +76,42 @@ class Looker:
         self.receptacle, self.cfg, self.sink = receptacle, cfg, sink
         self.charges = charges or ComputeCharges(cfg)
         self.looks = 0
-        self.last: Look | None = None
+        self.last: Look | None = None  # the last look acted on (a stale one is not kept)
+        self._frame_t: float | None = None  # the newest frame's exposure time [s]
 
     def look(self, slots: dict[ArmSide, ArmSlot], ready: set[ArmSide]) -> Look:
         """One stereo frame, perceived; the estimators of the ``ready`` (still) arms observe it."""
         t0 = self.clock.now()
         frame = self.camera.capture()
         t_cam = self.clock.now() - t0
+        stale = frame_stale(frame, self._frame_t, self.clock.now(), self.cfg.max_frame_age_s)
+        rest = [s.busy_until for a, s in slots.items() if a in ready and s.busy_until is not None]
+        if stale is None and rest and frame.t < max(rest) - 1e-9:
+            stale = f"frame exposed at {frame.t:.3f} s, before the arms came to rest"
+        self._frame_t = frame.t if self._frame_t is None else max(self._frame_t, frame.t)
+        if stale is not None:
+            return self._stale(frame, slots, stale)
         det = self.perception.detect(frame)
         compute = self.charges.charge("perception", det.timings["total"])
         self.clock.sleep(compute)
         self.looks += 1
         now = self.clock.now()
-        seen = []
+        seen, doubted, faults = [], set(), {}
         for arm, slot in slots.items():
             q = slot.driver.joints()
             g = det.grippers[arm]
             if g.T_world_gripper is not None and arm in ready:
+                verdict, error, bound = slot.gate.check(slot.est, g.T_world_gripper, q, now)
+                if verdict == "doubt":
+                    slot.est.track(q)
+                    doubted.add(arm)
+                    self.sink.emit(SightDoubted(now, arm, error, bound))
+                    continue
+                if verdict != "accept":  # confirmed, or far beyond any estimate's error: start again from it
+                    slot.est.reset()
+                    self.sink.emit(EstimateReset(now, arm, error))
+                    if verdict == "fault":
+                        faults[arm] = f"the gripper was seen {error * 1e3:.1f} mm from where its encoders put it"
                 slot.est.observe(g.T_world_gripper, q, now)
                 seen.append(arm)
             else:
@@ -96,8 +122,19 @@ class Looker:
             p = slot.est.estimate(slot.driver.joints())[:3, 3]
             if p[2] < self.cfg.under_jaws_z_m:
                 low[arm] = p[:2]
-        self.last = Look(frame, det, now, self._surface(det), low, self.cfg.under_jaws_m)
+        self.last = Look(
+            frame, det, now, self._surface(det), low, self.cfg.under_jaws_m, None, frozenset(doubted), faults
+        )
         return self.last
+
+    def _stale(self, frame: StereoFrame, slots: dict[ArmSide, ArmSlot], why: str) -> Look:
+        """A look at a frame not to act on: said, the encoders tracked, nothing perceived."""
+        now = self.clock.now()
+        for slot in slots.values():
+            slot.est.track(slot.driver.joints())
+        self.sink.emit(FrameStale(now, why, frame.t))
+        unseen = {arm: GripperDetection(arm, None, reason="stale frame") for arm in slots}
+        return Look(frame, Detections(frame.t, (), unseen), now, (), {}, self.cfg.under_jaws_m, why)
 
     def _surface(self, det: Detections) -> tuple[FragmentDetection, ...]:
         """Detections that are fragments still to remove: not in the jaws (too high), and not

@@ -14,6 +14,10 @@ question to a person holds only the arm it is about: the loop goes on for the ot
 lets sim time pass while every arm that could act waits). A stop halts the arms at the driver's
 next servo tick (the latched halt of ``ArmGroup``): the wait or command under way raises
 ``ArmsHalted`` and the run ends there, with nothing more planned or started.
+
+Faults are met through the ports (``vigilance``): on a stale frame the still arms hold; an arm
+whose sight is doubted holds for the next look; an arm seen far from its estimate, or whose
+encoders glitch, halts, gives its fragment up and stays still while the other arm goes on.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import numpy as np
 
 from autonomy.config import ExecutionConfig, PlanningConfig
 from autonomy.estimation import Estimator
-from autonomy.events import EventSink, JawsCommanded, NullSink, PickupChecked
+from autonomy.events import ArmFaulted, EventSink, JawsCommanded, NullSink, PickupChecked
 from autonomy.execution.accounting import ArmAccount, CycleTimes, ExecutionSummary, PlannerBarrier, charge_cycle
 from autonomy.execution.arm_task import ArmTaskMachine, Beliefs, Check, Intent, Jaws, Move
 from autonomy.execution.charges import ComputeCharges
@@ -36,6 +40,7 @@ from autonomy.execution.review import Fragments, Held, Review
 from autonomy.execution.schedule import schedule_for
 from autonomy.execution.slots import ArmSlot, KeptPath
 from autonomy.execution.steps import cut_at, step_commands, step_cuts, tip_travel
+from autonomy.execution.vigilance import EncoderGuard, PoseGate
 from autonomy.geometry import Array
 from autonomy.kinematics import GRASP_OPEN, ArmSide
 from autonomy.perception.pipeline import Perception
@@ -67,7 +72,14 @@ class MPCExecutor:
         self.cfg = execution or ExecutionConfig()
         self.sink = sink or NullSink()
         self.slots = {
-            arm: ArmSlot(arm, drv, estimators[arm], machines.get(arm), drv.grasp() > 0.5 * GRASP_OPEN)
+            arm: ArmSlot(
+                arm,
+                EncoderGuard(drv, clock, self.cfg.encoder_tol_rad),
+                estimators[arm],
+                machines.get(arm),
+                drv.grasp() > 0.5 * GRASP_OPEN,
+                gate=PoseGate(self.cfg),
+            )
             for arm, drv in arms.arms.items()
         }
         for arm in machines:
@@ -121,6 +133,10 @@ class MPCExecutor:
         ready = {arm for arm, s in self.slots.items() if not s.driver.is_moving()}
         look = self.looker.look(self.slots, ready)
         t_sensed = self.clock.now()
+        self._faults(look, t_sensed)
+        if look.stale is not None:  # nothing starts on old sight; a step under way runs out
+            ready = set()
+        ready -= look.doubted
         intents = self._intents(look, ready, t_sensed)
         acted: set[ArmSide] = set()
         for arm, it in intents.items():
@@ -143,6 +159,24 @@ class MPCExecutor:
         charge_cycle(self.slots, ready, intents, acted, travel, times, self.sink)
         busy = any(s.driver.is_moving() for s in self.slots.values())
         return bool(acted) or busy or held, not held and self._done(intents, travel, look, busy)
+
+    def _faults(self, look: Look, t: float) -> None:
+        """Halt each arm newly found faulty (seen far from its estimate, its encoders glitching):
+        it stays where it is, gives its fragment up and waits for a person; said once."""
+        for arm, slot in self.slots.items():
+            guard = slot.driver
+            why = look.faults.get(arm) or (guard.take_glitch() if isinstance(guard, EncoderGuard) else None)
+            if why is None or slot.fault is not None:
+                continue
+            slot.fault = why
+            halt = getattr(self.group, "halt_arm", None)
+            if halt is not None:
+                halt(arm)
+            slot.forget_plans()
+            self.review.withdraw(slot)
+            self.sink.emit(ArmFaulted(t, arm, why))
+            if slot.machine is not None:
+                slot.machine.fault(why, t)
 
     def _done(self, intents: dict[ArmSide, Intent], travel: dict, look: Look, busy: bool) -> bool:
         """A person driving every arm (the human baseline) is done when the arms are still (a
@@ -179,7 +213,7 @@ class MPCExecutor:
         reviewed = False
         for arm, machine in sorted(self.machines.items(), key=lambda kv: kv[1].token.holder != kv[0]):
             slot = self.slots[arm]
-            if arm in manual or arm not in ready:
+            if arm in manual or arm not in ready or slot.fault is not None:  # a faulty arm waits for a person
                 continue
             if slot.held:
                 answer = self.review.answered(slot, look, t)
@@ -245,7 +279,10 @@ class MPCExecutor:
     def _failed(self, slot: ArmSlot, reason: str, t: float, count: bool = True) -> None:
         """A plan that will not run: one more failure (``count``), the move given up after too many."""
         slot.plan_failures += int(count)
-        if slot.plan_failures >= self.cfg.plan_failures_before_giving_up:
+        if (
+            slot.plan_failures >= self.cfg.plan_failures_before_giving_up
+            or slot.plan_timeouts >= self.cfg.plan_timeouts_before_giving_up
+        ):
             self._give_up(slot, reason, t)
 
     def _rejected(self, slot: ArmSlot, decision: PlanDecision, t: float, stage: str) -> None:
@@ -392,7 +429,7 @@ class MPCExecutor:
             slot.started(now, step)
         for arm, step in steps.items():
             slot = slots[arm]
-            slot.plan_failures = 0
+            slot.plan_failures = slot.plan_timeouts = 0
             if slot.machine is not None:
                 slot.machine.moved()
             travel[arm] = float(tip_travel(step, arm, slot.est.T_world_rcm)[-1])

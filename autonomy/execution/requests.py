@@ -130,6 +130,11 @@ class PlanRequests:
         result = plan(tasks, obstacles, self.settings(q_enc), self.camera_position)
         measured = time.perf_counter() - t0
         compute = self.charges.charge("planning", measured)
+        budget = self.plan_cfg.budget_ms / 1e3
+        if budget > 0 and compute > budget:  # not done in time: a failed plan, stopped at its budget
+            compute = budget
+            why = f"no plan within the {self.plan_cfg.budget_ms:g} ms budget"
+            result = Plan("timeout", why, {}, result.iterations, result.qp_solves, compute)
         self.clock.sleep(compute)
         self.compute_s.append(compute)
         for arm in arms:
@@ -162,8 +167,11 @@ class PlanRequests:
             result = self.plan(order, to_plan, look, obstacles, q_true, q_enc)
         if result.ok:
             return {arm: result.paths[arm] for arm in order}, coplanned, ""
-        for arm in order:
-            self.slots[arm].plan_failures += 1
+        for arm in order:  # a plan out of time may well come next time: those are counted apart
+            if result.status == "timeout":
+                self.slots[arm].plan_timeouts += 1
+            else:
+                self.slots[arm].plan_failures += 1
         if len(order) == 2:
             for arm in order:
                 solo = self.plan([arm], to_plan, look, obstacles, q_true, q_enc)

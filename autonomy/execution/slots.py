@@ -6,9 +6,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from autonomy.config import ExecutionConfig
 from autonomy.estimation import Estimator
 from autonomy.execution.accounting import ArmAccount
 from autonomy.execution.arm_task import ArmTaskMachine
+from autonomy.execution.vigilance import PoseGate
 from autonomy.geometry import Array
 from autonomy.kinematics import GRASP_OPEN, ArmSide
 from autonomy.planning.arm_model import ArmGeometry
@@ -40,6 +42,7 @@ class ArmSlot:
     mode: Mode = "auto"  # as last reported by the supervisor
     mode_by: str = "auto"  # who set it
     plan_failures: int = 0
+    plan_timeouts: int = 0  # plans in a row that ran out of the planning budget
     extra_margin: tuple[str, Array] | None = None  # (stage, margin) learned when commands left the limits
     busy_until: float | None = None  # when the action under way ends, by its timing [s]
     sweeping: Array | None = None  # the path under way (estimated true joints)
@@ -47,6 +50,8 @@ class ArmSlot:
     running_plan: Array | None = None  # the last plan that ran (estimated true joints), for a live view
     blocked: bool = False  # its step this cycle would have come near a moving arm
     question: object | None = None  # a :class:`~autonomy.execution.review.Held` question, while it waits
+    gate: PoseGate = field(default_factory=lambda: PoseGate(ExecutionConfig()))  # its detections, checked
+    fault: str | None = None  # why the arm halted for a fault (it stays still until a person takes it)
 
     @property
     def held(self) -> bool:
@@ -65,6 +70,9 @@ class ArmSlot:
     def started(self, now: float, path: Array | None) -> None:
         """An action began at ``now``: when the arm will be still, and the path (estimated true
         joints) it sweeps meanwhile (where it stands, for a jaw action)."""
+        commanded = getattr(self.driver, "commanded", None)
+        if commanded is not None:  # its encoder guard: a still arm's readings may change now
+            commanded()
         end = now + self.driver.remaining_s()
         self.busy_until = end if self.busy_until is None else max(self.busy_until, end)
         if path is None:
@@ -80,6 +88,6 @@ class ArmSlot:
 
     def forget_plans(self) -> None:
         """A move given up: nothing kept, the usual margins again."""
-        self.plan_failures = 0
+        self.plan_failures = self.plan_timeouts = 0
         self.kept.clear()
         self.extra_margin = None

@@ -18,7 +18,19 @@ import numpy as np
 
 from autonomy.config import Config, ExecutionConfig, profile, with_overrides
 from autonomy.estimation import CalibratedEstimator, Estimator, JointErrorModel, PaperEstimator
-from autonomy.events import Event, EventBus, EventSink, ListSink, Looked, SafetyTripped
+from autonomy.events import (
+    ArmFaulted,
+    EstimateReset,
+    Event,
+    EventBus,
+    EventSink,
+    FrameStale,
+    ListSink,
+    Looked,
+    PlanComputed,
+    SafetyTripped,
+    SightDoubted,
+)
 from autonomy.execution.arm_task import ArmTaskMachine, Attempt
 from autonomy.execution.charges import ComputeCharges
 from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
@@ -93,6 +105,28 @@ class TrialResult:
                 out["arm_arm" if c["kind"] == "arm" else "receptacle"] += 1
         return out
 
+    def fault_labels(self) -> dict[str, int]:
+        """What the brain met of faults, from its events, apart from the paper's nine modes:
+        holds on stale frames (episodes), plans out of time, doubted looks, estimates reset,
+        arms halted for a fault."""
+        out = dict.fromkeys(FAULT_LABELS, 0)
+        stale = False
+        for e in self.events:
+            if isinstance(e, FrameStale):
+                out["frame_stale"] += not stale
+                stale = True
+            elif isinstance(e, Looked):
+                stale = False
+            elif isinstance(e, PlanComputed) and e.status == "timeout":
+                out["plan_timeout"] += 1
+            elif isinstance(e, SightDoubted):
+                out["sight_doubted"] += 1
+            elif isinstance(e, EstimateReset):
+                out["estimate_reset"] += 1
+            elif isinstance(e, ArmFaulted):
+                out["arm_fault"] += 1
+        return out
+
     def monitor_trips(self) -> int:
         """How often the safety monitor halted an arm."""
         return sum(isinstance(e, SafetyTripped) for e in self.events)
@@ -132,6 +166,7 @@ class TrialResult:
             "compute_share": round(self.compute_share(), 5),
             "replans_per_fragment": round(plans / max(self.fragments_removed, 1), 3) if n else 0.0,
             "failures": counts,
+            "fault_labels": self.fault_labels(),
             "collisions": self.collisions,
             "contacts_by_kind": self.contacts_by_kind(),
             "monitor_trips": self.monitor_trips(),
@@ -151,6 +186,7 @@ class TrialResult:
 
 
 CONTACT_KINDS = ("arm_arm", "receptacle", "surface_shaft_wrist", "surface_jaws")
+FAULT_LABELS = ("frame_stale", "plan_timeout", "sight_doubted", "estimate_reset", "arm_fault")
 
 
 # ---- one trial ----------------------------------------------------------------------------------
@@ -257,7 +293,7 @@ def run_trial(
     """
     wall0 = time.perf_counter()
     cfg = config or spec.config()
-    world = SimWorld(cfg.sim, seed=spec.seed)
+    world = SimWorld(cfg.sim, seed=spec.seed, faults=cfg.faults)
     active: tuple[ArmSide, ...] = ("left",) if spec.arms == 1 else ARMS
     for arm in ARMS:
         if arm not in active:

@@ -34,7 +34,8 @@ class Plan:
     """The result of planning: waypoints per arm (T, 6) when ok, else the reason it failed.
 
     status: "ok"; "unreachable" (a target outside the workspace or the joint limits: no plan
-    can exist); "invalid" (bad input); "failed" (the optimiser found no plan that holds).
+    can exist); "invalid" (bad input); "failed" (the optimiser found no plan that holds);
+    "timeout" (no plan within the planning budget: never a partial one).
     """
 
     status: str

@@ -38,6 +38,10 @@ class Shadowed:
     def sigma_m(self, q_encoder: Array, t: float) -> float:
         return self.primary.sigma_m(q_encoder, t)
 
+    def reset(self) -> None:
+        self.primary.reset()
+        self.shadow.reset()
+
     def __getattr__(self, name: str) -> Any:  # anything else the trial's estimator offers
         return getattr(self.primary, name)
 

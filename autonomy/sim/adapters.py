@@ -30,7 +30,8 @@ class SimArm:
 
     def joints(self) -> Array:
         st = self._world._arms[self.name]
-        return st.cable.encoder_reading(st.q_motor)
+        w = self._world
+        return w.faults.encoder(self.name, w.t, st.cable.encoder_reading(st.q_motor), w._arm_busy(self.name))
 
     def grasp(self) -> float:
         return float(self._world._arms[self.name].grasp)
@@ -82,14 +83,22 @@ class SimCamera:
         self._jitter = np.random.default_rng([world.seed, 25])  # its own stream: other draws stay as they were
 
     def capture(self) -> StereoFrame:
-        w = self._world
+        w, faults = self._world, self._world.faults
         period = 1.0 / w.config.camera.frame_rate_hz
         t_exp = np.ceil(w.t / period - 1e-9) * period
+        while faults.dropped():  # a lost frame: the next one is the one that arrives
+            t_exp += period
         w.advance(t_exp - w.t)
-        left, right = w.render()
+        frozen = faults.frozen_frame(t_exp)
+        if frozen is not None:  # a frozen camera hands out its last frame again, timestamp and all
+            left, right, t_frame = frozen
+        else:
+            left, right = faults.delivered(*w.render(), t_exp)
+            t_frame = t_exp
         jitter = w.config.camera.latency_jitter_s
-        w.advance(w.config.camera.latency_s + (jitter * self._jitter.random() if jitter > 0 else 0.0))
-        return StereoFrame(left, right, float(t_exp))
+        latency = w.config.camera.latency_s + (jitter * self._jitter.random() if jitter > 0 else 0.0)
+        w.advance(latency + faults.extra_latency_s())
+        return StereoFrame(left, right, float(t_frame))
 
 
 class SimArmGroup:
@@ -182,8 +191,7 @@ class Truth:
         return self._w.mounts[arm].copy()
 
     def joints(self, arm: ArmSide) -> Array:
-        st = self._w._arms[arm]
-        return st.cable.true_joints(st.q_motor)
+        return self._w.true_joints(arm)
 
     def motor_joints(self, arm: ArmSide) -> Array:
         return self._w._arms[arm].q_motor.copy()

@@ -135,6 +135,7 @@ class RenderView:
     receptacle: Receptacle | None
     arms: tuple[ArmView, ...]
     board: BoardView | None = None
+    smear: tuple[str, float] | None = None  # (arm, share of its first jaw mark's diameter under blood)
 
 
 @dataclass
@@ -286,11 +287,13 @@ class Renderer:
                 for a, b, r, name in arm_caps[arm.arm]:
                     colour = SHAFT if name.endswith("shaft") else WRIST if name.endswith("wrist") else JAW
                     _capsule_polys(a, b, r, eye, colour, batch.add)
-                for finger, _, centre, normal in mark_points(arm):
+                for finger, k, centre, normal in mark_points(arm):
                     if mark_visible(cam, centre, normal, occ, f"{arm.arm}.jaw{finger + 1}"):
                         batch.add(
                             _disk(centre, normal, MARK_RADIUS), MARK_COLOURS[(arm.arm, finger)], None, -0.002, 0.0, True
                         )
+                        if view.smear is not None and view.smear[0] == arm.arm and finger == 0 and k == 0:
+                            _smear(arm, centre, normal, view.smear[1], batch.add)
             img = self._backgrounds[i].copy()
             for uv, colour, precise in batch.draw_list(cam):
                 if precise:
@@ -396,6 +399,16 @@ def fill_precise(img: Array, uv: Array, colour: BGR) -> None:
     p = np.column_stack([uv[:, 0] - x0, (uv[:, 1] - y0 + 0.5) * S - 0.5])
     cv2.fillPoly(up, [np.round(p * _SCALE).astype(np.int32)], colour, cv2.LINE_AA, _SHIFT)
     img[y0:y1, x0:x1] = cv2.resize(up, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+
+
+BLOOD = (20, 20, 90)  # BGR: dried blood, dark red-brown
+
+
+def _smear(arm: ArmView, centre: Array, normal: Array, share: float, face) -> None:  # type: ignore[no-untyped-def]
+    """Blood over ``share`` of a mark's diameter, from the jaw's tip side."""
+    along = arm.T_world_gripper[:3, :3] @ np.array([1.0, 0.0, 0.0])
+    shift = (2.0 - 2.0 * share) * MARK_RADIUS
+    face(_disk(centre + shift * along, normal, MARK_RADIUS * 1.05), BLOOD, None, -0.004, 0.0, True)  # over the mark
 
 
 def _disk(centre: Array, normal: Array, radius: float, n: int = 16) -> Array:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autonomy.config import SimConfig
+from autonomy.config import FaultConfig, SimConfig
 from autonomy.geometry import Array, invert, make, rot_z, transform_points
 from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, JointLimits, capsules, fk, frames, jacobian, reach_grasp
 from autonomy.ports import ArmsHalted
@@ -29,6 +29,7 @@ from autonomy.scene import (
 from autonomy.sim.adapters import SimArm, SimArmGroup, SimCamera, SimClock, Truth
 from autonomy.sim.cables import CableErrorModel
 from autonomy.sim.contact import ContactChecker
+from autonomy.sim.faults import SimFaults
 from autonomy.sim.grasp import fragment_samples, grip_quality
 from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, RenderView, make_rig
 from autonomy.sim.scene_gen import generate_scene, true_mounts
@@ -159,9 +160,16 @@ class _ArmState:
 class SimWorld:
     """The simulated two-arm Raven II over a planar worksurface."""
 
-    def __init__(self, config: SimConfig | None = None, seed: int = 0, scene: Scene | None = None) -> None:
+    def __init__(
+        self,
+        config: SimConfig | None = None,
+        seed: int = 0,
+        scene: Scene | None = None,
+        faults: FaultConfig | None = None,
+    ) -> None:
         self.config = config or SimConfig()
         self.seed = seed
+        self.faults = SimFaults(faults or FaultConfig(), seed)
         self.limits = JointLimits()
         self.scene = scene if scene is not None else generate_scene(self.config.scene, seed)
         self.rng = np.random.default_rng([seed, 11])
@@ -384,10 +392,15 @@ class SimWorld:
                 if st.grasp == st.grasp_target and st.closing_on is not None:
                     self._capture(arm, st.closing_on)
                     st.closing_on = None
-            q_true = st.cable.true_joints(st.q_motor)
+            q_true = self.true_joints(arm)
             self._carry(arm, self.mounts[arm] @ fk(q_true, arm))
             caps[arm] = capsules(self.mounts[arm], q_true, arm, st.grasp)
         self._contacts(caps)
+
+    def true_joints(self, arm: ArmSide) -> Array:
+        """The arm's true joints: what its cables make of its motors, and any fault of a joint."""
+        st = self._arms[arm]
+        return self.faults.true_joints(arm, self.t, st.cable.true_joints(st.q_motor))
 
     # ---- grasping -------------------------------------------------------------------------
     def _evaluate_grasp(self, arm: ArmSide) -> dict[int, float]:
@@ -413,6 +426,14 @@ class SimWorld:
         T = self.truth.T_world_gripper(arm)
         # A fragment the other arm's jaws closed on first stays in them.
         captured = {fid: q for fid, q in captured.items() if self.fragments[fid].status == "surface"}
+        push = self.faults.push() if captured else None
+        if push is not None:  # the closing jaws shove the fragment aside instead of taking it
+            for fid in captured:
+                fs = self.fragments[fid]
+                fs.T_world_fragment = fs.T_world_fragment.copy()
+                fs.T_world_fragment[:2, 3] += push
+                fs.history.append((self.t, f"pushed aside {np.linalg.norm(push) * 1e3:.1f} mm by the grasp"))
+            captured = {}
         self.grasp_events.append(GraspEvent(self.t, arm, dict(captured)))
         st = self._arms[arm]
         for fid, q in captured.items():
@@ -421,7 +442,7 @@ class SimWorld:
             fs.carried_by = arm
             fs.quality = q
             fs.T_gripper_fragment = invert(T) @ fs.T_world_fragment
-            fs.lift_from_z = float(T[2, 3]) if q < cfg.lift_fraction else None
+            fs.lift_from_z = float(T[2, 3]) if q < cfg.lift_fraction or self.faults.slips_on_lift() else None
             fs.slip_budget_m = (
                 (q - cfg.lift_fraction) * cfg.slip_m_per_fraction
                 if cfg.lift_fraction <= q < cfg.secure_fraction
@@ -516,7 +537,7 @@ class SimWorld:
             Fs = frames(self.truth.joints(arm), arm)
             M = self.mounts[arm]
             arms.append(ArmView(arm, M[:3, 3].copy(), M @ Fs[4], M @ Fs[5], self._arms[arm].grasp))
-        return RenderView(frags, self.scene.receptacle, tuple(arms), self.board)
+        return RenderView(frags, self.scene.receptacle, tuple(arms), self.board, self.faults.smear())
 
     def render(self) -> tuple[Array, Array]:
         """Left and right images of the current true state."""
