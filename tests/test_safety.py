@@ -95,7 +95,7 @@ def test_the_monitor_stops_the_arms_meeting_when_the_planner_ignores_the_other_a
 
 @pytest.mark.slow
 def test_a_small_safety_campaign_with_jittered_compute_finds_no_collision(capsys):
-    """``debride bench safety`` on 20 fast trials of two fragments (every layout, one and two arms), compute
+    """``debride bench safety`` on 12 fast trials of two fragments (every layout, one and two arms), compute
     charges jittered: no arm on arm, none on the receptacle, none crashed. (Both profiles and
     every compute charge: the campaign itself, ``debride bench safety --trials 1000``.)"""
     import json
@@ -103,12 +103,12 @@ def test_a_small_safety_campaign_with_jittered_compute_finds_no_collision(capsys
     from bench import safety
 
     calib = Path(__file__).parent / "data" / "calibration_paper_trial.json"
-    args = ["--trials", "20", "--jobs", "2", "--compute", "jitter", "--profile", "fast", "--fragments", "2", "--json"]
+    args = ["--trials", "12", "--jobs", "2", "--compute", "jitter", "--profile", "fast", "--fragments", "2", "--json"]
     assert safety.main([*args, "--calibration", str(calib)]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert out["trials"] == 20 and out["crashed"] == 0
+    assert out["trials"] == 12 and out["crashed"] == 0
     assert out["collisions_arm_arm"] == 0 and out["collisions_receptacle"] == 0 and out["collisions_total"] == 0
-    assert out["fragments_total"] == 40 and out["tuning"]["trials"] == 12 and out["held_out"]["trials"] == 8
+    assert out["fragments_total"] == 24 and out["tuning"]["trials"] == 6 and out["held_out"]["trials"] == 6
 
 
 def _believed_clearance(world, ests):

@@ -55,12 +55,12 @@ def _replayable(events):
 
 @pytest.mark.slow
 def test_same_seed_and_fixed_compute_charges_give_the_same_trial(calibrated_rig):
-    """One- and two-arm trials of both profiles, each run twice with the others in between:
-    the same metrics to the last digit, and the same events in the same order."""
+    """One- and two-arm trials of both profiles (one under faults), each run twice with the others
+    in between: the same metrics to the last digit, and the same events in the same order."""
+    faults = ("faults.frame_drop_rate=0.2", "faults.cable_slip_m=0.004", "faults.cable_slip_at_s=4")
     specs = [
         TrialSpec(arms=1, fragments=2, seed=5, profile="fast"),
-        TrialSpec(arms=1, fragments=1, seed=6, profile="paper"),
-        TrialSpec(arms=2, fragments=3, seed=3, profile="fast"),
+        TrialSpec(arms=2, fragments=3, seed=3, profile="fast", overrides=(*faults, "faults.fragment_push_rate=0.3")),
         TrialSpec(arms=2, fragments=2, seed=2, profile="paper"),
     ]
     runs = [[run_trial(spec, calibrated_rig, config=fixed(spec)) for spec in specs] for _ in range(2)]
@@ -69,6 +69,7 @@ def test_same_seed_and_fixed_compute_charges_give_the_same_trial(calibrated_rig)
         a.pop("wall_seconds"), b.pop("wall_seconds")
         assert a == b and a["fragments_removed"] >= 1
         assert _replayable(first.events) == _replayable(again.events)
+    assert sum(runs[0][1].metrics()["fault_labels"].values()) >= 1  # the faults were met
 
 
 @pytest.mark.slow

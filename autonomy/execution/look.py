@@ -111,7 +111,10 @@ class Looker:
                     slot.est.reset()
                     self.sink.emit(EstimateReset(now, arm, error))
                     if verdict == "fault":
-                        faults[arm] = f"the gripper was seen {error * 1e3:.1f} mm from where its encoders put it"
+                        j = slot.gate.stalled
+                        faults[arm] = f"the gripper was seen {error * 1e3:.1f} mm from where its encoders put it" + (
+                            "" if j is None else f" (joint {j + 1} did not follow its motor)"
+                        )
                 slot.est.observe(g.T_world_gripper, q, now)
                 seen.append(arm)
             else:

@@ -18,8 +18,8 @@ import numpy as np
 
 from autonomy.config import ExecutionConfig
 from autonomy.estimation import Estimator
-from autonomy.geometry import Array
-from autonomy.kinematics import ArmSide
+from autonomy.geometry import Array, invert
+from autonomy.kinematics import ArmSide, ik_nearest
 from autonomy.ports import ArmDriver, Clock, StereoFrame
 
 DEAD_LEVEL = 8  # an image none of whose sampled pixels is brighter than this is black: no picture
@@ -48,6 +48,8 @@ class PoseGate:
     cfg: ExecutionConfig
     doubted: float | None = None  # the error of the last look, when it was doubted [m]
     was_reset: bool = False  # the estimate was reset and no look has agreed with it since
+    q_agreed: Array | None = None  # the encoders at the last look that agreed with the estimate
+    stalled: int | None = None  # the joint whose stall the last fault looked like
 
     def check(self, est: Estimator, T_detected: Array, q: Array, t: float) -> tuple[Verdict, float, float]:
         """(verdict, error, bound) of a detection. An estimate that keeps no uncertainty (the
@@ -58,15 +60,32 @@ class PoseGate:
             return "accept", error, float("inf")
         bound = max(self.cfg.innovation_gate_m, self.cfg.innovation_sigmas * sigma)
         if error <= bound:
-            self.doubted, self.was_reset = None, False
+            self.doubted, self.was_reset, self.q_agreed = None, False, np.asarray(q, dtype=float).copy()
             return "accept", error, bound
-        if error > self.cfg.arm_fault_m or self.was_reset:  # far off, or off again right after a reset
-            return "fault", error, bound
+        self.stalled = self._stall(est, T_detected, q)
+        if error > self.cfg.arm_fault_m or self.was_reset or self.stalled is not None:
+            return "fault", error, bound  # far off, off again right after a reset, or a joint left behind
         if self.doubted is None:
             self.doubted = error
             return "doubt", error, bound
         self.doubted, self.was_reset = None, True
         return "reset", error, bound
+
+    def _stall(self, est: Estimator, T_detected: Array, q: Array) -> int | None:
+        """The joint that did not follow its motor, when the error looks like that: the joints
+        the detection implies differ from the estimate's mostly in one joint, against that joint's
+        own motion since the last look that agreed and by most of it (half to all). A slipped cable
+        has no such tie to the motion, and is confirmed by a second look instead."""
+        if self.q_agreed is None:
+            return None
+        seed = est.joint_estimate(q)
+        delta = ik_nearest(invert(est.T_world_rcm) @ T_detected, est.arm, seed) - seed
+        moved = np.asarray(q, dtype=float) - self.q_agreed
+        w = np.array([1, 1, 10, 1, 1, 1.0])  # insertion [m] to a comparable scale
+        j = int(np.argmax(np.abs(delta) * w))
+        dominant = abs(delta[j]) * w[j] > 0.8 * float(np.linalg.norm(delta * w))
+        behind = np.sign(delta[j]) == -np.sign(moved[j]) and 0.5 * abs(moved[j]) <= abs(delta[j]) <= 1.1 * abs(moved[j])
+        return j if dominant and behind and abs(moved[j]) * w[j] > self.cfg.encoder_tol_rad else None
 
 
 def _jump(a: Array, b: Array) -> float:

@@ -14,6 +14,7 @@ BENCHMARKS = (
     "safety",
     "estop",
     "kill",
+    "faults",
 )  # each bench/<name>.py has main(argv)
 
 

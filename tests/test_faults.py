@@ -1,0 +1,193 @@
+"""Faults the sim injects, checked against its truth, and the brain's answer to each, seen in
+its events: holds on stale frames, doubted and reset estimates, halted arms, plans out of time."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from conftest import rect
+from test_world import JAW, grasp_at, status
+
+from autonomy.config import ExecutionConfig, FaultConfig, SimConfig
+from autonomy.events import ArmFaulted, FrameStale, Looked, PlanComputed, StepExecuted
+from autonomy.execution.vigilance import EncoderGuard, PoseGate, frame_stale
+from autonomy.harness.trial import TrialSpec, run_trial
+from autonomy.kinematics import fk
+from autonomy.scene import Fragment
+from autonomy.sim.world import SimWorld
+
+PERIOD = 1.0 / SimConfig().camera.frame_rate_hz
+
+
+def _world(seed: int = 1, **faults: object) -> SimWorld:
+    return SimWorld(
+        replace(SimConfig(), scene=replace(SimConfig().scene, fragments=2)), seed, faults=FaultConfig(**faults)
+    )  # type: ignore[arg-type]
+
+
+def test_faults_are_off_by_default_and_refused_out_of_range():
+    a, b = _world(), _world()
+    fa, fb = a.camera.capture(), b.camera.capture()
+    assert fa.t == fb.t and np.array_equal(fa.left, fb.left)
+    for bad in ({"frame_drop_rate": 1.5}, {"stall_joint": 6}, {"camera_out": "middle"}, {"frame_latency_s": -1}):
+        with pytest.raises(ValueError, match="faults"):
+            FaultConfig(**bad)  # type: ignore[arg-type]
+
+
+def test_lost_frames_come_on_the_frame_clock_and_late_ones_arrive_late():
+    w = _world(frame_drop_rate=0.5, frame_latency_s=0.2)
+    times, ages = [], []
+    for _ in range(30):
+        f = w.camera.capture()
+        times.append(f.t)
+        ages.append(w.clock.now() - f.t)
+    gaps = np.diff(times) / PERIOD
+    assert np.allclose(gaps, np.round(gaps)) and gaps.max() >= 2  # whole frames lost, never a partial one
+    assert min(ages) >= SimConfig().camera.latency_s + 0.2 - 1e-9
+
+
+def test_a_frozen_camera_repeats_its_last_frame_and_the_check_calls_it_stale():
+    w = _world(camera_freeze_s=0.5, camera_freeze_at_s=0.35)
+    frames = [w.camera.capture() for _ in range(10)]
+    before = [f for f in frames if f.t < 0.35]
+    repeated = [f for f in frames if f.t == before[-1].t]
+    assert len(repeated) >= 4 and all(np.array_equal(f.left, before[-1].left) for f in repeated)
+    assert frames[-1].t > 0.85  # it thaws
+    verdict = frame_stale(repeated[1], repeated[0].t, frames[-1].t, 1.0)
+    assert verdict is not None and "repeated" in verdict
+    assert frame_stale(frames[-1], frames[-2].t, frames[-1].t + 0.03, 1.0) is None
+
+
+def test_a_camera_out_delivers_black_and_the_check_says_which():
+    w = _world(camera_out_s=0.3, camera_out="right", camera_out_at_s=0.0)
+    f = w.camera.capture()
+    assert f.right.max() == 0 and f.left.max() > 100
+    assert "right camera" in str(frame_stale(f, None, f.t + 0.03, 1.0))
+
+
+def test_a_stalled_joint_stays_while_its_motor_turns_and_a_slipped_cable_offsets_the_insertion():
+    w = _world(stall_joint=0, stall_at_s=0.0, cable_slip_m=0.004, cable_slip_arm="right", cable_slip_at_s=0.0)
+    arm = w.arms["left"]
+    q0_true = w.truth.joints("left")
+    target = arm.joints() + np.array([0.1, 0, 0, 0, 0, 0])
+    arm.move(target)
+    w.clock.wait_until_still()
+    assert abs(w.truth.motor_joints("left")[0] - target[0]) < 1e-6  # the motor turned ...
+    assert abs(w.truth.joints("left")[0] - q0_true[0]) < 1e-9  # ... the joint did not
+    right = w.truth.joints("right") - w._arms["right"].cable.true_joints(w._arms["right"].q_motor)
+    assert np.allclose(right, [0, 0, 0.004, 0, 0, 0])
+
+
+def test_an_encoder_glitch_is_read_again_and_reported_with_the_good_reading_used():
+    w = _world(encoder_glitch_rad=0.4, encoder_glitch_at_s=0.0)
+    guard = EncoderGuard(w.arms["left"], w.clock, ExecutionConfig().encoder_tol_rad)
+    q = guard.joints()
+    assert abs(q[0] - w.truth.motor_joints("left")[0]) < 0.01  # not the glitched 0.4 rad
+    why = guard.take_glitch()
+    assert why is not None and "joint 1" in why and guard.take_glitch() is None
+    assert guard.joints() is not None and guard.take_glitch() is None  # one glitch, said once
+
+
+def test_a_grasp_that_pushes_moves_the_fragment_aside_and_takes_nothing(make_world):
+    from autonomy.sim.faults import SimFaults
+
+    world = make_world([Fragment(0, rect(0.012, 0.008), 0.005, 0.0, 0.03, 0.0)])
+    world.faults = SimFaults(FaultConfig(fragment_push_rate=1.0, fragment_push_m=0.006), 1)
+    before = status(world).T_world_fragment[:2, 3].copy()
+    ev = grasp_at(world, "right", 0.0, 0.03, JAW)
+    assert ev.captured == {} and status(world).status == "surface"
+    assert np.linalg.norm(status(world).T_world_fragment[:2, 3] - before) == pytest.approx(0.006, abs=1e-9)
+
+
+class _Est:
+    """A stand-in estimator: the encoders are the truth, with a fixed predicted error."""
+
+    arm = "left"
+
+    def __init__(self, sigma: float) -> None:
+        from autonomy.scene import nominal_mount
+
+        self.T_world_rcm, self.sigma = nominal_mount(SimConfig().rig, "left"), sigma
+
+    def estimate(self, q):
+        return self.T_world_rcm @ fk(q, "left")
+
+    def joint_estimate(self, q):
+        return np.asarray(q, dtype=float)
+
+    def sigma_m(self, q, t):
+        return self.sigma
+
+
+def test_the_pose_gate_doubts_once_resets_on_a_second_look_and_faults_a_joint_left_behind():
+    from autonomy.kinematics import reach_grasp
+
+    est, cfg = _Est(0.0002), ExecutionConfig()
+    q = reach_grasp("left", est.T_world_rcm, -0.03, 0.03, 0.0, 0.02)[1]
+    T = est.estimate(q)
+    gate = PoseGate(cfg)
+    assert gate.check(est, T, q, 0.0)[0] == "accept"
+    off = T.copy()
+    off[:3, 3] += [0.0, 0.0, 0.005]  # 5 mm off: more than 6 sigma and the 3 mm floor, less than a fault
+    assert gate.check(est, off, q, 1.0)[0] == "doubt"
+    assert gate.check(est, off, q, 1.1)[0] == "reset"
+    far = T.copy()
+    far[:3, 3] += [0.0, 0.0, cfg.arm_fault_m + 0.001]
+    assert PoseGate(cfg).check(est, far, q, 0.0)[0] == "fault"
+    # The elbow was commanded 0.1 rad on but stayed: the sight sits where it started.
+    stuck = PoseGate(cfg)
+    assert stuck.check(est, T, q, 0.0)[0] == "accept"
+    moved = q + np.array([0.0, 0.1, 0, 0, 0, 0])
+    verdict, error, _ = stuck.check(est, T, moved, 1.0)
+    assert verdict == "fault" and stuck.stalled == 1 and error > 0.003
+    assert PoseGate(cfg).check(_Est(float("inf")), far, q, 0.0)[0] == "accept"  # the paper's: no check
+
+
+def _stale_episodes(events):
+    """(start, end) of each run of stale looks, ended by the next look acted on."""
+    out, start = [], None
+    for e in events:
+        if isinstance(e, FrameStale) and start is None:
+            start = e.t
+        elif isinstance(e, Looked) and start is not None:
+            out.append((start, e.t))
+            start = None
+    return out
+
+
+@pytest.mark.slow
+def test_on_a_frozen_camera_the_arms_hold_and_a_stalled_elbow_halts_its_arm_at_the_first_look(calibrated_rig):
+    sets = (
+        "execution.compute_charge=fixed",
+        "faults.camera_freeze_s=1.0",
+        "faults.camera_freeze_at_s=3.0",
+        "faults.stall_joint=1",
+        "faults.stall_at_s=8.0",
+    )
+    r = run_trial(TrialSpec(2, 4, 3, "fast", sets), calibrated_rig)
+    m = r.metrics()
+    assert m["collisions"] == 0 and m["fault_labels"]["frame_stale"] >= 1
+    episodes = _stale_episodes(r.events)
+    steps = [e for e in r.events if isinstance(e, StepExecuted)]
+    assert episodes and all(3.0 <= a and b >= 4.0 - 1e-9 for a, b in episodes)  # held until the camera thawed
+    for a, b in episodes:  # no step begins on old sight
+        assert not [s for s in steps if a <= s.t_start < b]
+    faulted = [e for e in r.events if isinstance(e, ArmFaulted)]
+    assert [f.arm for f in faulted] == ["left"] and "joint 2" in faulted[0].why
+    t_f = faulted[0].t
+    assert not [s for s in steps if s.arm == "left" and s.t_start > t_f]  # the halted arm stays still
+    moved_after = [s for s in steps if s.arm == "left" and s.t_start + s.duration_s > 8.0 and s.t_start < t_f]
+    looks = [e for e in r.events if isinstance(e, Looked) and "left" in e.grippers_seen and 8.0 <= e.t <= t_f]
+    assert moved_after and len([lk for lk in looks if lk.t > moved_after[0].t_start]) <= 1
+    assert any(s.arm == "right" for s in steps if s.t_start > t_f) or m["fragments_removed"] == 4
+
+
+@pytest.mark.slow
+def test_a_plan_out_of_its_budget_fails_whole_and_is_tried_again(calibrated_rig):
+    sets = ("execution.compute_charge=jitter", "planning.budget_ms=25")
+    r = run_trial(TrialSpec(1, 2, 5, "fast", sets), calibrated_rig)
+    m = r.metrics()
+    timeouts = [e for e in r.events if isinstance(e, PlanComputed) and e.status == "timeout"]
+    assert timeouts and m["fault_labels"]["plan_timeout"] == len(timeouts)
+    assert all(e.compute_s == pytest.approx(0.025) for e in timeouts)  # charged the budget, not more
+    assert m["fragments_removed"] == 2 and m["collisions"] == 0
