@@ -23,6 +23,7 @@ from sqlalchemy.orm import Session
 
 from autonomy.harness.labelling import FAILURE_MODES
 from autonomy.harness.report import SHARES, TRIAL_COLUMNS
+from autonomy.harness.trial import FAULT_LABELS
 from server.models import AttemptRow, EventRow, FailureRow, Trial
 
 TABLES = ("trials", "fragments", "failures", "events")
@@ -110,6 +111,8 @@ def trial_rows(session: Session, which: TrialFilter) -> list[dict[str, Any]]:
             row[f"share_{k}"] = m.get("breakdown", {}).get(k)
         for k in FAILURE_MODES:
             row[k] = m.get("failures", {}).get(k)
+        for k in FAULT_LABELS:
+            row[k] = m.get("fault_labels", {}).get(k)
         out.append(row)
     return out
 

@@ -118,7 +118,8 @@ class LiveFeed:
         opening = GRASP_OPEN if slot.jaws_open else drv.grasp()
         # The sim's encoders read by a second reader (own noise), so that the view changes
         # nothing; a real robot's encoders are read without drawing anything.
-        q_enc = drv.peek_joints() if hasattr(drv, "peek_joints") else drv.joints()
+        raw = getattr(drv, "inner", drv)  # past the executor's encoder guard: the view must not move its state
+        q_enc = raw.peek_joints() if hasattr(raw, "peek_joints") else raw.joints()
         believed = _segments(est.T_world_rcm, est.joint_estimate(q_enc), arm, opening)
         plan = None
         if slot.running_plan is not None:

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from autonomy.harness.labelling import FAILURE_MODES
-from autonomy.harness.trial import TrialResult
+from autonomy.harness.trial import FAULT_LABELS, TrialResult
 
 # Kehoe et al. 2014, Table I: local teleoperation (5 trials), autonomous one arm and two arms (10 each).
 PAPER_TABLE1: dict[str, dict[str, Any]] = {
@@ -203,6 +203,7 @@ TRIAL_COLUMNS = (
     "compute_share",
     "replans_per_fragment",
     *FAILURE_MODES,
+    *FAULT_LABELS,  # ours, apart from the paper's nine: what the brain met of faults
     "collisions",
     "min_clearance_m",
     "motion_lower_bound_s",
@@ -222,6 +223,8 @@ def trial_row(m: dict[str, Any]) -> dict[str, Any]:
         row[f"share_{k}"] = m["breakdown"][k]
     for k in FAILURE_MODES:
         row[k] = m["failures"][k]
+    for k in FAULT_LABELS:
+        row[k] = m.get("fault_labels", {}).get(k)
     return row
 
 
