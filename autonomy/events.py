@@ -256,3 +256,13 @@ class ArmFaulted(Event):
 
     arm: ArmSide
     why: str
+
+
+@dataclass(frozen=True)
+class FaultAnswered(Event):
+    """A person's word on an arm halted for a fault: ``approve`` (it goes on) or ``reject``
+    (it stays halted)."""
+
+    arm: ArmSide
+    action: str
+    by: str

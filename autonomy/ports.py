@@ -35,6 +35,8 @@ __all__ = [
     "DetectionDecision",
     "DetectionReview",
     "EventSink",
+    "FaultDecision",
+    "FaultReview",
     "PlanDecision",
     "PlanReview",
     "Question",
@@ -239,6 +241,29 @@ class DetectionDecision:
 
 
 @dataclass(frozen=True)
+class FaultReview:
+    """An arm halted for a fault the brain saw (``why``), still where it stopped."""
+
+    arm: ArmSide
+    why: str
+    t: float
+
+
+@dataclass(frozen=True)
+class FaultDecision:
+    """``approve``: the arm goes on (its estimate starts again from the next look, its task
+    from the next fragment); ``reject``: it stays halted for the rest of the trial."""
+
+    action: PlanAction
+    by: str = "auto"
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        if self.action not in get_args(PlanAction):
+            raise ValueError(f"a fault decision is 'approve' or 'reject', not {self.action!r}")
+
+
+@dataclass(frozen=True)
 class ArmMode:
     """``auto``: the arm's task runs; ``manual``: a person drives it. ``target`` (T_world_gripper)
     is where the person wants the jaws, ``closed`` the jaws' state; the planner moves a manual
@@ -293,6 +318,10 @@ class Supervisor(Protocol):
 
     def ask_plan(self, review: PlanReview) -> Question[PlanDecision]: ...
 
+    def ask_fault(self, review: FaultReview) -> Question[FaultDecision]:
+        """Whether an arm halted for a fault may go on (asked whatever the supervision mode)."""
+        ...
+
     def arm_mode(self, arm: ArmSide) -> ArmMode:
         """The person's word on the arm now (the newest)."""
         ...
@@ -318,6 +347,12 @@ class AutoSupervisor:
 
     def ask_plan(self, review: PlanReview) -> Question[PlanDecision]:
         return Answered(self.review_plan(review))
+
+    def review_fault(self, review: FaultReview) -> FaultDecision:
+        return FaultDecision("reject", "auto", "no person to look at the arm: it stays halted")
+
+    def ask_fault(self, review: FaultReview) -> Question[FaultDecision]:
+        return Answered(self.review_fault(review))
 
     def arm_mode(self, arm: ArmSide) -> ArmMode:
         return ArmMode()

@@ -21,14 +21,24 @@ import numpy as np
 
 from autonomy.execution.corridor import Corridors
 from autonomy.kinematics import ArmSide, tip_positions
-from autonomy.ports import Answered, ArmMode, DetectionDecision, DetectionReview, PlanDecision, PlanReview
+from autonomy.ports import (
+    Answered,
+    ArmMode,
+    DetectionDecision,
+    DetectionReview,
+    FaultDecision,
+    FaultReview,
+    PlanDecision,
+    PlanReview,
+)
 
 POLL_S = 0.05
 
 
 @dataclass(frozen=True)
 class Pending:
-    """One question waiting for a person: ``detections`` or ``plan``, with what it is about."""
+    """One question waiting for a person: ``detections``, ``plan`` or ``fault`` (an arm halted
+    for a fault: may it go on?), with what it is about."""
 
     id: int
     kind: str
@@ -155,6 +165,15 @@ class TrialSideSupervisor:
 
         return _RemoteQuestion(self, pid, read)
 
+    def ask_fault(self, review: FaultReview) -> Any:
+        """Asked whatever the supervision mode: a halted arm goes on only on a person's word."""
+        pid = self._put("fault", review.arm, review.t, {"why": review.why})
+
+        def read(msg: dict[str, Any]) -> FaultDecision:
+            return FaultDecision(msg["action"], msg["by"], msg.get("note", ""))
+
+        return _RemoteQuestion(self, pid, read)
+
     def arm_mode(self, arm: ArmSide) -> ArmMode:
         """The server's newest word on the arm; the words before it since the last call are
         kept for :meth:`passed_modes`, so that no change of mode goes unrecorded."""
@@ -215,7 +234,7 @@ class ServerSideSupervisor:
         with self._lock:
             return self._pending[pending_id].kind
 
-    def decide(self, pending_id: int, decision: DetectionDecision | PlanDecision) -> Pending:
+    def decide(self, pending_id: int, decision: DetectionDecision | PlanDecision | FaultDecision) -> Pending:
         """Answer a pending question (KeyError when there is no such question waiting)."""
         with self._lock:
             item = self._pending.pop(pending_id)

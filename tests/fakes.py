@@ -165,6 +165,11 @@ class FakeSupervisor:
         self.asked.append(q)
         return q
 
+    def ask_fault(self, review):  # type: ignore[no-untyped-def]
+        q = FakeQuestion(review, None)
+        self.asked.append(q)
+        return q
+
     def waiting(self) -> list[FakeQuestion]:
         return [q for q in self.asked if q.answer_with is None and not q.withdrawn]
 

@@ -191,3 +191,29 @@ def test_a_plan_out_of_its_budget_fails_whole_and_is_tried_again(calibrated_rig)
     assert timeouts and m["fault_labels"]["plan_timeout"] == len(timeouts)
     assert all(e.compute_s == pytest.approx(0.025) for e in timeouts)  # charged the budget, not more
     assert m["fragments_removed"] == 2 and m["collisions"] == 0
+
+
+@pytest.mark.slow
+def test_a_person_lets_a_faulty_arm_go_on_and_then_keeps_it_halted(calibrated_rig):
+    from autonomy.events import FaultAnswered
+    from autonomy.ports import AutoSupervisor, FaultDecision
+
+    class Surgeon(AutoSupervisor):
+        """Lets the arm go on the first time, keeps it halted the second."""
+
+        asked = 0
+
+        def review_fault(self, review):
+            self.asked += 1
+            return FaultDecision("approve" if self.asked == 1 else "reject", "surgeon")
+
+    sets = ("execution.compute_charge=fixed", "faults.stall_joint=1", "faults.stall_at_s=8.0")
+    surgeon = Surgeon()
+    r = run_trial(TrialSpec(2, 4, 3, "fast", sets), calibrated_rig, supervisor=surgeon)
+    faults = [e for e in r.events if isinstance(e, ArmFaulted)]
+    answers = [e for e in r.events if isinstance(e, FaultAnswered)]
+    assert surgeon.asked == 2 and [a.action for a in answers] == ["approve", "reject"]
+    assert [f.arm for f in faults] == ["left", "left"] and r.metrics()["collisions"] == 0
+    steps = [e for e in r.events if isinstance(e, StepExecuted) and e.arm == "left"]
+    assert [s for s in steps if faults[0].t < s.t_start < faults[1].t]  # it went on between the two
+    assert not [s for s in steps if s.t_start > faults[1].t]  # and stayed halted after the second

@@ -43,3 +43,20 @@ def test_an_arm_taken_and_handed_back_between_two_looks_is_seen_both_ways():
     assert trial.passed_modes("right") == () and trial.arm_mode("right").mode == "auto"
     assert trial.arm_mode("left").mode == "auto" and trial.passed_modes("left") == ()
     server.close()
+
+
+def test_an_arm_halted_for_a_fault_is_put_to_a_person_even_in_auto_supervision():
+    from autonomy.ports import FaultDecision, FaultReview
+
+    trial, server = pair("auto")
+    q = trial.ask_fault(FaultReview("left", "the gripper was seen 11 mm from where its encoders put it", 8.0))
+    assert q.decision() is None
+    for _ in range(200):
+        if server.pending():
+            break
+        threading.Event().wait(0.01)
+    (item,) = server.pending()
+    assert item.kind == "fault" and "11 mm" in item.content["why"]
+    server.decide(item.id, FaultDecision("approve", "surgeon", "cable checked"))
+    assert q.decision() == FaultDecision("approve", "surgeon", "cable checked")
+    server.close()

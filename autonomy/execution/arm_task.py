@@ -300,6 +300,10 @@ class ArmTaskMachine:
             self.token.release(self.arm, t)
         self._enter("idle", t)
 
+    def resume(self, t: float) -> None:
+        """A person let the arm go on after a fault: its task starts again from the next fragment."""
+        self._enter("fetch", t)
+
     @property
     def finished(self) -> bool:
         return self.stage == "idle"

@@ -28,7 +28,7 @@ import numpy as np
 
 from autonomy.config import ExecutionConfig, PlanningConfig
 from autonomy.estimation import Estimator
-from autonomy.events import ArmFaulted, EventSink, JawsCommanded, NullSink, PickupChecked
+from autonomy.events import ArmFaulted, EventSink, FaultAnswered, JawsCommanded, NullSink, PickupChecked
 from autonomy.execution.accounting import ArmAccount, CycleTimes, ExecutionSummary, PlannerBarrier, charge_cycle
 from autonomy.execution.arm_task import ArmTaskMachine, Beliefs, Check, Intent, Jaws, Move
 from autonomy.execution.charges import ComputeCharges
@@ -45,7 +45,16 @@ from autonomy.geometry import Array
 from autonomy.kinematics import GRASP_OPEN, ArmSide
 from autonomy.perception.pipeline import Perception
 from autonomy.planning.collision import receptacle_walls
-from autonomy.ports import ArmGroup, ArmsHalted, AutoSupervisor, Clock, PlanDecision, StereoCamera, Supervisor
+from autonomy.ports import (
+    ArmGroup,
+    ArmsHalted,
+    AutoSupervisor,
+    Clock,
+    FaultReview,
+    PlanDecision,
+    StereoCamera,
+    Supervisor,
+)
 from autonomy.scene import Receptacle
 
 
@@ -123,6 +132,9 @@ class MPCExecutor:
         finally:
             for slot in self.slots.values():
                 self.review.withdraw(slot)
+                if slot.fault_question is not None:
+                    slot.fault_question.withdraw()  # type: ignore[attr-defined]
+                    slot.fault_question = None
         accounts = {arm: s.account for arm, s in self.slots.items() if s.account is not None}
         return ExecutionSummary(reason, cycles, accounts, self.clock.now(), self.looker.looks, self.requests.compute_s)
 
@@ -149,7 +161,7 @@ class MPCExecutor:
         t_planned = self.clock.now()
         acted |= set(travel)
         self.schedule.wait(self.slots, self.clock, self.cfg)
-        held = any(s.held for s in self.slots.values())
+        held = any(s.held or s.fault_question is not None for s in self.slots.values())
         busy = any(s.driver.is_moving() for s in self.slots.values())
         if held and not acted and not busy:  # every arm that could act waits for a person
             self.clock.sleep(self.cfg.review_poll_s)
@@ -162,21 +174,34 @@ class MPCExecutor:
 
     def _faults(self, look: Look, t: float) -> None:
         """Halt each arm newly found faulty (seen far from its estimate, its encoders glitching):
-        it stays where it is, gives its fragment up and waits for a person; said once."""
+        it stays where it is, gives its fragment up and asks a person whether it may go on.
+        Until they answer it stays halted; the other arm goes on meanwhile."""
         for arm, slot in self.slots.items():
             guard = slot.driver
             why = look.faults.get(arm) or (guard.take_glitch() if isinstance(guard, EncoderGuard) else None)
-            if why is None or slot.fault is not None:
+            if why is not None and slot.fault is None:
+                slot.fault = why
+                halt = getattr(self.group, "halt_arm", None)
+                if halt is not None:
+                    halt(arm)
+                slot.forget_plans()
+                self.review.withdraw(slot)
+                self.sink.emit(ArmFaulted(t, arm, why))
+                if slot.machine is not None:
+                    slot.machine.fault(why, t)
+                slot.fault_question = self.review.supervisor.ask_fault(FaultReview(arm, why, t))
+            question = slot.fault_question
+            answer = None if question is None else question.decision()  # type: ignore[attr-defined]
+            if answer is None:
                 continue
-            slot.fault = why
-            halt = getattr(self.group, "halt_arm", None)
-            if halt is not None:
-                halt(arm)
-            slot.forget_plans()
-            self.review.withdraw(slot)
-            self.sink.emit(ArmFaulted(t, arm, why))
-            if slot.machine is not None:
-                slot.machine.fault(why, t)
+            slot.fault_question = None
+            self.sink.emit(FaultAnswered(t, arm, answer.action, answer.by))
+            if answer.action == "approve":  # looked at and let go on: from the next look, afresh
+                slot.fault = None
+                slot.gate = PoseGate(self.cfg)
+                slot.est.reset()
+                if slot.machine is not None:
+                    slot.machine.resume(t)
 
     def _done(self, intents: dict[ArmSide, Intent], travel: dict, look: Look, busy: bool) -> bool:
         """A person driving every arm (the human baseline) is done when the arms are still (a

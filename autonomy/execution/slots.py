@@ -51,7 +51,8 @@ class ArmSlot:
     blocked: bool = False  # its step this cycle would have come near a moving arm
     question: object | None = None  # a :class:`~autonomy.execution.review.Held` question, while it waits
     gate: PoseGate = field(default_factory=lambda: PoseGate(ExecutionConfig()))  # its detections, checked
-    fault: str | None = None  # why the arm halted for a fault (it stays still until a person takes it)
+    fault: str | None = None  # why the arm halted for a fault (it stays still until a person lets it go on)
+    fault_question: object | None = None  # the :class:`~autonomy.ports.Question` put to a person about it
 
     @property
     def held(self) -> bool:

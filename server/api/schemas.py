@@ -135,7 +135,7 @@ class EventList(BaseModel):
 
 class PendingOut(BaseModel):
     id: int
-    kind: Literal["detections", "plan"]
+    kind: Literal["detections", "plan", "fault"]
     arm: str
     t: float
     content: dict[str, Any]
@@ -147,7 +147,8 @@ class PendingList(BaseModel):
 
 
 class Decision(Body):
-    """An answer to a pending item: approve, reject or (detections only) edit."""
+    """An answer to a pending item: approve, reject or (detections only) edit. For a fault,
+    approve lets the halted arm go on and reject keeps it halted for the rest of the trial."""
 
     pending_id: int = Field(ge=1, le=MAX_INT)
     action: Literal["approve", "reject", "edit"]

@@ -6,7 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter, Depends, HTTPException, Request
 
-from autonomy.ports import DetectionDecision, PlanDecision
+from autonomy.ports import DetectionDecision, FaultDecision, PlanDecision
 from server.api.auth import OPERATE, READ
 from server.api.routes.common import TrialId, trial_or_404, worker_of
 from server.api.schemas import Decision, DecisionOut, EstopState, Message, PendingList, PendingOut
@@ -41,10 +41,10 @@ def decide(trial_id: TrialId, body: Decision, request: Request, role: str = Depe
         raise HTTPException(404, f"nothing pending with id {body.pending_id} in trial {trial_id}") from None
     by = f"{role} (api)"
     decision: Any
-    if kind == "plan":
+    if kind in ("plan", "fault"):
         if body.action == "edit" or body.drop or body.add:
-            raise HTTPException(422, "a plan is approved or rejected, not edited")
-        decision = PlanDecision(body.action, by, body.note)
+            raise HTTPException(422, f"a {kind} is approved or rejected, not edited")
+        decision = (PlanDecision if kind == "plan" else FaultDecision)(body.action, by, body.note)
     else:
         if body.action != "edit" and (body.drop or body.add):
             raise HTTPException(422, "drop and add go with action 'edit'")
