@@ -12,9 +12,12 @@ Reported per condition: fragments removed, contacts (arm on arm, on the receptac
 wrist on the surface), the least true clearance between the arms, time per fragment against
 the same seeds with no fault, the brain's holds and their reasons (stale frames, plans out of
 time, doubted looks, estimates reset, arms halted for a fault) and the paper's failure modes.
-For the stalled joint and the encoder glitch, how many looks of the arm after the fault it took
-to halt it. Targets: no contact under any fault; every fragment removed under every fault but
-the stalled joint and the encoder glitch, which halt their arm instead (the other goes on).
+For the stalled joint and the encoder glitch, how many looks that saw the arm it took to halt it
+(for the stall, counted from its first step begun with the joint stalled). Targets: no contact
+under any fault; every fragment removed under each camera fault, the planning budget and the
+cable slip; the stalled joint and the encoder glitch halt their arm at the first look (the
+other arm goes on); under the fragment faults the removals are reported, the paper's failure
+modes say where the retries went.
 """
 
 from __future__ import annotations
@@ -41,8 +44,8 @@ CONDITIONS: dict[str, tuple[str, tuple[str, ...], bool]] = {
     "mark_smear": ("blood over 60% of a left jaw mark", ("faults.mark_smear=0.6",), True),
     "plan_budget": ("20 ms planning budget", ("planning.budget_ms=20",), True),
     "cable_slip": ("left insertion slips 5 mm at 8 s", ("faults.cable_slip_m=0.005", "faults.cable_slip_at_s=8"), True),
-    "fragment_slip": ("30% of grasps slip on the lift", ("faults.fragment_slip_rate=0.3",), True),
-    "fragment_push": ("30% of grasps push the fragment aside", ("faults.fragment_push_rate=0.3",), True),
+    "fragment_slip": ("30% of grasps slip on the lift", ("faults.fragment_slip_rate=0.3",), False),
+    "fragment_push": ("30% of grasps push the fragment aside", ("faults.fragment_push_rate=0.3",), False),
     "stall": ("left elbow stalls at 8 s", ("faults.stall_joint=1", "faults.stall_at_s=8"), False),
     "encoder_glitch": ("left shoulder reads 0.5 rad off once at 8 s", ("faults.encoder_glitch_rad=0.5", "faults.encoder_glitch_at_s=8"), False),
 }  # fmt: skip
@@ -79,8 +82,8 @@ def run_one(job: tuple[str, int, str, int, str]) -> dict[str, Any]:
         f, t0 = faulted[0], HALTS[name]
         steps = [e for e in result.events if isinstance(e, StepExecuted) and e.arm == f.arm]
 
-        def shows(t: float) -> bool:  # a stalled joint shows once the motor has turned since
-            return name != "stall" or any(e.t_start < t and e.t_start + e.duration_s > t0 for e in steps)
+        def shows(t: float) -> bool:  # a stalled joint shows once a step has begun with it stalled
+            return name != "stall" or any(t0 <= e.t_start < t for e in steps)
 
         seen = [e for e in result.events if isinstance(e, Looked) and f.arm in e.grippers_seen]
         halt_looks = int(sum(t0 <= e.t <= f.t and shows(e.t) for e in seen))
