@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -37,10 +39,13 @@ def calibration():
     return calibrate_sim_rig(SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=0))
 
 
-@pytest.fixture(scope="session")
-def calibrated_rig():
+RIG_FILE = Path(__file__).parent / "data" / "calibrated_rig.json"
+
+
+def make_calibrated_rig():
     """The default rig with a small learned error model (30 poses per arm, one frame each):
-    enough for execution tests, made once per session."""
+    enough for execution tests. About a minute, so it is kept in ``tests/data``: after a change
+    to the sim's rig or to calibration, ``python tests/conftest.py`` makes the file again."""
     from dataclasses import replace
 
     from autonomy.harness.rig_calibration import calibrate_error_models, calibrate_sim_rig
@@ -53,8 +58,24 @@ def calibrated_rig():
 
 
 @pytest.fixture(scope="session")
+def calibrated_rig():
+    """:func:`make_calibrated_rig`'s calibration, read from its file (the same numbers: the
+    calibration is seeded; its making is tested in ``test_calibration`` and ``test_estimation``)."""
+    from autonomy.perception.calibration import StereoCalibration
+
+    sim = SimConfig()
+    return StereoCalibration.load(RIG_FILE, f"sim-stereo-{sim.rig.seed}", (sim.camera.width, sim.camera.height))
+
+
+@pytest.fixture(scope="session")
 def calibration_file(calibrated_rig, tmp_path_factory):
     """The calibrated rig saved to a file, for servers started in a subprocess."""
     p = tmp_path_factory.mktemp("calib") / "calibration.json"
     calibrated_rig.save(p)
     return p
+
+
+if __name__ == "__main__":
+    make_calibrated_rig().save(RIG_FILE)
+    RIG_FILE.chmod(0o644)
+    print(f"wrote {RIG_FILE}")
