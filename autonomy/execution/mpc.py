@@ -170,7 +170,8 @@ class MPCExecutor:
         times = CycleTimes(t0, t_sensed, t_plan0, t_planned, t_end)
         charge_cycle(self.slots, ready, intents, acted, travel, times, self.sink)
         busy = any(s.driver.is_moving() for s in self.slots.values())
-        return bool(acted) or busy or held, not held and self._done(intents, travel, look, busy)
+        stale = look.stale is not None  # holding on a camera that will deliver again is no stall, nor the end
+        return bool(acted) or busy or held or stale, not held and not stale and self._done(intents, travel, look, busy)
 
     def _faults(self, look: Look, t: float) -> None:
         """Halt each arm newly found faulty (seen far from its estimate, its encoders glitching):
@@ -178,7 +179,8 @@ class MPCExecutor:
         Until they answer it stays halted; the other arm goes on meanwhile."""
         for arm, slot in self.slots.items():
             guard = slot.driver
-            why = look.faults.get(arm) or (guard.take_glitch() if isinstance(guard, EncoderGuard) else None)
+            glitch = guard.take_glitch() if isinstance(guard, EncoderGuard) else None  # taken either way: said once
+            why = look.faults.get(arm) or glitch
             if why is not None and slot.fault is None:
                 slot.fault = why
                 halt = getattr(self.group, "halt_arm", None)
@@ -200,6 +202,8 @@ class MPCExecutor:
                 slot.fault = None
                 slot.gate = PoseGate(self.cfg)
                 slot.est.reset()
+                if not slot.jaws_open:  # what it held when it halted is put back first
+                    self._jaws(arm, Jaws("put back", False))
                 if slot.machine is not None:
                     slot.machine.resume(t)
 
@@ -231,7 +235,7 @@ class MPCExecutor:
         manual = self.review.modes(self.slots, t, self._jaws)
         intents: dict[ArmSide, Intent] = {}
         for arm, mode in manual.items():
-            if arm in ready:
+            if arm in ready and self.slots[arm].fault is None:  # a faulty arm moves only once a person lets it
                 move = self.review.manual_intent(self.slots[arm], mode, self._jaws)
                 if move is not None:
                     intents[arm] = move

@@ -74,6 +74,7 @@ class ArmSlot:
         commanded = getattr(self.driver, "commanded", None)
         if commanded is not None:  # its encoder guard: a still arm's readings may change now
             commanded()
+        self.gate.doubted = None  # a doubt was about the pose it leaves
         end = now + self.driver.remaining_s()
         self.busy_until = end if self.busy_until is None else max(self.busy_until, end)
         if path is None:

@@ -1,8 +1,8 @@
 """The faults the sim injects (``faults.*``): what the camera delivers, how the arms' joints and
 encoders depart from their motors, and what a grasp does to its fragment.
 
-Every draw comes from streams of the trial's seed of their own, so that a trial with every
-fault off draws exactly what it drew before faults existed, and a trial with faults replays.
+Every draw comes from streams of the trial's seed of their own, so that turning a fault on
+changes no other draw of the world, and a trial with faults replays.
 The brain never sees this module: it meets the faults only through the ports.
 """
 
