@@ -217,3 +217,12 @@ def test_a_person_lets_a_faulty_arm_go_on_and_then_keeps_it_halted(calibrated_ri
     steps = [e for e in r.events if isinstance(e, StepExecuted) and e.arm == "left"]
     assert [s for s in steps if faults[0].t < s.t_start < faults[1].t]  # it went on between the two
     assert not [s for s in steps if s.t_start > faults[1].t]  # and stayed halted after the second
+
+
+def test_a_camera_that_stays_out_holds_the_arms_until_the_time_limit_neither_stalled_nor_clear(calibrated_rig):
+    sets = ("faults.camera_out_s=1000", "faults.camera_out_at_s=0", "execution.time_limit_s=6")
+    r = run_trial(TrialSpec(2, 2, 3, "fast", (*sets, "execution.compute_charge=fixed")), calibrated_rig)
+    m = r.metrics()
+    assert m["stop_reason"] == "time limit" and m["fragments_removed"] == 0
+    assert not [e for e in r.events if isinstance(e, StepExecuted)]  # nothing moved on no sight
+    assert m["fault_labels"]["frame_stale"] == 1 and m["cycles"] > ExecutionConfig().stall_cycles
