@@ -275,6 +275,7 @@ class ExecutionConfig:
     extra_margin_max: Vec6 = (0.1, 0.1, 0.01, 0.3, 0.3, 0.3)  # at most this much more after an overshoot
     plan_failures_before_giving_up: int = 3  # failed plans in a row before an arm gives its move up
     plan_timeouts_before_giving_up: int = 12  # ... and plans out of the planning budget in a row
+    back_off: bool = True  # an arm that gave a move up for its plans goes to its safe pose and asks a person
     stall_cycles: int = 40  # cycles in a row with nothing done before a trial ends as stalled
     still_poll_s: float = 0.01  # granularity of waiting for an arm that runs longer than its timing [s]
     review_poll_s: float = 0.1  # sim time let pass while every arm that could act waits for a person [s]
@@ -398,13 +399,17 @@ class SafetyConfig:
 ARM_NAMES = ("left", "right")
 
 
+GLARE_TINTS = ("white", "fragment", "mark")
+
+
 @dataclass(frozen=True)
 class FaultConfig:
     """Faults the sim injects, each off by default and drawn from the trial's seed (ours; issue 17).
 
     Camera: lost frames (the camera delivers the next one), extra latency with jitter, a frozen
     camera (one frame, its timestamp too, repeated for ``camera_freeze_s``), one camera out
-    (black images), specular glare (saturated blobs), and blood over part of one jaw mark.
+    (black images), specular glare (saturated blobs, white or tinted like a fragment or a jaw
+    mark), and blood over part of one jaw mark.
     Arms: a cable that slips (a sudden insertion offset), a joint that stalls (its motor turns,
     the joint does not), one encoder reading far off. Fragments: a grasped one that slips from
     the jaws on the lift, a grasp that pushes its fragment aside. Times are the world's sim
@@ -420,6 +425,7 @@ class FaultConfig:
     camera_out_at_s: float = 6.0
     camera_out: str = "right"  # which camera goes out
     glare_blobs: int = 0  # saturated glare blobs in every image
+    glare_tint: str = "white"  # "white"; "fragment": the fragments' red; "mark": one of the jaw marks' colours
     mark_smear: float = 0.0  # share (0-1) of one jaw mark's diameter under a blood smear
     mark_smear_arm: str = "left"
     cable_slip_m: float = 0.0  # a sudden offset of the arm's insertion [m]
@@ -459,6 +465,8 @@ class FaultConfig:
             raise ValueError(f"faults.stall_joint is a joint 0-5, or -1 for none, got {self.stall_joint}")
         if not 0 <= self.glare_blobs <= 50:
             raise ValueError(f"faults.glare_blobs must be 0-50, got {self.glare_blobs}")
+        if self.glare_tint not in GLARE_TINTS:
+            raise ValueError(f"faults.glare_tint is one of {', '.join(GLARE_TINTS)}, not {self.glare_tint!r}")
         for name in ("camera_out", "mark_smear_arm", "cable_slip_arm", "stall_arm", "encoder_glitch_arm"):
             if getattr(self, name) not in ARM_NAMES:
                 raise ValueError(f"faults.{name} is 'left' or 'right', not {getattr(self, name)!r}")

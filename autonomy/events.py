@@ -259,9 +259,18 @@ class ArmFaulted(Event):
 
 
 @dataclass(frozen=True)
+class BackedOff(Event):
+    """An arm gave its move up after its plans kept failing (``why``): it opens its jaws, goes
+    to its safe pose (home, above the surface) and asks a person whether it may go on."""
+
+    arm: ArmSide
+    why: str
+
+
+@dataclass(frozen=True)
 class FaultAnswered(Event):
-    """A person's word on an arm halted for a fault: ``approve`` (it goes on) or ``reject``
-    (it stays halted)."""
+    """A person's word on an arm halted for a fault, or backed off after failed plans:
+    ``approve`` (it goes on) or ``reject`` (it stays halted)."""
 
     arm: ArmSide
     action: str

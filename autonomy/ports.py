@@ -20,6 +20,7 @@ from autonomy.kinematics import ArmSide
 
 Mode = Literal["auto", "manual"]  # who drives an arm: autonomy, or a person
 PlanAction = Literal["approve", "reject"]
+FaultKind = Literal["fault", "stuck"]  # halted for a fault; backed off after failed plans
 DetectionAction = Literal["approve", "reject", "edit"]
 D = TypeVar("D")
 D_co = TypeVar("D_co", covariant=True)
@@ -242,11 +243,18 @@ class DetectionDecision:
 
 @dataclass(frozen=True)
 class FaultReview:
-    """An arm halted for a fault the brain saw (``why``), still where it stopped."""
+    """An arm halted for a fault the brain saw (``why``), still where it stopped; or, of kind
+    ``stuck``, an arm that gave a move up after its plans kept failing and backed off to its
+    safe pose (jaws open, nothing held)."""
 
     arm: ArmSide
     why: str
     t: float
+    kind: FaultKind = "fault"
+
+    def __post_init__(self) -> None:
+        if self.kind not in get_args(FaultKind):
+            raise ValueError(f"a fault review's kind is 'fault' or 'stuck', not {self.kind!r}")
 
 
 @dataclass(frozen=True)
@@ -349,6 +357,8 @@ class AutoSupervisor:
         return Answered(self.review_plan(review))
 
     def review_fault(self, review: FaultReview) -> FaultDecision:
+        if review.kind == "stuck":  # nothing is wrong with the arm: a script goes on with the next fragment
+            return FaultDecision("approve", "auto", "no person to ask: the arm goes on with the next fragment")
         return FaultDecision("reject", "auto", "no person to look at the arm: it stays halted")
 
     def ask_fault(self, review: FaultReview) -> Question[FaultDecision]:

@@ -41,6 +41,8 @@ CONDITIONS: dict[str, tuple[str, tuple[str, ...], bool]] = {
     "camera_freeze": ("camera frozen 1 s at 6 s", ("faults.camera_freeze_s=1.0", "faults.camera_freeze_at_s=6"), True),
     "camera_out": ("right camera out 1 s at 6 s", ("faults.camera_out_s=1.0", "faults.camera_out_at_s=6"), True),
     "glare": ("6 glare blobs per image", ("faults.glare_blobs=6",), True),
+    "glare_fragment": ("6 glare blobs per image, fragment red", ("faults.glare_blobs=6", "faults.glare_tint=fragment"), True),
+    "glare_mark": ("6 glare blobs per image, jaw-mark colours", ("faults.glare_blobs=6", "faults.glare_tint=mark"), True),
     "mark_smear": ("blood over 60% of a left jaw mark", ("faults.mark_smear=0.6",), True),
     "plan_budget": ("20 ms planning budget", ("planning.budget_ms=20",), True),
     "cable_slip": ("left insertion slips 5 mm at 8 s", ("faults.cable_slip_m=0.005", "faults.cable_slip_at_s=8"), True),
@@ -54,8 +56,9 @@ HALTS = {"stall": 8.0, "encoder_glitch": 8.0}  # the faults that halt their arm,
 
 
 def _overrides(name: str) -> tuple[str, ...]:
-    if name == ALL:
-        return tuple(o for n, (_, sets, _) in CONDITIONS.items() if n != "none" for o in sets)
+    if name == ALL:  # one setting per key, the last condition's (glare tinted like the marks)
+        merged = {o.split("=")[0]: o for n, (_, sets, _) in CONDITIONS.items() if n != "none" for o in sets}
+        return tuple(merged.values())
     return CONDITIONS[name][1]
 
 

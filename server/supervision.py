@@ -38,7 +38,8 @@ POLL_S = 0.05
 @dataclass(frozen=True)
 class Pending:
     """One question waiting for a person: ``detections``, ``plan`` or ``fault`` (an arm halted
-    for a fault: may it go on?), with what it is about."""
+    for a fault, or backed off after its plans kept failing, content ``kind`` ``fault`` or
+    ``stuck``: may it go on?), with what it is about."""
 
     id: int
     kind: str
@@ -166,8 +167,12 @@ class TrialSideSupervisor:
         return _RemoteQuestion(self, pid, read)
 
     def ask_fault(self, review: FaultReview) -> Any:
-        """Asked whatever the supervision mode: a halted arm goes on only on a person's word."""
-        pid = self._put("fault", review.arm, review.t, {"why": review.why})
+        """A fault is asked whatever the supervision mode: a halted arm goes on only on a person's
+        word. An arm backed off after failed plans is asked when a person supervises the trial;
+        unsupervised (``auto``), it goes on with the next fragment."""
+        if review.kind == "stuck" and self.supervision == "auto":
+            return Answered(FaultDecision("approve", "auto", "no person supervises: the arm goes on"))
+        pid = self._put("fault", review.arm, review.t, {"why": review.why, "kind": review.kind})
 
         def read(msg: dict[str, Any]) -> FaultDecision:
             return FaultDecision(msg["action"], msg["by"], msg.get("note", ""))

@@ -226,3 +226,98 @@ def test_a_camera_that_stays_out_holds_the_arms_until_the_time_limit_neither_sta
     assert m["stop_reason"] == "time limit" and m["fragments_removed"] == 0
     assert not [e for e in r.events if isinstance(e, StepExecuted)]  # nothing moved on no sight
     assert m["fault_labels"]["frame_stale"] == 1 and m["cycles"] > ExecutionConfig().stall_cycles
+
+
+def _failing_approaches(monkeypatch: pytest.MonkeyPatch, failures: int) -> list[float]:
+    """The planner fails the left arm's first ``failures`` approach plans (a constructed case):
+    returns the times of those failures, as the test's record."""
+    from autonomy.execution.requests import PlanRequests
+    from autonomy.planning.planner import Plan
+
+    plan, failed = PlanRequests.plan, []
+
+    def fails(self, moving, moves, look, *args, **kwargs):  # type: ignore[no-untyped-def]
+        move = moves.get("left")
+        if "left" in moving and move is not None and move.stage == "approach" and len(failed) < failures:
+            failed.append(self.clock.now())
+            return Plan("failed", "constructed: no path to the fragment", {}, 0, 0, 0.0)
+        return plan(self, moving, moves, look, *args, **kwargs)
+
+    monkeypatch.setattr(PlanRequests, "plan", fails)
+    return failed
+
+
+@pytest.mark.parametrize("word", ["approve", "reject"])
+def test_an_arm_whose_plans_keep_failing_backs_off_to_its_safe_pose_and_asks(calibrated_rig, monkeypatch, word):
+    from autonomy.events import BackedOff, FaultAnswered, JawsCommanded
+    from autonomy.execution.poses import home_pose
+    from autonomy.ports import AutoSupervisor, FaultDecision
+
+    failed = _failing_approaches(monkeypatch, ExecutionConfig().plan_failures_before_giving_up)
+    tips: list[tuple[float, np.ndarray, float]] = []
+
+    class Surgeon(AutoSupervisor):
+        asked: list = []
+
+        def review_fault(self, review):
+            self.asked.append(review)
+            return FaultDecision(word, "surgeon")
+
+    surgeon = Surgeon()
+    rcm: list[np.ndarray] = []
+
+    def tap(w: SimWorld, t: float) -> None:
+        tips.append((t, w.truth.T_world_gripper("left")[:3, 3], w.truth.grasp("left")))
+        rcm[:] = [w.truth.T_world_rcm("left"), w.truth.joints("left")]
+
+    r = run_trial(
+        TrialSpec(1, 2, 3, "fast", ("execution.compute_charge=fixed",)), calibrated_rig, supervisor=surgeon, tap=tap
+    )
+    m = r.metrics()
+    backed = [e for e in r.events if isinstance(e, BackedOff)]
+    assert len(failed) == 3 and len(backed) == 1 and backed[0].t >= failed[-1]  # after the third failure, not before
+    assert [q.kind for q in surgeon.asked] == ["stuck"] and surgeon.asked[0].t > backed[0].t
+    opened = [e for e in r.events if isinstance(e, JawsCommanded) and e.t == backed[0].t]
+    assert opened and not opened[0].closed
+    t_q = surgeon.asked[0].t
+    tip, grasp = [(p, g) for t, p, g in tips if t <= t_q][-1]  # the truth when the person was asked
+    found = home_pose("left", rcm[0], ExecutionConfig(), rcm[1])  # the safe pose, on the true mount
+    assert found is not None and np.linalg.norm(tip - found[0][:3, 3]) < 0.004 and grasp > 0.5  # there, open
+    backing = [e for e in r.events if isinstance(e, StepExecuted) and backed[0].t <= e.t_start <= t_q]
+    assert backing and {e.stage for e in backing} == {"back off"}
+    answers = [e for e in r.events if isinstance(e, FaultAnswered)]
+    assert [(a.action, a.by) for a in answers] == [(word, "surgeon")]
+    after = [e for e in r.events if isinstance(e, StepExecuted) and e.t_start > t_q]
+    assert m["collisions"] == 0 and m["fault_labels"]["backed_off"] == 1
+    if word == "approve":  # it went on, and the planner no longer fails: both removed
+        assert after and m["fragments_removed"] == 2
+    else:  # it stays where it backed off, and the trial says why it ended with fragments left
+        assert not after and m["fragments_removed"] == 0 and m["stop_reason"] == "halted"
+
+
+@pytest.mark.parametrize("tint", ["white", "fragment", "mark"])
+def test_glare_of_any_tint_neither_makes_fragments_nor_moves_a_gripper(calibration, tint):
+    from autonomy.config import PerceptionConfig
+    from autonomy.geometry import pose_error
+    from autonomy.perception.pipeline import Perception
+    from autonomy.sim.oracle import drive_true, true_grasp_pose
+
+    seen = total = 0
+    for seed in (1, 2, 3):
+        clean, w = (SimWorld(SimConfig(), seed, faults=FaultConfig(glare_blobs=b, glare_tint=tint)) for b in (0, 6))
+        for world in (clean, w):
+            for arm, x in (("left", -0.03), ("right", 0.03)):
+                drive_true(world, arm, true_grasp_pose(world, arm, x, 0.01, 0.3 * seed, 0.03))
+        a, f = clean.camera.capture(), w.camera.capture()
+        assert a.t == f.t and (np.abs(a.left.astype(int) - f.left).sum(axis=2) > 60).sum() > 6 * 20  # glare drawn
+        see = Perception(calibration, PerceptionConfig(), w.scene.receptacle).detect
+        dets, plain = see(f), see(a)  # with the glare, and the same moment without it
+        assert len(dets.fragments) == len(plain.fragments)  # no highlight taken for a fragment ...
+        for d, p in zip(dets.fragments, plain.fragments, strict=True):
+            assert np.linalg.norm(d.centroid - p.centroid) < 0.0005  # ... nor moving one
+        for arm, g in dets.grippers.items():
+            total += 1
+            if g.seen:
+                seen += 1
+                assert pose_error(g.T_world_gripper, w.truth.T_world_gripper(arm))[0] < 0.001  # never a false pose
+    assert seen >= total - 1  # a blob over a mark may hide it now and then; the highlights are no marks

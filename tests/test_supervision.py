@@ -4,6 +4,7 @@ import queue
 import threading
 
 import numpy as np
+import pytest
 
 from autonomy.ports import ArmMode, PlanReview
 from server.supervision import ServerSideSupervisor, TrialSideSupervisor
@@ -60,3 +61,34 @@ def test_an_arm_halted_for_a_fault_is_put_to_a_person_even_in_auto_supervision()
     server.decide(item.id, FaultDecision("approve", "surgeon", "cable checked"))
     assert q.decision() == FaultDecision("approve", "surgeon", "cable checked")
     server.close()
+
+
+@pytest.mark.parametrize("supervision", ["auto", "confirm-detections"])
+def test_an_arm_backed_off_after_failed_plans_is_put_to_a_person_who_supervises(supervision):
+    from autonomy.ports import FaultDecision, FaultReview
+
+    trial, server = pair(supervision)
+    q = trial.ask_fault(FaultReview("right", "no plan to the approach pose, three times", 12.0, "stuck"))
+    if supervision == "auto":  # nobody watches: it goes on at once, and nothing waits on the server
+        decision = q.decision()
+        assert decision is not None and decision.action == "approve" and decision.by == "auto"
+        threading.Event().wait(0.1)
+        assert server.pending() == []
+    else:
+        assert q.decision() is None
+        for _ in range(200):
+            if server.pending():
+                break
+            threading.Event().wait(0.01)
+        (item,) = server.pending()
+        assert item.kind == "fault" and item.content["kind"] == "stuck" and item.arm == "right"
+        server.decide(item.id, FaultDecision("reject", "surgeon", "kept backed off"))
+        assert q.decision() == FaultDecision("reject", "surgeon", "kept backed off")
+    server.close()
+
+
+def test_a_fault_review_of_an_unknown_kind_is_refused():
+    from autonomy.ports import FaultReview
+
+    with pytest.raises(ValueError, match="'fault' or 'stuck'"):
+        FaultReview("left", "why", 1.0, "bored")  # type: ignore[arg-type]

@@ -168,6 +168,10 @@ function showPending(items) {
     div.innerHTML = `<p><b>${first.content.positions.length} detections</b> for the ${esc(first.arm)} arm (t = ${first.t.toFixed(1)} s)</p>`;
     div.append(button("Confirm detections", "confirm-detections", () => decideDetections(first)));
     div.append(button("Reject", "reject-detections", () => decide(first, { action: "reject" })));
+  } else if (first.kind === "fault" && first.content.kind === "stuck") {
+    div.innerHTML = `<p><b>The ${esc(first.arm)} arm gave its move up</b> (t = ${first.t.toFixed(1)} s): ${esc(first.content.why)}. It opened its jaws and backed off to its safe pose; the other arm goes on.</p>`;
+    div.append(button("Go on with the next fragment", "resume-arm", () => decide(first, { action: "approve", note: "let go on in the console" })));
+    div.append(button("Keep it where it is", "keep-halted", () => decide(first, { action: "reject", note: "kept backed off in the console" })));
   } else if (first.kind === "fault") {
     div.innerHTML = `<p><b>The ${esc(first.arm)} arm halted for a fault</b> (t = ${first.t.toFixed(1)} s): ${esc(first.content.why)}. It stays where it stopped; the other arm goes on.</p>`;
     div.append(button("Let it go on", "resume-arm", () => decide(first, { action: "approve", note: "looked at in the console" })));

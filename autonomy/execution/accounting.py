@@ -37,7 +37,7 @@ class ArmAccount:
 class ExecutionSummary:
     """How execution ended, and its accounting."""
 
-    reason: str  # "clear", "time limit", "stalled", "stopped" (asked to, or the arms were halted)
+    reason: str  # "clear", "halted" (done, but a person kept an arm halted), "time limit", "stalled", "stopped"
     cycles: int
     accounts: dict[ArmSide, ArmAccount]
     t_end: float

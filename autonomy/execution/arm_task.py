@@ -8,7 +8,9 @@ estimated jaw pose, the fragments seen) and asks what the arm should do next, an
 check has its verdict. Recovery follows the paper's failure modes: an empty pickup check
 opens the jaws and gives the fragment back (grasp failure, pickup failure, a false detection);
 a fragment dropped on the way or outside the receptacle is simply seen again on the surface
-and fetched again; a place that keeps failing is left alone after a few attempts.
+and fetched again; a place that keeps failing is left alone after a few attempts. A move given
+up because its plans kept failing backs off: the jaws open, the arm goes to its safe pose (home,
+above the surface) and waits there for a person's word (``stuck``) before it goes on.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import cv2
 import numpy as np
 
 from autonomy.config import ExecutionConfig
-from autonomy.events import AttemptEnded, EventSink, NullSink, StageEntered
+from autonomy.events import AttemptEnded, BackedOff, EventSink, NullSink, StageEntered
 from autonomy.execution.coordination import Candidate, FragmentAllocator, ReceptacleToken
 from autonomy.execution.poses import drop_pose, grasp_poses, home_pose
 from autonomy.geometry import Array, pose_error
@@ -41,10 +43,11 @@ def fragment_box(det: FragmentDetection, name: str) -> Box:
 
 Stage = Literal[
     "fetch", "approach", "descend", "close", "lift", "check", "put back", "token", "carry", "release", "home", "idle",
-    "manual",
+    "manual", "back off",
 ]  # fmt: skip
 """The task's stages, in the order a fragment goes through them ("put back": the pickup check
-saw nothing; "manual": a move to a person's target)."""
+saw nothing; "manual": a move to a person's target; "back off": to the safe pose after a move
+given up for its plans)."""
 
 
 @dataclass(frozen=True)
@@ -96,7 +99,8 @@ class Check:
 @dataclass(frozen=True)
 class Wait:
     """Nothing to do this cycle: ``reason`` is ``token`` (the other arm is at the receptacle),
-    ``idle`` (no fragment for this arm) or ``unreachable`` (its fragment was out of reach)."""
+    ``idle`` (no fragment for this arm), ``unreachable`` (its fragment was out of reach) or
+    ``stuck`` (backed off after failed plans, waiting for a person's word)."""
 
     stage: Stage
     reason: str
@@ -151,6 +155,8 @@ class ArmTaskMachine:
     _jaw_angle: float = 0.0
     _plans_this_move: int = 0
     _rejections: int = 0
+    _backing: tuple[str, Array | None] | None = None  # backing off: why, and the safe pose once chosen
+    stuck: str | None = None  # backed off and waiting for a person's word: why (see ``take_stuck``)
 
     # ---- what next -------------------------------------------------------------------------
     def intent(self, b: Beliefs) -> Intent:
@@ -165,8 +171,12 @@ class ArmTaskMachine:
     def _step(self, b: Beliefs) -> Intent | None:
         c = self.cfg
         tol_rad = float(np.deg2rad(c.tol_deg))
+        if self.stuck is not None:
+            return Wait("idle", "stuck")
         if self.stage in ("fetch", "idle"):
             return self._fetch(b)
+        if self.stage == "back off":
+            return self._back_off(b)
         assert self._poses is not None or self.stage == "home"
         if self.stage == "home":  # where the last carry planned to go on to, if it did
             last = self._poses.home if self._poses is not None else None
@@ -258,21 +268,37 @@ class ArmTaskMachine:
     def over_budget(self) -> bool:
         return self._plans_this_move >= self.cfg.max_plans_per_move
 
-    def move_failed(self, reason: str, t: float, rejected: bool = False) -> Jaws | None:
+    def move_failed(self, reason: str, t: float, rejected: bool = False, back_off: bool = False) -> Jaws | None:
         """The current move cannot go on: a failed plan, a rejected plan, too many replans.
 
         A rejected plan is planned again, up to ``max_rejections`` in a row. Otherwise the
         attempt ends: the jaws open (returned as the intent to carry out) and the fragment
-        goes back to the allocator. Moving home is simply given up.
+        goes back to the allocator. Moving home is simply given up. With ``back_off`` (the
+        plans kept failing) and ``execution.back_off`` the arm then goes to its safe pose and
+        waits for a person's word; a back-off that cannot be planned either waits where it is.
         """
         if rejected:
             self._rejections += 1
             if self._rejections < self.cfg.max_rejections:
                 return None
+        if self.stage == "back off":
+            self._stuck_now(t)
+            return None
         if self.stage == "home":
             self._enter("idle", t)
             return None
-        return self._fail(self.stage, reason, t)
+        if not (back_off and self.cfg.back_off):
+            return self._fail(self.stage, reason, t)
+        jaws = self._fail(self.stage, reason, t, then="back off")
+        self._backing = (reason, None)
+        self.sink.emit(BackedOff(t, self.arm, reason))
+        return jaws
+
+    def take_stuck(self) -> str | None:
+        """Why the arm backed off, once it is at its safe pose (or could not get there): the
+        question to ask a person, handed out once. The task waits, ``idle``, until ``resume``."""
+        why, self.stuck = self.stuck, None
+        return why
 
     def pickup_checked(self, holding: bool, t: float) -> None:
         if self.stage != "check":
@@ -286,6 +312,7 @@ class ArmTaskMachine:
     def hand_over(self, t: float) -> Jaws | None:
         """A person takes the arm over: the attempt ends, the fragment and the token go back."""
         out = None
+        self._backing = self.stuck = None  # a person has the arm: nothing left to ask about it
         if self.attempt is not None:
             out = self._fail(self.stage, "the arm was taken over by hand", t)
         self._enter("fetch", t)
@@ -298,15 +325,35 @@ class ArmTaskMachine:
             self._end(False, self.stage, f"arm fault: {why}", t)
         if self.token.holder == self.arm:
             self.token.release(self.arm, t)
+        self._backing = self.stuck = None  # the fault's question is asked instead
         self._enter("idle", t)
 
     def resume(self, t: float) -> None:
         """A person let the arm go on after a fault: its task starts again from the next fragment."""
+        self.stuck = None
         self._enter("fetch", t)
 
     @property
     def finished(self) -> bool:
-        return self.stage == "idle"
+        return self.stage == "idle" and self.stuck is None
+
+    def _back_off(self, b: Beliefs) -> Intent:
+        """To the safe pose (chosen once), then stuck: a person is asked whether the arm goes on."""
+        assert self._backing is not None
+        why, target = self._backing
+        if target is None:
+            target = self.home_pose(b)
+            self._backing = (why, target)
+        tol_rad = float(np.deg2rad(self.cfg.tol_deg))
+        if target is None or self._at(b, target, self.cfg.via_tol_m, tol_rad):
+            self._stuck_now(b.t)
+            return Wait("back off", "stuck")
+        return Move("back off", target, self.cfg.via_tol_m, tol_rad, None)
+
+    def _stuck_now(self, t: float) -> None:
+        assert self._backing is not None
+        self.stuck, self._backing = self._backing[0], None
+        self._enter("idle", t)
 
     # ---- helpers ---------------------------------------------------------------------------
     def _drop(self, b: Beliefs) -> Array | None:
@@ -341,9 +388,9 @@ class ArmTaskMachine:
             self._plans_this_move = 0
             self.sink.emit(StageEntered(t, self.arm, stage))
 
-    def _fail(self, stage: Stage, reason: str, t: float) -> Jaws:
+    def _fail(self, stage: Stage, reason: str, t: float, then: Stage = "fetch") -> Jaws:
         self._end(False, stage, reason, t)
-        self._enter("fetch", t)
+        self._enter(then, t)
         return Jaws("put back", False)
 
     def _end(self, removed: bool, stage: str, reason: str, t: float) -> None:

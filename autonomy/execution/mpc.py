@@ -17,7 +17,9 @@ next servo tick (the latched halt of ``ArmGroup``): the wait or command under wa
 
 Faults are met through the ports (``vigilance``): on a stale frame the still arms hold; an arm
 whose sight is doubted holds for the next look; an arm seen far from its estimate, or whose
-encoders glitch, halts, gives its fragment up and stays still while the other arm goes on.
+encoders glitch, halts, gives its fragment up and stays still while the other arm goes on. An
+arm whose plans keep failing gives its move up, backs off to its safe pose and is asked about
+in the same way (``stuck``): it goes on only on the supervisor's word.
 """
 
 from __future__ import annotations
@@ -120,8 +122,8 @@ class MPCExecutor:
                     break
                 cycles += 1
                 progressed, done = self.cycle()
-                if done:
-                    reason = "clear"
+                if done:  # every task is over; an arm a person kept halted did not finish its own
+                    reason = "halted" if any(s.fault is not None for s in self.slots.values()) else "clear"
                     break
                 stalled = 0 if progressed else stalled + 1
                 if stalled >= self.cfg.stall_cycles and all(s.mode == "auto" for s in self.slots.values()):
@@ -176,13 +178,16 @@ class MPCExecutor:
     def _faults(self, look: Look, t: float) -> None:
         """Halt each arm newly found faulty (seen far from its estimate, its encoders glitching):
         it stays where it is, gives its fragment up and asks a person whether it may go on.
-        Until they answer it stays halted; the other arm goes on meanwhile."""
+        Until they answer it stays halted; the other arm goes on meanwhile. An arm backed off
+        after failed plans (``stuck``) is asked the same, without a halt: it is still already."""
         for arm, slot in self.slots.items():
             guard = slot.driver
             glitch = guard.take_glitch() if isinstance(guard, EncoderGuard) else None  # taken either way: said once
             why = look.faults.get(arm) or glitch
-            if why is not None and slot.fault is None:
-                slot.fault = why
+            if why is not None and (slot.fault is None or slot.fault_kind == "stuck"):
+                if slot.fault_question is not None:  # a fault outranks the question about a back-off
+                    slot.fault_question.withdraw()  # type: ignore[attr-defined]
+                slot.fault, slot.fault_kind = why, "fault"
                 halt = getattr(self.group, "halt_arm", None)
                 if halt is not None:
                     halt(arm)
@@ -192,13 +197,21 @@ class MPCExecutor:
                 if slot.machine is not None:
                     slot.machine.fault(why, t)
                 slot.fault_question = self.review.supervisor.ask_fault(FaultReview(arm, why, t))
+            stuck = slot.machine.take_stuck() if slot.machine is not None and slot.fault is None else None
+            if stuck is not None:
+                slot.fault, slot.fault_kind = stuck, "stuck"
+                slot.fault_question = self.review.supervisor.ask_fault(FaultReview(arm, stuck, t, "stuck"))
             question = slot.fault_question
             answer = None if question is None else question.decision()  # type: ignore[attr-defined]
             if answer is None:
                 continue
             slot.fault_question = None
             self.sink.emit(FaultAnswered(t, arm, answer.action, answer.by))
-            if answer.action == "approve":  # looked at and let go on: from the next look, afresh
+            if answer.action == "approve" and slot.fault_kind == "stuck":  # nothing to reset: on it goes
+                slot.fault = None
+                if slot.machine is not None:
+                    slot.machine.resume(t)
+            elif answer.action == "approve":  # looked at and let go on: from the next look, afresh
                 slot.fault = None
                 slot.gate = PoseGate(self.cfg)
                 slot.est.reset()
@@ -298,10 +311,11 @@ class MPCExecutor:
         slot.jaws_open = not it.closed
         slot.started(now, None)
 
-    def _give_up(self, slot: ArmSlot, reason: str, t: float) -> None:
+    def _give_up(self, slot: ArmSlot, reason: str, t: float, back_off: bool = False) -> None:
+        """The arm's move is given up (``back_off``: for its failed plans, see the task)."""
         slot.forget_plans()
         if slot.machine is not None:
-            jaws = slot.machine.move_failed(reason, t)
+            jaws = slot.machine.move_failed(reason, t, back_off=back_off)
             if jaws is not None:
                 self._jaws(slot.name, jaws)
 
@@ -312,7 +326,7 @@ class MPCExecutor:
             slot.plan_failures >= self.cfg.plan_failures_before_giving_up
             or slot.plan_timeouts >= self.cfg.plan_timeouts_before_giving_up
         ):
-            self._give_up(slot, reason, t)
+            self._give_up(slot, reason, t, back_off=True)
 
     def _rejected(self, slot: ArmSlot, decision: PlanDecision, t: float, stage: str) -> None:
         slot.kept.pop(stage, None)  # not offered again as it was
@@ -399,7 +413,7 @@ class MPCExecutor:
             if cmds is None:
                 ok = False
                 if slot.plan_failures >= self.cfg.plan_failures_before_giving_up:
-                    self._give_up(slot, "the plan's commands leave the joint limits", now)
+                    self._give_up(slot, "the plan's commands leave the joint limits", now, back_off=True)
                 continue
             commands[arm] = cmds
         return commands if ok else None

@@ -52,6 +52,7 @@ class ArmSlot:
     question: object | None = None  # a :class:`~autonomy.execution.review.Held` question, while it waits
     gate: PoseGate = field(default_factory=lambda: PoseGate(ExecutionConfig()))  # its detections, checked
     fault: str | None = None  # why the arm halted for a fault (it stays still until a person lets it go on)
+    fault_kind: str = "fault"  # ``fault``, or ``stuck``: backed off after failed plans (nothing wrong with it)
     fault_question: object | None = None  # the :class:`~autonomy.ports.Question` put to a person about it
 
     @property

@@ -20,6 +20,7 @@ from autonomy.config import Config, ExecutionConfig, profile, with_overrides
 from autonomy.estimation import CalibratedEstimator, Estimator, JointErrorModel, PaperEstimator
 from autonomy.events import (
     ArmFaulted,
+    BackedOff,
     EstimateReset,
     Event,
     EventBus,
@@ -108,7 +109,7 @@ class TrialResult:
     def fault_labels(self) -> dict[str, int]:
         """What the brain met of faults, from its events, apart from the paper's nine modes:
         holds on stale frames (episodes), plans out of time, doubted looks, estimates reset,
-        arms halted for a fault."""
+        arms halted for a fault, arms backed off after failed plans."""
         out = dict.fromkeys(FAULT_LABELS, 0)
         stale = False
         for e in self.events:
@@ -125,6 +126,8 @@ class TrialResult:
                 out["estimate_reset"] += 1
             elif isinstance(e, ArmFaulted):
                 out["arm_fault"] += 1
+            elif isinstance(e, BackedOff):
+                out["backed_off"] += 1
         return out
 
     def monitor_trips(self) -> int:
@@ -186,7 +189,7 @@ class TrialResult:
 
 
 CONTACT_KINDS = ("arm_arm", "receptacle", "surface_shaft_wrist", "surface_jaws")
-FAULT_LABELS = ("frame_stale", "plan_timeout", "sight_doubted", "estimate_reset", "arm_fault")
+FAULT_LABELS = ("frame_stale", "plan_timeout", "sight_doubted", "estimate_reset", "arm_fault", "backed_off")
 
 
 # ---- one trial ----------------------------------------------------------------------------------

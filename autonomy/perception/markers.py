@@ -49,6 +49,30 @@ def _blobs(img: ColourImage, name: str, cfg: PerceptionConfig) -> list[Array]:
     return out
 
 
+MARK_Z_RANGE_M = (-0.005, 0.15)  # where a jaw mark can be: above the surface, below the cameras [m, world z]
+
+
+def _seen_in_both(
+    bl: list[Array], br: list[Array], calib: StereoCalibration, cfg: PerceptionConfig
+) -> tuple[list[Array], list[Array]]:
+    """The blobs of each view with a partner in the other on the same rectified row whose
+    triangulated point lies in the arms' reach: a mark is seen by both cameras, while a
+    specular highlight sits where each camera's own view of the light puts it."""
+    if not bl or not br:
+        return bl, br
+    ra, rb = calib.rectified("left", np.array(bl)), calib.rectified("right", np.array(br))
+    keep_l, keep_r = set(), set()
+    for i in range(len(bl)):
+        for j in range(len(br)):
+            if abs(ra[i, 1] - rb[j, 1]) > cfg.max_row_error_px:
+                continue
+            z = float(calib.triangulate(np.array([bl[i]]), np.array([br[j]]))[0, 2])
+            if MARK_Z_RANGE_M[0] <= z <= MARK_Z_RANGE_M[1]:
+                keep_l.add(i)
+                keep_r.add(j)
+    return [bl[i] for i in sorted(keep_l)], [br[j] for j in sorted(keep_r)]
+
+
 def _hues(cfg: PerceptionConfig) -> dict[str, tuple[int, int]]:
     return {name: (lo, hi) for name, lo, hi in cfg.mark_hues}
 
@@ -63,6 +87,8 @@ def detect_gripper(
     for finger in (0, 1):
         name = MARK_COLOUR_NAMES[(arm, finger)]
         bl, br = _blobs(left, name, cfg), _blobs(right, name, cfg)
+        if len(bl) > 2 or len(br) > 2:  # glare of the mark's colour: keep the blobs both views see
+            bl, br = _seen_in_both(bl, br, calib, cfg)
         if len(bl) > 2 or len(br) > 2:
             return GripperDetection(
                 arm, None, reason=f"ambiguous: more than two {MARK_COLOUR_NAMES[(arm, finger)]} marks"

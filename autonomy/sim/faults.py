@@ -14,6 +14,7 @@ import numpy as np
 from autonomy.config import FaultConfig
 from autonomy.geometry import Array
 from autonomy.kinematics import ArmSide
+from autonomy.sim.render import COLOUR_BGR, FRAGMENT_TOP
 
 GLARE_RADIUS_PX = (3, 9)
 
@@ -63,11 +64,18 @@ class SimFaults:
         return left, right
 
     def _add_glare(self, img: Array) -> None:
+        """Blobs where each camera sees them (glare is view-dependent): white, or in the colour of
+        what the detectors look for (a fragment's red, a jaw mark's colour, drawn per blob)."""
         h, w = img.shape[:2]
+        marks = list(COLOUR_BGR.values())
         for _ in range(self.cfg.glare_blobs):
             x, y = int(self._glare.integers(0, w)), int(self._glare.integers(0, h))
             r = int(self._glare.integers(*GLARE_RADIUS_PX))
-            cv2.circle(img, (x, y), r, (255, 255, 255), -1, cv2.LINE_AA)
+            tint = self.cfg.glare_tint
+            colour = (255, 255, 255) if tint == "white" else FRAGMENT_TOP if tint == "fragment" else None
+            if colour is None:
+                colour = marks[int(self._glare.integers(0, len(marks)))]
+            cv2.circle(img, (x, y), r, colour, -1, cv2.LINE_AA)
 
     def smear(self) -> tuple[ArmSide, float] | None:
         """The arm whose first jaw mark is partly under blood, and the share covered."""
