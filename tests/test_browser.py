@@ -195,3 +195,34 @@ def test_a_page_action_without_the_operator_token_moves_nothing(server, browser)
     assert _events(server, tid, "ModeChanged") == []  # no arm changed hands
     _, estop = server.call("GET", "/api/estop", token=RE)
     assert estop["engaged"] is False  # type: ignore[index]
+
+
+def test_a_surgeon_lets_a_faulty_arm_go_on_and_then_keeps_it_halted_in_the_page(server, browser):
+    """A stalled elbow halts the left arm and the page asks; the first time the surgeon lets it
+    go on, the second (the joint still stalled) keeps it halted; the right arm finishes."""
+    sets = ["execution.compute_charge=fixed", "faults.stall_joint=1", "faults.stall_at_s=8"]
+    body = {"arms": 2, "fragments": 4, "seed": 3, "profile": "fast", "pace": 4, "overrides": sets}
+    _, created = server.call("POST", "/api/trials", body)
+    tid = created["id"]  # type: ignore[index]
+    page = _open(browser, server, OP)
+    page.wait_for_selector("#role.operator")
+    clicks = []
+    for action in ("resume-arm", "keep-halted"):
+        item = page.wait_for_selector("#pending .item[data-kind=fault]", timeout=120000)
+        assert "halted for a fault" in item.inner_text() and "left" in item.inner_text()
+        if not clicks:
+            _shot(page, "7-fault-asked")
+        page.evaluate("() => { document.querySelector('#message').textContent = ''; }")
+        page.click(f"#pending button[data-action={action}]")
+        _says(page, "done")
+        clicks.append(action)
+        page.wait_for_selector("#pending .item[data-kind=fault]", state="detached", timeout=30000)
+    trial = server.wait_for(tid, ("done", "failed", "cancelled"))
+    assert trial["status"] == "done" and trial["metrics"]["stop_reason"] == "halted", trial
+    faults = _events(server, tid, "ArmFaulted")
+    answers = _events(server, tid, "FaultAnswered")
+    assert [f["arm"] for f in faults] == ["left", "left"]
+    assert [(a["action"], a["by"]) for a in answers] == [("approve", "operator (api)"), ("reject", "operator (api)")]
+    steps = _events(server, tid, "StepExecuted")
+    assert not [s for s in steps if s["arm"] == "left" and s["t_start"] > faults[1]["t"]]  # halted for good
+    assert trial["metrics"]["collisions"] == 0
