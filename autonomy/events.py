@@ -259,6 +259,15 @@ class ArmFaulted(Event):
 
 
 @dataclass(frozen=True)
+class SupervisionChanged(Event):
+    """A person changed the trial's supervision mode or its approval corridor's width [m]."""
+
+    supervision: str
+    corridor_m: float
+    by: str
+
+
+@dataclass(frozen=True)
 class BackedOff(Event):
     """An arm gave its move up after its plans kept failing (``why``): it opens its jaws, goes
     to its safe pose (home, above the surface) and asks a person whether it may go on."""
@@ -275,3 +284,4 @@ class FaultAnswered(Event):
     arm: ArmSide
     action: str
     by: str
+    kind: str = "fault"  # "fault" (halted for one) or "stuck" (backed off after failed plans)

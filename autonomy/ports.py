@@ -193,13 +193,17 @@ class Clock(Protocol):
 @dataclass(frozen=True)
 class PlanReview:
     """A plan waiting for approval: which arm, its joint waypoints (T, 6) in estimated true
-    joints, and the poses it starts from and goes to (T_world_gripper)."""
+    joints, and the poses it starts from and goes to (T_world_gripper). ``stage``: the task's
+    move it is for (approach, descend, lift, carry, home, ...); ``toward``: the world (x, y) of
+    the fragment the arm's attempt is about [m], None for a move about none (home)."""
 
     arm: ArmSide
     path: Array
     T_start: Array
     T_target: Array
     t: float
+    stage: str = ""
+    toward: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -217,11 +221,15 @@ class PlanDecision:
 
 @dataclass(frozen=True)
 class DetectionReview:
-    """Fragment detections an arm is about to choose from: world (x, y, z) of each [m]."""
+    """Fragment detections an arm is about to choose from: world (x, y, z) of each [m]; with
+    each one's outline (N, 2) in world x-y at its height [m], and the stereo pair's images (BGR)
+    they were seen in, so that a person sees them where the cameras did."""
 
     arm: ArmSide
     positions: tuple[tuple[float, float, float], ...]
     t: float
+    outlines: tuple[Array, ...] = ()
+    images: tuple[Array, Array] | None = None
 
 
 @dataclass(frozen=True)

@@ -73,6 +73,7 @@ def _set_points(node: Any, points: np.ndarray, colour: tuple[int, int, int]) -> 
 
 PLAN = {"left": (120, 200, 150), "right": (230, 200, 120)}
 STEP = (230, 40, 40)
+WAITING = (200, 40, 200)  # a plan waiting for a person's approval: a colour of its own
 TRUE_FRAGMENT = (240, 150, 150)
 CLOUD = (30, 30, 220)
 
@@ -228,6 +229,12 @@ class ConsoleScene:
                     f"/plans/{arm}/plan", zero[:1], PLAN[arm], thickness=0.001
                 )
                 self._nodes[f"step_{arm}"] = sc.add_line_segments(f"/plans/{arm}/step", zero[:1], STEP, thickness=0.002)
+                self._nodes[f"waiting_{arm}"] = sc.add_line_segments(
+                    f"/questions/{arm}/plan", zero[:1], WAITING, thickness=0.003, visible=False
+                )
+                self._nodes[f"waiting_label_{arm}"] = sc.add_label(
+                    f"/questions/{arm}/label", f"{arm}: waiting for approval", visible=False
+                )
                 gizmo = sc.add_transform_controls(
                     f"/teleop/{arm}", scale=0.03, disable_rotations=True, visible=False,
                     translation_limits=teleop.WORKSPACE_M,
@@ -279,7 +286,28 @@ class ConsoleScene:
                 img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
                 if img is not None:
                     handle.image = img[:, :, ::-1]
-        self.status.content = f"**Trial {self._trial}** · t = {snap.t:.1f} s · " + " · ".join(modes)
+        asked = self._questions()
+        self.status.content = f"**Trial {self._trial}** · t = {snap.t:.1f} s · " + " · ".join(modes) + asked
+
+    def _questions(self) -> str:
+        """Draw each plan that waits for approval in its own colour, labelled; say what waits."""
+        sup = getattr(self.worker, "supervisor", None)
+        items = sup.pending() if sup is not None and hasattr(sup, "pending") else []
+        waiting = {p.arm: p for p in items if p.kind == "plan" and p.content.get("tips")}
+        for arm in self._arms:
+            line, label = self._nodes.get(f"waiting_{arm}"), self._nodes.get(f"waiting_label_{arm}")
+            if line is None or label is None:
+                continue
+            item = waiting.get(arm)
+            if item is not None:
+                tips = np.asarray(item.content["tips"], dtype=float)
+                _set_points(line, _polyline(tips), WAITING)
+                label.position = tuple(float(v) for v in tips[-1] + (0.0, 0.0, 0.006))
+            line.visible = label.visible = item is not None
+        if not items:
+            return ""
+        what = ", ".join(f"{p.kind} ({p.arm})" for p in items)
+        return f"  \n**Waiting for you:** {what}: answer in the page"
 
     def _show_detections(self, detections: tuple[DetectionSnapshot, ...]) -> None:
         centroids = [tuple(round(v, 4) for v in d.centroid) for d in detections]

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from autonomy.execution.corridor import Corridors
-from autonomy.kinematics import ArmSide, tip_positions
+from autonomy.kinematics import ArmSide, capsules, tip_positions
 from autonomy.ports import (
     Answered,
     ArmMode,
@@ -46,6 +46,11 @@ class Pending:
     arm: str
     t: float
     content: dict[str, Any]
+    since: float = 0.0  # when the server received it (monotonic s)
+
+    def waited_s(self) -> float:
+        """How long it has waited for a person [s of wall time]."""
+        return time.monotonic() - self.since
 
 
 def _mode_message(arm: str, mode: ArmMode) -> dict[str, Any]:
@@ -60,10 +65,38 @@ def _mode_message(arm: str, mode: ArmMode) -> dict[str, Any]:
     }
 
 
-SUPERVISION = ("auto", "confirm-detections", "confirm-plans", "supervised")
-"""``auto`` asks nothing; ``confirm-detections`` asks about every set of detections;
-``confirm-plans`` about detections and every new plan (a replan inside an approved plan's
-corridor passes); ``supervised`` about detections and every plan, replans included."""
+SUPERVISION = ("auto", "per-fragment", "confirm-detections", "confirm-plans", "supervised")
+"""``auto`` asks nothing; ``per-fragment`` asks once per fragment: its first plan, shown with the
+fragment's detection on the camera image (approved, the fragment is confirmed and the rest of
+its attempts pass, as do moves to an arm's safe pose); ``confirm-detections`` asks about every
+set of detections; ``confirm-plans`` about detections and every new plan (a replan inside an
+approved plan's corridor passes); ``supervised`` about detections and every plan, replans
+included."""
+
+SAME_FRAGMENT_M = 0.008  # a plan toward this near an approved fragment is about that fragment [m]
+IMAGE_WIDTH = 480  # camera images sent with a question [px], JPEG
+
+
+def _jpeg(image: Any) -> bytes:
+    """A camera image (BGR) as a JPEG ``IMAGE_WIDTH`` wide."""
+    import cv2
+
+    h, w = image.shape[:2]
+    small = cv2.resize(image, (IMAGE_WIDTH, int(round(h * IMAGE_WIDTH / w))), interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    return bytes(buf) if ok else b""
+
+
+def lowest_jaw_z(T_world_rcm: Any, q: Any, arm: ArmSide) -> float:
+    """The height of the lowest point of the jaws (closed: they reach lowest) at joints q [m]."""
+    caps = capsules(T_world_rcm, np.asarray(q, dtype=float), arm, 0.0)
+    return float(min(min(c.a[2], c.b[2]) - c.radius for c in caps if ".jaw" in c.name))
+
+
+def travel_m(tips: Any) -> float:
+    """The length of a tip path (N, 3) [m]."""
+    p = np.asarray(tips, dtype=float)
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
 
 
 class _RemoteQuestion:
@@ -100,13 +133,21 @@ class TrialSideSupervisor:
         answer: Any,
         modes: Any,
         T_world_rcm: dict[str, Any] | None = None,
+        camera: Any = None,
+        margin_m: float = 0.001,
     ) -> None:
         if supervision not in SUPERVISION:
             raise ValueError(f"supervision is one of {', '.join(SUPERVISION)}, not {supervision!r}")
         self.supervision = supervision
         self.stop, self.ask, self.answer, self.modes = stop, ask, answer, modes
         self.T_world_rcm = T_world_rcm or {}
+        self.camera = camera  # the calibrated left camera (a CameraModel): outlines drawn on its image
+        self.margin_m = margin_m  # the planner's safety margin, drawn under a plan's side view [m]
         self.corridors = Corridors()
+        self.sink: Any = None  # the trial's events (``bind``): a change of supervision is one
+        self.clock: Any = None
+        self._shown: DetectionReview | None = None  # the last detections the arms chose from
+        self._approved: list[tuple[float, float]] = []  # per-fragment: the fragments a person approved
         self._ids = itertools.count(1)
         self._answers: dict[int, dict[str, Any]] = {}
         self._modes: dict[str, ArmMode] = {"left": ArmMode(), "right": ArmMode()}
@@ -128,10 +169,69 @@ class TrialSideSupervisor:
             self._answers[int(msg["id"])] = msg
         return self._answers.pop(pid, None)
 
+    def bind(self, sink: Any, clock: Any) -> None:
+        """The trial's event sink and clock, for the changes of supervision made during it."""
+        self.sink, self.clock = sink, clock
+
+    def _drain(self) -> None:
+        """Take the server's words: arms' modes (kept for ``arm_mode``), and changes of the
+        supervision mode or the corridor's width (applied at once, each an event)."""
+        from autonomy.events import SupervisionChanged
+
+        while True:
+            try:
+                m = self.modes.get_nowait()
+            except queue.Empty:
+                return
+            if "arm" in m:
+                target = None if m["target"] is None else np.asarray(m["target"], dtype=float)
+                self._queued[m["arm"]].append(ArmMode(m["mode"], target, m["closed"], m["by"], m["speed"]))
+                continue
+            if m.get("supervision") in SUPERVISION:
+                self.supervision = m["supervision"]
+            if m.get("corridor_m"):
+                self.corridors.radius_m = float(m["corridor_m"])
+            if self.sink is not None:
+                t = float(self.clock.now()) if self.clock is not None else 0.0
+                self.sink.emit(SupervisionChanged(t, self.supervision, self.corridors.radius_m, m.get("by", "")))
+
+    def _picture(self, review: DetectionReview | None, only: int | None = None) -> dict[str, Any]:
+        """The camera images a question is about, and each detection's outline drawn on the left
+        one [px of the JPEG] (``only``: that detection alone): bytes kept by the server."""
+        if review is None or review.images is None:
+            return {}
+        left, right = review.images
+        k = IMAGE_WIDTH / left.shape[1]
+        outlines = []
+        for i, (o, p) in enumerate(zip(review.outlines, review.positions, strict=False)):
+            if only is not None and i != only:
+                continue
+            pts = np.column_stack([np.asarray(o, dtype=float), np.full(len(o), p[2])]) if len(o) else np.zeros((0, 3))
+            px = self.camera.project(pts) * k if self.camera is not None and len(pts) else np.zeros((0, 2))
+            outlines.append({"index": i, "px": np.round(np.asarray(px), 1).tolist()})
+        size = [IMAGE_WIDTH, int(round(left.shape[0] * k))]
+        return {"image_size": size, "outlines_px": outlines, "_images": {"left": _jpeg(left), "right": _jpeg(right)}}
+
+    def _fragment_number(self, toward: tuple[float, float] | None) -> int | None:
+        """The number the fragment ``toward`` had among the detections last shown, if any."""
+        if toward is None or self._shown is None:
+            return None
+        gaps = [float(np.hypot(p[0] - toward[0], p[1] - toward[1])) for p in self._shown.positions]
+        k = int(np.argmin(gaps)) if gaps else -1
+        return k if k >= 0 and gaps[k] <= SAME_FRAGMENT_M else None
+
     def ask_detections(self, review: DetectionReview) -> Any:
+        self._drain()
+        self._shown = review
         if self.supervision == "auto":
             return Answered(DetectionDecision("approve", "auto"))
-        pid = self._put("detections", review.arm, review.t, {"positions": [list(p) for p in review.positions]})
+        if self.supervision == "per-fragment":  # each fragment is confirmed with its first plan
+            return Answered(DetectionDecision("approve", "per-fragment", note="confirmed with each fragment's plan"))
+        content: dict[str, Any] = {
+            "positions": [list(p) for p in review.positions],
+            "outlines": [np.round(np.asarray(o), 5).tolist() for o in review.outlines],
+        }
+        pid = self._put("detections", review.arm, review.t, content | self._picture(review))
 
         def read(msg: dict[str, Any]) -> DetectionDecision:
             drop = tuple(int(i) for i in msg.get("drop", ()))
@@ -141,19 +241,39 @@ class TrialSideSupervisor:
         return _RemoteQuestion(self, pid, read)
 
     def ask_plan(self, review: PlanReview) -> Any:
+        self._drain()
         if self.supervision in ("auto", "confirm-detections"):
             return Answered(PlanDecision("approve", "auto"))
-        tips = None
+        per_fragment = self.supervision == "per-fragment"
+        if per_fragment and review.toward is None:
+            return Answered(PlanDecision("approve", "per-fragment", "a move to the arm's safe pose"))
+        if per_fragment and any(
+            np.hypot(x - review.toward[0], y - review.toward[1]) <= SAME_FRAGMENT_M for x, y in self._approved
+        ):  # type: ignore[index]
+            return Answered(PlanDecision("approve", "per-fragment", "the fragment was approved"))
+        tips = low = None
         if review.arm in self.T_world_rcm:
-            tips = tip_positions(review.path, review.arm, np.asarray(self.T_world_rcm[review.arm]))
+            T_rcm = np.asarray(self.T_world_rcm[review.arm])
+            tips = tip_positions(review.path, review.arm, T_rcm)
+            low = [lowest_jaw_z(T_rcm, q, review.arm) for q in np.atleast_2d(review.path)]
             if self.supervision == "confirm-plans" and self.corridors.covers(review.arm, tips):
                 return Answered(PlanDecision("approve", "corridor", "inside an approved plan's corridor"))
+        number = self._fragment_number(review.toward)
         content = {
             "path": np.asarray(review.path).tolist(),
             "tips": None if tips is None else tips.tolist(),
             "start": np.asarray(review.T_start)[:3, 3].tolist(),
             "target": np.asarray(review.T_target)[:3, 3].tolist(),
+            "stage": review.stage,
+            "toward": None if review.toward is None else list(review.toward),
+            "fragment": number,
+            "travel_m": None if tips is None else travel_m(tips),
+            "low_z": low,
+            "margin_m": self.margin_m,
+            "corridor_m": self.corridors.radius_m,
         }
+        if per_fragment:  # the fragment's detection on the camera image, to confirm with the plan
+            content |= self._picture(self._shown, number if number is not None else -1)
         pid = self._put("plan", review.arm, review.t, content)
 
         def read(msg: dict[str, Any]) -> PlanDecision:
@@ -162,6 +282,8 @@ class TrialSideSupervisor:
                     self.corridors.approve(review.arm, tips)
                 else:
                     self.corridors.clear(review.arm)
+            if per_fragment and msg["action"] == "approve" and review.toward is not None:
+                self._approved.append(review.toward)
             return PlanDecision(msg["action"], msg["by"], msg.get("note", ""))
 
         return _RemoteQuestion(self, pid, read)
@@ -182,13 +304,7 @@ class TrialSideSupervisor:
     def arm_mode(self, arm: ArmSide) -> ArmMode:
         """The server's newest word on the arm; the words before it since the last call are
         kept for :meth:`passed_modes`, so that no change of mode goes unrecorded."""
-        while True:
-            try:
-                m = self.modes.get_nowait()
-            except queue.Empty:
-                break
-            target = None if m["target"] is None else np.asarray(m["target"], dtype=float)
-            self._queued[m["arm"]].append(ArmMode(m["mode"], target, m["closed"], m["by"], m["speed"]))
+        self._drain()
         words = self._queued[arm]
         if words:
             self._passed[arm] = tuple(words)[:-1]
@@ -208,6 +324,7 @@ class ServerSideSupervisor:
         self.ask, self.answer, self.modes = ask, answer, modes
         self._lock = threading.Lock()
         self._pending: dict[int, Pending] = {}
+        self._images: dict[int, dict[str, bytes]] = {}  # the camera images of a pending question, JPEG
         self._modes: dict[str, ArmMode] = {"left": ArmMode(), "right": ArmMode()}
         self.last_word: dict[str, float] = {"left": 0.0, "right": 0.0}  # monotonic s of each arm's driver's last word
         self._closed = threading.Event()
@@ -223,13 +340,26 @@ class ServerSideSupervisor:
             with self._lock:
                 if "withdraw" in msg:
                     self._pending.pop(msg["withdraw"], None)
+                    self._images.pop(msg["withdraw"], None)
                 else:
-                    self._pending[msg["id"]] = Pending(msg["id"], msg["kind"], msg["arm"], msg["t"], msg["content"])
+                    content = dict(msg["content"])
+                    images = content.pop("_images", None)
+                    if images:
+                        self._images[msg["id"]] = images
+                    content["images"] = bool(images)
+                    item = Pending(msg["id"], msg["kind"], msg["arm"], msg["t"], content, time.monotonic())
+                    self._pending[msg["id"]] = item
 
     def close(self) -> None:
         self._closed.set()
         with self._lock:
             self._pending.clear()
+            self._images.clear()
+
+    def image(self, pending_id: int, side: str) -> bytes:
+        """The JPEG of camera ``side`` a pending question is about (KeyError: no such question or image)."""
+        with self._lock:
+            return self._images[pending_id][side]
 
     def pending(self) -> list[Pending]:
         with self._lock:
@@ -243,6 +373,7 @@ class ServerSideSupervisor:
         """Answer a pending question (KeyError when there is no such question waiting)."""
         with self._lock:
             item = self._pending.pop(pending_id)
+            self._images.pop(pending_id, None)
         msg: dict[str, Any] = {"id": pending_id, "action": decision.action, "by": decision.by, "note": decision.note}
         if isinstance(decision, DetectionDecision):
             msg["drop"], msg["add"] = list(decision.drop), [list(p) for p in decision.add]
@@ -258,6 +389,15 @@ class ServerSideSupervisor:
             self._modes[arm] = mode
             self.last_word[arm] = time.monotonic()
         self.modes.put(_mode_message(arm, mode))
+
+    def set_supervision(self, by: str, supervision: str | None = None, corridor_m: float | None = None) -> None:
+        """Change the running trial's supervision mode or its corridor's width [m] (the trial
+        records each change as an event)."""
+        if supervision is not None and supervision not in SUPERVISION:
+            raise ValueError(f"supervision is one of {', '.join(SUPERVISION)}, not {supervision!r}")
+        if corridor_m is not None and not 0.0 < corridor_m <= 0.05:
+            raise ValueError(f"a corridor is wider than 0 and at most 0.05 m, not {corridor_m}")
+        self.modes.put({"supervision": supervision, "corridor_m": corridor_m, "by": by})
 
     def keep_alive(self, arm: str) -> None:
         """The person driving a manual arm is still there (the deadman's word, without a new target)."""

@@ -86,7 +86,16 @@ def trial_process(
 
     config = spec.config()
     calib = load_or_calibrate(calibration, config, stop=stop.is_set)
-    sup = TrialSideSupervisor(supervision, stop, ask, answer, modes, dict(calib.T_world_rcm))
+    sup = TrialSideSupervisor(
+        supervision,
+        stop,
+        ask,
+        answer,
+        modes,
+        dict(calib.T_world_rcm),
+        calib.camera("left"),
+        config.planning.safety_margin_m,
+    )
 
     def publish(snapshot: LiveMessage) -> None:
         try:

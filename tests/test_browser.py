@@ -91,9 +91,9 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
         status = row.inner_text() if row else ""
         if status in ("done", "failed", "cancelled"):
             break
-        button = page.query_selector(
-            "#pending button[data-action=confirm-detections], #pending button[data-action=approve-plan]"
-        )
+        # The page redraws its questions as they come: a locator finds the button again at each use.
+        answer = "#pending .item button[data-action=confirm-detections], #pending .item button[data-action=approve-plan]"
+        button = page.locator(answer).first if page.locator(answer).count() else None
         # A question holds only its arm: the surgeon may take the other arm while one waits. A map
         # click while detections are shown would add a detection, so the arm is sent when none are.
         if status == "running" and decided["plan"] >= 2 and not took:
@@ -101,7 +101,7 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
             page.wait_for_selector(".arm[data-arm=right] .mode.manual")
             took = True
         elif took and not moved and page.query_selector("#pending .item[data-kind=detections]") is None:
-            box = page.query_selector("#map").bounding_box()
+            box = page.query_selector("#map rect.workspace").bounding_box()  # where a manual target may go
             page.mouse.click(box["x"] + box["width"] * 0.8, box["y"] + box["height"] * 0.25)  # right, towards the back
             try:
                 _says(page, "going to", timeout=5000)
@@ -114,21 +114,29 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
             page.wait_for_selector(".arm[data-arm=right] .mode:not(.manual)")
             handed_back = True
         elif button is not None:
-            kind = "detections" if button.get_attribute("data-action") == "confirm-detections" else "plan"
+            try:
+                kind = "detections" if button.get_attribute("data-action", timeout=2000) == "confirm-detections" else "plan"
+            except PlaywrightTimeout:
+                continue  # answered or withdrawn meanwhile
             if sum(decided.values()) == 0:
                 _shot(page, "2-detections-to-confirm")
                 # The surgeon rejects detection 0 with a click and adds one by clicking the surface beside it.
                 _, pending = server.call("GET", f"/api/trials/{tid}/pending", token=RE)
                 shown = pending["pending"][0]["content"]["positions"]  # type: ignore[index]
-                circle = page.query_selector("#map circle.detection[data-index='0']")
-                c = circle.bounding_box()
+                circle = page.locator("#map circle.detection[data-index='0']")  # found again: the map redraws live
+                c = circle.bounding_box(timeout=2000)
+                if c is None:
+                    continue  # the question went (withdrawn): the next one
                 circle.click()
                 page.mouse.click(c["x"] + c["width"] / 2 + 14, c["y"] + c["height"] / 2)
                 page.wait_for_selector("#map path.added")
                 _shot(page, "2b-detections-edited")
                 edited = True
             page.evaluate("() => { document.querySelector('#message').textContent = ''; }")
-            button.click()  # counted when the page says it was taken (a question withdrawn meanwhile is not)
+            try:
+                button.click(timeout=3000)  # counted when the page says it was taken (one withdrawn meanwhile is not)
+            except PlaywrightTimeout:
+                continue
             page.locator("#message", has_text=re.compile("done|refused")).wait_for(timeout=30000)
             decided[kind] += "refused" not in page.inner_text("#message")
         time.sleep(0.1)
@@ -180,16 +188,23 @@ def test_a_page_action_without_the_operator_token_moves_nothing(server, browser)
     server.wait_for(tid, ("running",))
     page = _open(browser, server, RE)
     page.wait_for_selector("#role.researcher")
-    page.click(".arm[data-arm=left] button[data-act=manual]")
-    _says(page, "refused")
-    assert "403" in page.inner_text("#message")
-    page.click("#estop")
-    _says(page, "e-stop refused")
+    controls = [".arm[data-arm=left] button[data-act=manual]", "#estop", "#start-submit", "#apply-supervision"]
+    for sel in controls:  # disabled, saying why
+        page.wait_for_selector(f"{sel}:disabled")
+        assert "researcher role" in page.get_attribute(sel, "title")
+    page.locator("body").press("Space")  # the e-stop's key does nothing for a researcher either
+    page.locator("body").press("a")
     page.fill("#token", "")
     page.dispatch_event("#token", "change")
-    page.click(".arm[data-arm=left] button[data-act=manual]")
-    _says(page, "401")
-    _shot(page, "6-refused-without-operator-token")
+    page.wait_for_selector("#role:not(.researcher)")
+    for sel in controls:
+        page.wait_for_selector(f"{sel}:disabled")
+        assert "enter a token" in page.get_attribute(sel, "title")
+    _shot(page, "6-disabled-without-operator-token")
+    # The server refuses the same actions by itself: the page's disabled buttons are a courtesy.
+    assert server.call("POST", "/api/arms/left/mode", {"mode": "manual"}, token=RE)[0] == 403
+    assert server.call("POST", "/api/estop", token=RE)[0] == 403
+    assert server.call("POST", "/api/arms/left/mode", {"mode": "manual"}, token=None)[0] == 401
     server.call("POST", f"/api/trials/{tid}/cancel")
     server.wait_for(tid, ("cancelled", "done"))
     assert _events(server, tid, "ModeChanged") == []  # no arm changed hands
@@ -220,9 +235,9 @@ def test_a_surgeon_lets_a_faulty_arm_go_on_and_then_keeps_it_halted_in_the_page(
     trial = server.wait_for(tid, ("done", "failed", "cancelled"))
     assert trial["status"] == "done" and trial["metrics"]["stop_reason"] == "halted", trial
     faults = _events(server, tid, "ArmFaulted")
-    answers = _events(server, tid, "FaultAnswered")
+    answers = [a for a in _events(server, tid, "FaultAnswered") if a["kind"] == "fault"]  # not the back-offs
     assert [f["arm"] for f in faults] == ["left", "left"]
     assert [(a["action"], a["by"]) for a in answers] == [("approve", "operator (api)"), ("reject", "operator (api)")]
     steps = _events(server, tid, "StepExecuted")
     assert not [s for s in steps if s["arm"] == "left" and s["t_start"] > faults[1]["t"]]  # halted for good
-    assert trial["metrics"]["collisions"] == 0
+    assert trial["metrics"]["collisions"] == 0, trial["metrics"]["contacts_by_kind"]

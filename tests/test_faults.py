@@ -211,11 +211,13 @@ def test_a_person_lets_a_faulty_arm_go_on_and_then_keeps_it_halted(calibrated_ri
     surgeon = Surgeon()
     r = run_trial(TrialSpec(2, 4, 3, "fast", sets), calibrated_rig, supervisor=surgeon)
     faults = [e for e in r.events if isinstance(e, ArmFaulted)]
-    answers = [e for e in r.events if isinstance(e, FaultAnswered)]
+    answers = [e for e in r.events if isinstance(e, FaultAnswered) and e.kind == "fault"]
     assert surgeon.asked == 2 and [a.action for a in answers] == ["approve", "reject"]
     assert [f.arm for f in faults] == ["left", "left"] and r.metrics()["collisions"] == 0
     steps = [e for e in r.events if isinstance(e, StepExecuted) and e.arm == "left"]
-    assert [s for s in steps if faults[0].t < s.t_start < faults[1].t]  # it went on between the two
+    between = [s for s in steps if faults[0].t < s.t_start < faults[1].t]
+    assert between  # it went on between the two, on probation: short steps, each looked at
+    assert all(s.travel_m <= ExecutionConfig().min_step_m + 1e-4 for s in between), [s.travel_m for s in between]
     assert not [s for s in steps if s.t_start > faults[1].t]  # and stayed halted after the second
 
 

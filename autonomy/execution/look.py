@@ -102,6 +102,9 @@ class Looker:
             g = det.grippers[arm]
             if g.T_world_gripper is not None and arm in ready:
                 verdict, error, bound = slot.gate.check(slot.est, g.T_world_gripper, q, now)
+                if verdict == "accept" and slot.probation and slot.stepped:  # a step, seen where it was meant to go
+                    slot.probation -= 1
+                    slot.stepped = False
                 if verdict == "doubt":
                     slot.est.track(q)
                     doubted.add(arm)

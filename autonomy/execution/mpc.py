@@ -41,7 +41,7 @@ from autonomy.execution.requests import Joints, PlanRequests
 from autonomy.execution.review import Fragments, Held, Review
 from autonomy.execution.schedule import schedule_for
 from autonomy.execution.slots import ArmSlot, KeptPath
-from autonomy.execution.steps import cut_at, step_commands, step_cuts, tip_travel
+from autonomy.execution.steps import cut_at, index_at_travel, step_commands, step_cuts, tip_travel
 from autonomy.execution.vigilance import EncoderGuard, PoseGate
 from autonomy.geometry import Array
 from autonomy.kinematics import GRASP_OPEN, ArmSide
@@ -58,6 +58,9 @@ from autonomy.ports import (
     Supervisor,
 )
 from autonomy.scene import Receptacle
+
+
+PROBATION_LOOKS = 2  # looks after a step that must agree before an arm let go on after a fault steps as usual
 
 
 class MPCExecutor:
@@ -206,7 +209,7 @@ class MPCExecutor:
             if answer is None:
                 continue
             slot.fault_question = None
-            self.sink.emit(FaultAnswered(t, arm, answer.action, answer.by))
+            self.sink.emit(FaultAnswered(t, arm, answer.action, answer.by, slot.fault_kind))
             if answer.action == "approve" and slot.fault_kind == "stuck":  # nothing to reset: on it goes
                 slot.fault = None
                 if slot.machine is not None:
@@ -215,6 +218,7 @@ class MPCExecutor:
                 slot.fault = None
                 slot.gate = PoseGate(self.cfg)
                 slot.est.reset()
+                slot.probation, slot.stepped = PROBATION_LOOKS, False  # short steps until seen to go where sent
                 if not slot.jaws_open:  # what it held when it halted is put back first
                     self._jaws(arm, Jaws("put back", False))
                 if slot.machine is not None:
@@ -267,7 +271,7 @@ class MPCExecutor:
             if machine.stage in ("fetch", "idle") and not reviewed:
                 if self.review.asking_detections(self.slots, arm):
                     continue  # the other arm's question about the same detections: its answer serves both
-                got = self.review.detections(slot, fragments, t)
+                got = self.review.detections(slot, fragments, t, (look.frame.left, look.frame.right))
                 if got is None:
                     continue  # held: the question waits
                 fragments, reviewed = got, True
@@ -436,6 +440,8 @@ class MPCExecutor:
         now, slots, cfg = self.clock.now(), self.slots, self.cfg
         ests = {arm: slots[arm].est for arm in planned}
         cuts = step_cuts(planned, ests, commands, moves, cfg, now, self.receptacle)
+        for arm in [a for a in cuts if slots[a].probation > 0]:  # a fault may still be there: a short step, then look
+            cuts[arm] = min(cuts[arm], index_at_travel(planned[arm], arm, ests[arm].T_world_rcm, cfg.min_step_m))
         settings = self.requests.settings(q_enc)
         margin = settings.arm_margin_m if settings.avoid_arms else -np.inf
 
@@ -473,6 +479,7 @@ class MPCExecutor:
         for arm, step in steps.items():
             slot = slots[arm]
             slot.plan_failures = slot.plan_timeouts = 0
+            slot.stepped = True
             if slot.machine is not None:
                 slot.machine.moved()
             travel[arm] = float(tip_travel(step, arm, slot.est.T_world_rcm)[-1])

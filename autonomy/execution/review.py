@@ -74,10 +74,14 @@ class Review:
         self.supervisor, self.sink, self.cfg = supervisor, sink, cfg
 
     # ---- detections -------------------------------------------------------------------------
-    def detections(self, slot: ArmSlot, fragments: Fragments, t: float) -> Fragments | None:
+    def detections(
+        self, slot: ArmSlot, fragments: Fragments, t: float, images: tuple[Array, Array] | None = None
+    ) -> Fragments | None:
         """The detections the arm may choose from, as the supervisor decides; None (and the arm
-        held) while the question waits."""
-        question = self.supervisor.ask_detections(DetectionReview(slot.name, _positions(fragments), t))
+        held) while the question waits. ``images``: the stereo pair they were seen in."""
+        outlines = tuple(np.asarray(d.outline) for d in fragments)
+        review = DetectionReview(slot.name, _positions(fragments), t, outlines, images)
+        question = self.supervisor.ask_detections(review)
         decision = question.decision()
         if decision is None:
             slot.question = Held("detections", question, t, fragments)
@@ -122,7 +126,10 @@ class Review:
         if slot.mode == "manual":
             decision = PlanDecision("approve", f"{slot.mode_by} (by hand)", "the person's own target")
         else:
-            question = self.supervisor.ask_plan(PlanReview(slot.name, path, T_start, move.target, now))
+            attempt = slot.machine.attempt if slot.machine is not None else None
+            toward = None if attempt is None else (attempt.x, attempt.y)
+            review = PlanReview(slot.name, path, T_start, move.target, now, move.stage, toward)
+            question = self.supervisor.ask_plan(review)
             got = question.decision()
             if got is None:
                 slot.question = Held("plan", question, now, (), move.stage, move.target, path, plan)

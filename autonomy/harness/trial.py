@@ -305,6 +305,8 @@ def run_trial(
     labeller = TruthLabeller(world)
     bus = EventBus(labeller, record, sink)
     executor = _brain(world, calib, cfg, active, bus, supervisor)
+    if supervisor is not None and hasattr(supervisor, "bind"):  # a changing supervision records its changes
+        supervisor.bind(bus, world.clock)
     bound = motion_lower_bound(world, active, cfg.execution)
     if stop is not None:  # polled by the servo at every tick: a stop halts the arms there
         group = world.arm_group()

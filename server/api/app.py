@@ -25,6 +25,7 @@ from server.api.scene_door import Door
 from server.api.schemas import Message
 from server.channel import WATCHDOG_S
 from server.db import open_db
+from server.live_view import LiveView
 from server.worker import DEADMAN_S, TrialWorker
 
 ROUTERS = (trials.router, labels.router, supervision.router, arms.router, exports.router, console.router, auth.router)
@@ -61,13 +62,16 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
         app.state.tokens = tokens or load_or_create_tokens(cfg.tokens)
         app.state.scene = None
         app.state.door = Door(cfg.scene_viewers)
+        app.state.live = LiveView()  # the page's map: always, with or without the 3D scene
+        views = [app.state.live.update]
         if cfg.viser_port is not None:
             from server.scene import ConsoleScene
 
             app.state.scene = ConsoleScene(
                 "127.0.0.1", cfg.viser_port, app.state.tokens, app.state.worker, app.state.door
             )
-            app.state.worker.on_live = app.state.scene.update
+            views.append(app.state.scene.update)
+        app.state.worker.on_live = lambda tid, snap: [view(tid, snap) for view in views]
         try:
             yield
         finally:

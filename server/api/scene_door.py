@@ -129,14 +129,24 @@ def scene_page(request: Request, ticket: str | None = None) -> Response:
         raise HTTPException(401, "the 3D scene needs a ticket: open it from the console page")
     body = (_client_root() / "index.html").read_bytes()
     headers = {"content-security-policy": SCENE_CSP, "x-frame-options": "SAMEORIGIN", "cache-control": "no-store"}
-    return Response(body, media_type="text/html; charset=utf-8", headers=headers)
+    response = Response(body, media_type="text/html; charset=utf-8", headers=headers)
+    # Viser's client opens its websocket at the page's path without the query: the ticket goes
+    # with it as a cookie only this path sees, that no script can read, sent to this origin only.
+    response.set_cookie(TICKET_COOKIE, ticket or "", path="/scene", httponly=True, samesite="strict")
+    return response
 
 
+TICKET_COOKIE = "debride-scene-ticket"
+
+
+@router.websocket("/scene")
 @router.websocket("/scene/")
 async def scene_socket(ws: WebSocket, ticket: str | None = None) -> None:
-    """The scene's websocket: the ticket and the Origin checked, then relayed to viser."""
+    """The scene's websocket: the ticket (in the URL, or the cookie the scene's page set) and
+    the Origin checked, then relayed to viser."""
     import websockets.asyncio.client as wsc
 
+    ticket = ticket or ws.cookies.get(TICKET_COOKIE)
     door: Door = ws.app.state.door
     scene = ws.app.state.scene
     origin = ws.headers.get("origin")

@@ -27,6 +27,15 @@ class Body(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
+Supervision = Literal["auto", "per-fragment", "confirm-detections", "confirm-plans", "supervised"]
+SUPERVISION_HELP = (
+    "auto: ask nothing; per-fragment: each fragment's first plan, shown with its detection (approved, the "
+    "fragment's later plans pass, as do moves to an arm's safe pose); confirm-detections: every detection set; "
+    "confirm-plans: detections and every new plan (replans inside an approved plan's corridor pass); "
+    "supervised: detections and every plan"
+)
+
+
 class TrialRequest(Body):
     """A trial to run: arms (1: the left arm alone), fragments, seed, profile, supervision, overrides."""
 
@@ -34,11 +43,7 @@ class TrialRequest(Body):
     fragments: int = Field(6, ge=0, le=12)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     profile: Literal["paper", "fast"] = "fast"
-    supervision: Literal["auto", "confirm-detections", "confirm-plans", "supervised"] = Field(
-        "auto",
-        description="auto: ask nothing; confirm-detections: every detection set; confirm-plans: detections and "
-        "every new plan (replans inside an approved plan's corridor pass); supervised: detections and every plan",
-    )
+    supervision: Supervision = Field("auto", description=SUPERVISION_HELP)
     pace: float | None = Field(
         None, ge=0.05, le=20, description="hold sim time to this multiple of real time (1: real time); none: full speed"
     )
@@ -137,8 +142,20 @@ class PendingOut(BaseModel):
     id: int
     kind: Literal["detections", "plan", "fault"]
     arm: str
-    t: float
-    content: dict[str, Any]
+    t: float = Field(description="trial time it was asked at [s]")
+    waited_s: float = Field(description="how long it has waited for a person [s of wall time]")
+    content: dict[str, Any] = Field(
+        description="what it is about; with images true, its camera images are at .../pending/{id}/left.jpg and right.jpg"
+    )
+
+
+class SupervisionChange(Body):
+    """A change of a running trial's supervision: its mode, the approval corridor's width, or both."""
+
+    supervision: Supervision | None = Field(None, description=SUPERVISION_HELP)
+    corridor_m: float | None = Field(
+        None, gt=0, le=0.05, description="how far a replan may stray from an approved plan [m]"
+    )
 
 
 class PendingList(BaseModel):

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, Request
+from typing import Any
+
+from fastapi import APIRouter, Depends, HTTPException, Request
 
 from server import teleop
 from server.api.auth import READ
-from server.api.routes.common import worker_of
+from server.api.routes.common import TrialId, trial_or_404, worker_of
 from server.api.schemas import ConsoleInfo, Message
 
 router = APIRouter(tags=["meta"])
@@ -29,3 +31,16 @@ def console(request: Request, role: str = Depends(READ)) -> ConsoleInfo:
     return ConsoleInfo(
         scene_url=url, frames=frames, rate_hz=rate, workspace=workspace, activity=worker_of(request).activity
     )
+
+
+@router.get("/api/trials/{trial_id}/live", tags=["supervision"])
+def live(trial_id: TrialId, request: Request, _role: str = Depends(READ)) -> dict[str, Any]:
+    """The running trial as the robot believes it now, for the page's map: the worksurface
+    (x0, x1, y0, y1) and the receptacle [m], each arm's believed segments (shaft, wrist, two
+    jaws; world [m]), jaw tip, mode, plan and step under way (tip paths), and the detections of
+    the last look. 404 when the trial is not the one running (or it has shown nothing yet)."""
+    trial_or_404(request, trial_id)
+    view = request.app.state.live.state(trial_id)
+    if view is None:
+        raise HTTPException(404, f"trial {trial_id} is not followed live (not running, or not started yet)")
+    return view  # type: ignore[no-any-return]

@@ -86,3 +86,15 @@ def report_table1(
     w.writeheader()
     w.writerows(rows)
     return PlainTextResponse(buf.getvalue(), media_type="text/csv")
+
+
+@router.get("/api/reports/paper")
+def report_paper(_role: str = Depends(READ)) -> dict[str, Any]:
+    """The paper's Table I columns (Kehoe et al. 2014: human, one arm, two arms), to show beside
+    ours, and the colours of the time shares (the CLI's chart's, as #rrggbb)."""
+    from autonomy.harness.report import PAPER_HUMAN_FAILURES, PAPER_TABLE1, SHARE_COLOURS
+
+    paper = {k: dict(v) for k, v in PAPER_TABLE1.items()}
+    paper["human"]["failures"] = dict(PAPER_HUMAN_FAILURES)
+    colours = {s: "#{:02x}{:02x}{:02x}".format(*reversed(bgr)) for s, bgr in SHARE_COLOURS.items()}
+    return {"columns": {f"Kehoe 2014: {k}": v for k, v in paper.items()}, "colours": colours}

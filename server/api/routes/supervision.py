@@ -5,11 +5,20 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi.responses import Response
 
 from autonomy.ports import DetectionDecision, FaultDecision, PlanDecision
 from server.api.auth import OPERATE, READ
 from server.api.routes.common import TrialId, trial_or_404, worker_of
-from server.api.schemas import Decision, DecisionOut, EstopState, Message, PendingList, PendingOut
+from server.api.schemas import (
+    Decision,
+    DecisionOut,
+    EstopState,
+    Message,
+    PendingList,
+    PendingOut,
+    SupervisionChange,
+)
 
 router = APIRouter()
 
@@ -28,8 +37,48 @@ def pending(trial_id: TrialId, request: Request, _role: str = Depends(READ)) -> 
     worker = worker_of(request)
     if t.status != "running" or worker.running != trial_id or worker.supervisor is None:
         return PendingList(trial_id=t.id, pending=[])
-    items = [PendingOut.model_validate(vars(p)) for p in worker.supervisor.pending()]
+    items = [PendingOut.model_validate(vars(p) | {"waited_s": p.waited_s()}) for p in worker.supervisor.pending()]
     return PendingList(trial_id=trial_id, pending=items)
+
+
+@router.get(
+    "/api/trials/{trial_id}/pending/{pending_id}/{side}.jpg",
+    tags=["supervision"],
+    response_class=Response,
+    responses={200: {"content": {"image/jpeg": {}}, "description": "the camera image the question is about"}},
+)
+def pending_image(
+    trial_id: TrialId, pending_id: int, side: str, request: Request, _role: str = Depends(READ)
+) -> Response:
+    """The left or right camera image a pending question's detections were seen in."""
+    if side not in ("left", "right"):
+        raise HTTPException(404, f"no camera {side!r}: left or right")
+    sup = _supervisor(request, trial_id)
+    try:
+        jpeg = sup.image(pending_id, side)
+    except KeyError:
+        raise HTTPException(404, f"no image for pending item {pending_id} in trial {trial_id}") from None
+    return Response(jpeg, media_type="image/jpeg", headers={"Cache-Control": "private, max-age=600"})
+
+
+@router.post("/api/trials/{trial_id}/supervision", response_model=Message, tags=["supervision"])
+def change_supervision(
+    trial_id: TrialId, body: SupervisionChange, request: Request, role: str = Depends(OPERATE)
+) -> Message:
+    """Change the running trial's supervision mode or corridor width; the trial records it as an event."""
+    if body.supervision is None and body.corridor_m is None:
+        raise HTTPException(422, "give supervision, corridor_m or both")
+    sup = _supervisor(request, trial_id)
+    sup.set_supervision(f"{role} (api)", body.supervision, body.corridor_m)  # the trial's row keeps how it began
+    what = ", ".join(
+        x
+        for x in (
+            body.supervision and f"supervision {body.supervision}",
+            body.corridor_m and f"corridor {body.corridor_m * 1e3:g} mm",
+        )
+        if x
+    )
+    return Message(detail=f"{what}: from the next question")
 
 
 @router.post("/api/trials/{trial_id}/decisions", response_model=DecisionOut, tags=["supervision"])

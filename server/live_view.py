@@ -1,0 +1,80 @@
+"""The running trial as the page draws it: the newest snapshot of belief, as plain JSON.
+
+The page's map shows the worksurface, the receptacle, each arm as the robot believes it (its
+shaft, wrist and jaws seen from above and its jaw tip's height), the plan under way and the
+detections of the last look, in every supervision mode. This keeps, in the server's process,
+the static scene and the newest snapshot of the running trial (``autonomy.harness.live``);
+the sim's truth in a snapshot is left out: the page shows what the robot believes.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from autonomy.harness.snapshots import LiveMessage, Snapshot, StaticScene, TrialEnded
+
+
+def _r(a: Any, digits: int = 5) -> Any:
+    return None if a is None else np.round(np.asarray(a, dtype=float), digits).tolist()
+
+
+class LiveView:
+    """The newest view of the running trial, for ``GET /api/trials/{id}/live``."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._trial: int | None = None
+        self._static: dict[str, Any] | None = None
+        self._snap: Snapshot | None = None
+        self._ended: str | None = None
+        self._at = 0.0
+
+    def update(self, trial_id: int, snap: LiveMessage) -> None:
+        with self._lock:
+            if isinstance(snap, StaticScene):
+                r = snap.receptacle
+                self._trial, self._snap, self._ended = trial_id, None, None
+                self._static = {
+                    "worksurface": list(snap.worksurface),
+                    "receptacle": {"centre": list(r.centre), "size": list(r.size), "wall_m": r.wall_thickness},
+                    "arms": list(snap.arms),
+                }
+            elif trial_id == self._trial and isinstance(snap, TrialEnded):
+                self._ended = snap.status
+            elif trial_id == self._trial and isinstance(snap, Snapshot):
+                self._snap, self._at = snap, time.monotonic()
+
+    def state(self, trial_id: int) -> dict[str, Any] | None:
+        """The trial's newest view (None when it is not the one followed)."""
+        with self._lock:
+            if trial_id != self._trial or self._static is None:
+                return None
+            snap, static, ended, at = self._snap, self._static, self._ended, self._at
+        out: dict[str, Any] = {
+            "trial_id": trial_id,
+            **static,
+            "ended": ended,
+            "t": None,
+            "arms_now": {},
+            "detections": [],
+        }
+        if snap is None:
+            return out
+        out["t"] = snap.t
+        out["age_s"] = time.monotonic() - at
+        for arm, a in snap.arms.items():
+            if a.est is None:
+                continue
+            out["arms_now"][arm] = {
+                "segments": _r(a.est),
+                "tip": None if a.tip is None else list(a.tip),
+                "mode": a.mode,
+                "plan": _r(a.plan),
+                "step": _r(a.step),
+            }
+        out["detections"] = [{"centroid": list(d.centroid), "outline": _r(d.outline)} for d in snap.detections or ()]
+        return out
