@@ -92,7 +92,9 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
         if status in ("done", "failed", "cancelled"):
             break
         # The page redraws its questions as they come: a locator finds the button again at each use.
-        answer = "#pending .item button[data-action=confirm-detections], #pending .item button[data-action=approve-plan]"
+        answer = (
+            "#pending .item button[data-action=confirm-detections], #pending .item button[data-action=approve-plan]"
+        )
         button = page.locator(answer).first if page.locator(answer).count() else None
         # A question holds only its arm: the surgeon may take the other arm while one waits. A map
         # click while detections are shown would add a detection, so the arm is sent when none are.
@@ -115,7 +117,11 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
             handed_back = True
         elif button is not None:
             try:
-                kind = "detections" if button.get_attribute("data-action", timeout=2000) == "confirm-detections" else "plan"
+                kind = (
+                    "detections"
+                    if button.get_attribute("data-action", timeout=2000) == "confirm-detections"
+                    else "plan"
+                )
             except PlaywrightTimeout:
                 continue  # answered or withdrawn meanwhile
             if sum(decided.values()) == 0:

@@ -59,7 +59,6 @@ from autonomy.ports import (
 )
 from autonomy.scene import Receptacle
 
-
 PROBATION_LOOKS = 2  # looks after a step that must agree before an arm let go on after a fault steps as usual
 
 
