@@ -320,9 +320,10 @@ def tip_positions(path: Array, arm: ArmSide, T_world_rcm: Array) -> Array:
     return np.array([(T_world_rcm @ fk(q, arm))[:3, 3] for q in np.atleast_2d(path)])
 
 
-def capsules(T_world_rcm: Array, q: Array, arm: ArmSide, grasp: float) -> list[Capsule]:
-    """Link capsules in the world frame: shaft, wrist link and the two jaw fingers."""
-    Fs = frames(q, arm)
+def capsules(T_world_rcm: Array, q: Array, arm: ArmSide, grasp: float, Fs: list[Array] | None = None) -> list[Capsule]:
+    """Link capsules in the world frame: shaft, wrist link and the two jaw fingers (``Fs``: the
+    arm's ``frames(q, arm)``, when the caller has them already)."""
+    Fs = frames(q, arm) if Fs is None else Fs
     T5 = T_world_rcm @ Fs[4]
     T6 = T_world_rcm @ Fs[5]
     rcm = T_world_rcm[:3, 3]

@@ -49,8 +49,10 @@ class ServerProcess:
         operator: str = OP,
         researcher: str = RE,
         console: bool = False,
+        env: dict[str, str] | None = None,
     ) -> None:
         self.folder, self.calibration = Path(folder), calibration
+        self.env = env or {}  # more environment for the server (DEBRIDE_RIG_CACHE=off: calibrate for real)
         self.tokens = (operator, researcher)
         self.port = free_port()
         self.viser_port = free_port() if console else None
@@ -71,6 +73,7 @@ class ServerProcess:
     def launch(self) -> None:
         """Start the server's process, without waiting for it."""
         env = {**os.environ, "DEBRIDE_OPERATOR_TOKEN": self.tokens[0], "DEBRIDE_RESEARCHER_TOKEN": self.tokens[1]}
+        env.update(self.env)
         cmd = [
             sys.executable,
             "-m",

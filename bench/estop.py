@@ -118,7 +118,9 @@ def _one(server: ServerProcess, taps: Path, moment: str, seed: int, rng: np.rand
 
 def _calibrating(folder: Path, taps: Path, seed: int, rng: np.random.Generator) -> Stop:
     """A server with no calibration: its first trial calibrates the rig; stopped during it."""
-    server = ServerProcess(folder / "uncalibrated", folder / "uncalibrated" / "calibration.json")
+    server = ServerProcess(
+        folder / "uncalibrated", folder / "uncalibrated" / "calibration.json", env={"DEBRIDE_RIG_CACHE": "off"}
+    )  # no calibration kept for the rig either: it calibrates
     (folder / "uncalibrated").mkdir()
     server.start()
     try:

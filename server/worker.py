@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import queue
+import re
 import threading
+import time
 import traceback
 from collections.abc import Callable
 from pathlib import Path
@@ -168,6 +170,8 @@ class TrialWorker:
         self.watchdog_s = watchdog_s
         self.deadman_s = deadman_s  # a manual arm holds when its driver is quiet this long (0: never)
         self.activity = ""  # what the robot is busy with before a trial can start (shown in the console)
+        self.activity_progress: float | None = None  # its share done (0-1), when it says
+        self.activity_eta_s: float | None = None  # and the wall time it expects to take still [s]
         self._queue: queue.Queue[int | None] = queue.Queue()
         self._calib: Any = None
         self._lock = threading.Lock()
@@ -345,7 +349,7 @@ class TrialWorker:
         the e-stop halts as it would a trial); ``ArmsHalted`` when it was halted."""
         if self._calib is not None:
             return self._calib
-        from autonomy.harness.rig_calibration import DEFAULT_CALIBRATION, rig_identity
+        from autonomy.harness.rig_calibration import DEFAULT_CALIBRATION, cached_calibration, rig_identity
         from autonomy.perception.calibration import CalibrationError, StereoCalibration
         from autonomy.ports import ArmsHalted
         from server.robot_process import calibration_main
@@ -360,6 +364,14 @@ class TrialWorker:
                 return calib
         except CalibrationError:
             pass
+        kept = cached_calibration(config) if not path.exists() else None
+        if kept is not None:  # this rig was calibrated before, or ships calibrated: nothing to do
+            calib, source = kept
+            path.parent.mkdir(parents=True, exist_ok=True)
+            calib.save(path)
+            self.say(f"the rig's calibration from {source}, saved to {path}")
+            self._calib = calib
+            return calib
         progress = _SPAWN.Queue()
         channel = Channel(_SPAWN, self.watchdog_s)
         fields = (spec.arms, spec.fragments, spec.seed, spec.profile, tuple(spec.overrides))
@@ -367,6 +379,8 @@ class TrialWorker:
             target=calibration_main, args=(str(path), fields, channel, progress, self.db), name="calibration"
         )
         self.activity = "calibrating the rig (once, before the first trial)"
+        self.activity_progress, self.activity_eta_s = 0.0, None
+        t0 = time.monotonic()
         self.heart.add(channel)
         with self._lock:
             self._channel = channel
@@ -383,12 +397,17 @@ class TrialWorker:
                 except (queue.Empty, EOFError, OSError):
                     continue
                 self.activity = f"calibrating the rig (once, before the first trial): {message}"
+                share = re.search(r"\[(\d+)/(\d+)\]", message)
+                if share and int(share.group(2)) > 0:  # the poses observed of all, for a bar and the time left
+                    f = int(share.group(1)) / int(share.group(2))
+                    self.activity_progress = f
+                    self.activity_eta_s = (time.monotonic() - t0) * (1 - f) / f if f > 0 else None
                 self.say(message)
         finally:
             with self._lock:
                 self._channel = None
             self.heart.remove(channel)
-            self.activity = ""
+            self.activity, self.activity_progress, self.activity_eta_s = "", None, None
         if proc.exitcode == HALTED:
             raise ArmsHalted("the rig's calibration was halted")
         if proc.exitcode != 0:

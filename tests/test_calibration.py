@@ -60,3 +60,23 @@ def test_board_model_and_rigid_fit():
     T = make(np.eye(3), [0.01, 0.02, 0.03])
     est, rms = kabsch(board.corners(), board.corners() + [0.01, 0.02, 0.03])
     assert np.allclose(est, T) and rms < 1e-12
+
+
+def test_a_first_start_takes_the_rigs_kept_calibration_and_only_for_that_rig(tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from autonomy.config import profile
+    from autonomy.harness.rig_calibration import KNOWN_RIGS, cached_calibration, load_or_calibrate
+
+    monkeypatch.setenv("DEBRIDE_RIG_CACHE", str(tmp_path / "cache"))  # an empty cache: the shipped one answers
+    config = profile("paper")
+    kept = cached_calibration(config)
+    assert kept is not None and kept[1].parent == KNOWN_RIGS
+    said: list[str] = []
+    calib = load_or_calibrate(tmp_path / "out" / "calibration.json", config, said.append)
+    assert (tmp_path / "out" / "calibration.json").exists() and "from" in said[0]
+    assert np.array_equal(calib.K_left, kept[0].K_left) and calib.models == kept[0].models  # the same numbers
+    other = replace(config, sim=replace(config.sim, rig=replace(config.sim.rig, seed=7)))
+    assert cached_calibration(other) is None  # another rig is never given this one's calibration
+    monkeypatch.setenv("DEBRIDE_RIG_CACHE", "off")
+    assert cached_calibration(config) is None

@@ -1,16 +1,17 @@
 """The safety monitor: its distances against python-fcl, and collisions it stops in the sim
 (true contacts) when the planner's own checks are switched off."""
 
-from pathlib import Path
-
 import fcl
 import numpy as np
 import pytest
 
 from autonomy.config import SafetyConfig, SimConfig
+from autonomy.harness.rig_calibration import KNOWN_RIGS
 from autonomy.harness.trial import TrialSpec, run_trial
 from autonomy.perception.calibration import StereoCalibration
 from autonomy.safety.distance import box_gap, segment_box_distances, segment_distances
+
+RIG_2014 = KNOWN_RIGS / "sim-stereo-2014-1280x960.json"  # the default rig's calibration, as a paper trial makes it
 
 
 def _capsule(p, q, r):
@@ -76,7 +77,7 @@ def test_the_monitor_stops_the_arms_meeting_when_the_planner_ignores_the_other_a
     schedule blind to the other arm and to the receptacle: without the monitor the arms meet
     (in the sim's truth); with it they do not, and each halt is reported with its clearance."""
     sim = SimConfig()
-    path = Path(__file__).parent / "data" / "calibration_paper_trial.json"
+    path = RIG_2014
     calib = StereoCalibration.load(path, f"sim-stereo-{sim.rig.seed}", (sim.camera.width, sim.camera.height))
     blind = (
         "sim.scene.fragment_area_m=[-0.02,0.02,0.005,0.06]",
@@ -102,7 +103,7 @@ def test_a_small_safety_campaign_with_jittered_compute_finds_no_collision(capsys
 
     from bench import safety
 
-    calib = Path(__file__).parent / "data" / "calibration_paper_trial.json"
+    calib = RIG_2014
     args = ["--trials", "12", "--jobs", "2", "--compute", "jitter", "--profile", "fast", "--fragments", "2", "--json"]
     assert safety.main([*args, "--calibration", str(calib)]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

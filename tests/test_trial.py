@@ -10,7 +10,10 @@ from autonomy.events import DetectionsReviewed, FragmentAllocated, JawsCommanded
 from autonomy.harness.labelling import FAILURE_MODES, TruthLabeller
 from autonomy.harness.lower_bound import motion_lower_bound
 from autonomy.harness.report import aggregate, format_table1, table1
+from autonomy.harness.rig_calibration import KNOWN_RIGS
 from autonomy.harness.trial import TrialSpec, park, run_trial
+
+RIG_2014 = KNOWN_RIGS / "sim-stereo-2014-1280x960.json"  # the default rig's calibration, as a paper trial makes it
 
 METRIC_KEYS = {
     "seed", "profile", "arms", "fragments_total", "fragments_removed", "sim_seconds", "per_fragment_s",
@@ -193,17 +196,16 @@ def test_a_fragment_a_tool_hides_from_a_camera_is_no_false_negative(make_world):
 @pytest.mark.parametrize("charge", ["fixed", "measured"])
 def test_the_arms_do_not_meet_where_half_of_a_two_arm_plan_ran_alone(charge):
     """Issue 24's regression: fast, two arms, six fragments, seed 1, with the calibration a paper
-    trial makes on first use (``tests/data``, made by ``load_or_calibrate(path, profile('paper'))``).
+    trial makes on first use (shipped for the default rig, made by ``load_or_calibrate(path, profile('paper'))``).
     The left arm's half of a plan for both arms was dropped (it wound by the surface) and the
     right arm ran its half alone into the left wrist, 3.8 mm deep; a lone half is now planned
     again around the standing arm."""
-    from pathlib import Path
 
     from autonomy.config import SimConfig
     from autonomy.perception.calibration import StereoCalibration
 
     sim = SimConfig()
-    path = Path(__file__).parent / "data" / "calibration_paper_trial.json"
+    path = RIG_2014
     calib = StereoCalibration.load(path, f"sim-stereo-{sim.rig.seed}", (sim.camera.width, sim.camera.height))
     spec = TrialSpec(
         2, 6, 1, "fast", (f"execution.compute_charge={charge}", "safety.monitor=false")
@@ -226,13 +228,12 @@ def test_jaws_that_close_into_the_other_arm_are_halted_by_the_monitor():
     closed on a fragment into the right jaws, 0.23 mm deep, while the monitor halted the left
     arm at every tick in vain (a halt stopped only opening jaws); jaws that close into the other
     arm now stop too."""
-    from pathlib import Path
 
     from autonomy.config import SimConfig
     from autonomy.perception.calibration import StereoCalibration
 
     sim = SimConfig()
-    path = Path(__file__).parent / "data" / "calibration_paper_trial.json"
+    path = RIG_2014
     calib = StereoCalibration.load(path, f"sim-stereo-{sim.rig.seed}", (sim.camera.width, sim.camera.height))
     r = run_trial(TrialSpec(2, 2, 10, "paper", ("sim.scene.layout=packed", "execution.compute_charge=fixed")), calib)
     assert [c for c in r.contacts if c["kind"] == "arm"] == [] and r.min_clearances["arm"] > 0

@@ -11,6 +11,7 @@ and the trial runner do; perception itself never sees the sim.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -177,8 +178,9 @@ def collect_error_samples(
                 q_obs.append(b)
                 approach.append(c)
             done += 1
-            if done % 20 == 0:
-                say(f"{arm} arm: {done}/{poses} poses observed")
+            if done % 5 == 0 or done == poses:  # [k/n]: the whole calibration's share done, for a progress bar
+                k = done + (poses if arm == "right" else 0)
+                say(f"{arm} arm: {done}/{poses} poses observed [{k}/{2 * poses}]")
     return np.array(q_enc), np.array(q_obs), np.array(approach)
 
 
@@ -211,6 +213,49 @@ def calibrate_error_models(
 
 
 DEFAULT_CALIBRATION = Path("out") / "calibration.json"
+KNOWN_RIGS = Path(__file__).resolve().parents[1] / "data" / "rigs"  # calibrations shipped, one per rig
+CACHE_ENV = "DEBRIDE_RIG_CACHE"  # a folder of rig calibrations kept across checkouts; "off": none
+
+
+def rig_cache() -> Path | None:
+    """Where calibrations made here are kept for the next server or checkout (None: nowhere)."""
+    where = os.environ.get(CACHE_ENV, "")
+    if where == "off":
+        return None
+    return Path(where) if where else Path.home() / ".cache" / "debride" / "rigs"
+
+
+def cached_calibration(config: Config) -> tuple[StereoCalibration, Path] | None:
+    """The rig's calibration kept for its identity (camera serial, from the rig's seed, and image
+    size): made here before (the cache) or shipped for the default rig; None when there is none,
+    or when the cache is off."""
+    if rig_cache() is None:
+        return None
+    serial, size = rig_identity(config)
+    name = f"{serial}-{size[0]}x{size[1]}.json"
+    for folder in (rig_cache(), KNOWN_RIGS):
+        f = folder / name  # type: ignore[operator]
+        if f.exists():
+            try:
+                calib = StereoCalibration.load(f, serial, size)
+            except (CalibrationError, ValueError, OSError):
+                continue
+            if all(arm in calib.models for arm in ARMS):
+                return calib, f
+    return None
+
+
+def _keep(calib: StereoCalibration, config: Config) -> None:
+    """Keep a calibration just made in the cache, for this rig's next first start."""
+    folder = rig_cache()
+    if folder is None:
+        return
+    serial, size = rig_identity(config)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        calib.save(folder / f"{serial}-{size[0]}x{size[1]}.json")
+    except OSError:
+        pass  # a cache that cannot be written is only slower next time
 
 
 def rig_identity(config: Config) -> tuple[str, tuple[int, int]]:
@@ -243,6 +288,14 @@ def load_or_calibrate(
         if all(arm in calib.models for arm in ARMS):
             return calib
         say(f"{p} has no kinematic error models: calibrating again")
+    else:
+        kept = cached_calibration(config)
+        if kept is not None:  # this rig was calibrated before (or ships calibrated): the same numbers
+            calib, source = kept
+            say(f"the rig's calibration for {calib.camera_serial}, from {source}; saved to {p}")
+            p.parent.mkdir(parents=True, exist_ok=True)
+            calib.save(p)
+            return calib
     say(f"calibrating the rig (once; saved to {p}) ...")
     world = SimWorld(replace(config.sim, scene=replace(config.sim.scene, fragments=0)), seed=0)
     world.arm_group().halt_when(stop)
@@ -252,4 +305,6 @@ def load_or_calibrate(
     calibrate_error_models(world, calib, ERROR_POSES if poses is None else poses, progress=say)
     p.parent.mkdir(parents=True, exist_ok=True)
     calib.save(p)
+    if poses is None:  # the full calibration: kept for this rig's next first start
+        _keep(calib, config)
     return calib

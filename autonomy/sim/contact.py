@@ -44,6 +44,21 @@ def segment_distance(p1: Array, q1: Array, p2: Array, q2: Array) -> float:
     return float(np.sqrt(v @ v))
 
 
+def _bounds(xs: list[Capsule], ys: list[Capsule]) -> Array:
+    """Lower bounds on the distances [m] of every capsule of ``xs`` to every one of ``ys`` (N, M):
+    the midpoints' distance less half of each segment's length and both radii."""
+
+    def parts(cs: list[Capsule]) -> tuple[Array, Array]:
+        a, b = np.array([c.a for c in cs]), np.array([c.b for c in cs])
+        reach = 0.5 * np.linalg.norm(b - a, axis=1) + np.array([c.radius for c in cs])
+        return 0.5 * (a + b), reach
+
+    mx, rx = parts(xs)
+    my, ry = parts(ys)
+    gap = np.linalg.norm(mx[:, None, :] - my[None, :, :], axis=2)
+    return np.asarray(gap - rx[:, None] - ry[None, :])
+
+
 def _fcl_capsule(c: Capsule) -> fcl.CollisionObject:
     axis = c.b - c.a
     length = float(np.linalg.norm(axis))
@@ -78,28 +93,39 @@ class ContactChecker:
         self._wall_lo = np.min([c - s / 2 for c, s in walls], axis=0) if walls else None
         self._wall_hi = np.max([c + s / 2 for c, s in walls], axis=0) if walls else None
 
-    def proximities(self, arms: dict[str, list[Capsule]]) -> list[Proximity]:
+    def proximities(self, arms: dict[str, list[Capsule]], floor: dict[str, float] | None = None) -> list[Proximity]:
+        """Every body pair's signed distance [m]. With ``floor`` (the least distance met so far, per
+        kind), a pair whose cheap lower bound is above both it and zero is left out: it can be
+        neither a contact nor a new least distance, so the answer's use is the same."""
         out: list[Proximity] = []
         names = sorted(arms)
+        low = {k: max(v, 0.0) for k, v in (floor or {}).items()}
         for arm in names:
             for c in arms[arm]:
                 out.append(Proximity(c.name, "worksurface", "surface", min(c.a[2], c.b[2]) - c.radius))
-                out.extend(self._walls_vs(c))
+                out.extend(self._walls_vs(c, low.get("receptacle", np.inf)))
+        skip = low.get("arm", np.inf)
         for i, a in enumerate(names):
             for b in names[i + 1 :]:
-                for ca in arms[a]:
-                    for cb in arms[b]:
+                bound = _bounds(arms[a], arms[b])
+                for k, ca in enumerate(arms[a]):
+                    for m, cb in enumerate(arms[b]):
+                        if bound[k, m] > skip:
+                            continue
                         d = segment_distance(ca.a, ca.b, cb.a, cb.b) - ca.radius - cb.radius
                         out.append(Proximity(ca.name, cb.name, "arm", d))
         return out
 
-    def _walls_vs(self, c: Capsule) -> list[Proximity]:
+    def _walls_vs(self, c: Capsule, skip: float = np.inf) -> list[Proximity]:
         if self._wall_lo is None or self._wall_hi is None:
             return []
         lo = np.minimum(c.a, c.b) - c.radius
         hi = np.maximum(c.a, c.b) + c.radius
         margin = 0.01
         if (lo > self._wall_hi + margin).any() or (hi < self._wall_lo - margin).any():
+            return []
+        gap = np.maximum(np.maximum(lo - self._wall_hi, self._wall_lo - hi), 0.0)
+        if float(np.sqrt(gap @ gap)) > skip:  # farther from every wall than the least distance so far
             return []
         obj = _fcl_capsule(c)
         best = np.inf

@@ -16,7 +16,7 @@ import numpy as np
 
 from autonomy.config import FaultConfig, SimConfig
 from autonomy.geometry import Array, invert, make, rot_z, transform_points
-from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, JointLimits, capsules, fk, frames, jacobian, reach_grasp
+from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, JointLimits, capsules, frames, jacobian, reach_grasp
 from autonomy.ports import ArmsHalted
 from autonomy.scene import (
     BRACKET_BOARD_SQUARE_M,
@@ -393,8 +393,9 @@ class SimWorld:
                     self._capture(arm, st.closing_on)
                     st.closing_on = None
             q_true = self.true_joints(arm)
-            self._carry(arm, self.mounts[arm] @ fk(q_true, arm))
-            caps[arm] = capsules(self.mounts[arm], q_true, arm, st.grasp)
+            Fs = frames(q_true, arm)  # once per tick: the gripper's pose and the capsules
+            self._carry(arm, self.mounts[arm] @ Fs[-1])
+            caps[arm] = capsules(self.mounts[arm], q_true, arm, st.grasp, Fs)
         self._contacts(caps)
 
     def true_joints(self, arm: ArmSide) -> Array:
@@ -512,7 +513,7 @@ class SimWorld:
     # ---- contacts -------------------------------------------------------------------------
     def _contacts(self, caps: dict[ArmSide, list]) -> None:  # type: ignore[type-arg]
         seen = set()
-        for p in self._checker.proximities(caps):  # type: ignore[arg-type]
+        for p in self._checker.proximities(caps, self.min_clearance):  # type: ignore[arg-type]
             key = (p.a, p.b)
             self.min_clearance[p.kind] = min(self.min_clearance[p.kind], p.distance)
             if p.distance < 0:

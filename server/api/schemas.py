@@ -268,6 +268,8 @@ class ConsoleInfo(BaseModel):
     rate_hz: float
     workspace: list[list[float]] = Field(description="x, y, z ranges [m] a manual target may take")
     activity: str = Field("", description="what the robot is busy with before the next trial can start")
+    activity_progress: float | None = Field(None, description="the share of it done (0-1), when it says")
+    activity_eta_s: float | None = Field(None, description="the wall time it expects to take still [s]")
 
 
 class JawsBody(Body):

@@ -28,8 +28,15 @@ def console(request: Request, role: str = Depends(READ)) -> ConsoleInfo:
     workspace = [list(r) for r in teleop.WORKSPACE_M]
     frames, rate = (0, 0.0) if scene is None else (scene.applied, scene.rate_hz())
     url = f"/scene/?ticket={door.ticket(role)}" if scene is not None and door.allowed(role) else None
+    w = worker_of(request)
     return ConsoleInfo(
-        scene_url=url, frames=frames, rate_hz=rate, workspace=workspace, activity=worker_of(request).activity
+        scene_url=url,
+        frames=frames,
+        rate_hz=rate,
+        workspace=workspace,
+        activity=w.activity,
+        activity_progress=w.activity_progress,
+        activity_eta_s=w.activity_eta_s,
     )
 
 
