@@ -47,6 +47,7 @@ class Pending:
     t: float
     content: dict[str, Any]
     since: float = 0.0  # when the server received it (monotonic s)
+    created: float = 0.0  # when the trial asked it (Unix time [s]: the page's draw is timed against it)
 
     def waited_s(self) -> float:
         """How long it has waited for a person [s of wall time]."""
@@ -156,7 +157,7 @@ class TrialSideSupervisor:
 
     def _put(self, kind: str, arm: ArmSide, t: float, content: dict[str, Any]) -> int:
         pid = next(self._ids)
-        self.ask.put({"id": pid, "kind": kind, "arm": arm, "t": float(t), "content": content})
+        self.ask.put({"id": pid, "kind": kind, "arm": arm, "t": float(t), "content": content, "created": time.time()})
         return pid
 
     def _answer(self, pid: int) -> dict[str, Any] | None:
@@ -325,6 +326,8 @@ class ServerSideSupervisor:
         self._lock = threading.Lock()
         self._pending: dict[int, Pending] = {}
         self._images: dict[int, dict[str, bytes]] = {}  # the camera images of a pending question, JPEG
+        self.version = 0  # counts the changes of what is pending (a page waits for the next)
+        self._changed = threading.Condition(self._lock)
         self._modes: dict[str, ArmMode] = {"left": ArmMode(), "right": ArmMode()}
         self.last_word: dict[str, float] = {"left": 0.0, "right": 0.0}  # monotonic s of each arm's driver's last word
         self._closed = threading.Event()
@@ -338,6 +341,8 @@ class ServerSideSupervisor:
             except (queue.Empty, EOFError, OSError):
                 continue
             with self._lock:
+                self.version += 1
+                self._changed.notify_all()
                 if "withdraw" in msg:
                     self._pending.pop(msg["withdraw"], None)
                     self._images.pop(msg["withdraw"], None)
@@ -347,7 +352,8 @@ class ServerSideSupervisor:
                     if images:
                         self._images[msg["id"]] = images
                     content["images"] = bool(images)
-                    item = Pending(msg["id"], msg["kind"], msg["arm"], msg["t"], content, time.monotonic())
+                    created = float(msg.get("created", time.time()))
+                    item = Pending(msg["id"], msg["kind"], msg["arm"], msg["t"], content, time.monotonic(), created)
                     self._pending[msg["id"]] = item
 
     def close(self) -> None:
@@ -355,6 +361,15 @@ class ServerSideSupervisor:
         with self._lock:
             self._pending.clear()
             self._images.clear()
+            self.version += 1
+            self._changed.notify_all()
+
+    def wait_change(self, after: int, timeout_s: float) -> int:
+        """Wait until what is pending has changed since version ``after`` (or the timeout, or the
+        trial's end); returns the version now. A page learns of a question as it comes."""
+        with self._changed:
+            self._changed.wait_for(lambda: self.version != after or self._closed.is_set(), timeout=timeout_s)
+            return self.version
 
     def image(self, pending_id: int, side: str) -> bytes:
         """The JPEG of camera ``side`` a pending question is about (KeyError: no such question or image)."""
@@ -374,6 +389,8 @@ class ServerSideSupervisor:
         with self._lock:
             item = self._pending.pop(pending_id)
             self._images.pop(pending_id, None)
+            self.version += 1
+            self._changed.notify_all()
         msg: dict[str, Any] = {"id": pending_id, "action": decision.action, "by": decision.by, "note": decision.note}
         if isinstance(decision, DetectionDecision):
             msg["drop"], msg["add"] = list(decision.drop), [list(p) for p in decision.add]

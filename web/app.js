@@ -367,7 +367,8 @@ function buttonsFor(item) {
 }
 
 function waitedFor(item) {
-  return item.waited_s !== undefined ? item.waited_s : (Date.now() - (state.firstSeen.get(item.id) || Date.now())) / 1000;
+  if (item.waited_s !== undefined) return item.waited_s + (Date.now() - (state.fetchedAt || Date.now())) / 1000;
+  return (Date.now() - (state.firstSeen.get(item.id) || Date.now())) / 1000;
 }
 
 function showPending(items) {
@@ -419,6 +420,8 @@ function showPending(items) {
   drawMap();
   drawCameras();
   drawSide();
+  const drawn = (window.debrideDrawn = window.debrideDrawn || {});  // when each question was first drawn (a benchmark reads it)
+  for (const i of fresh) drawn[`${state.running}:${i.id}`] = Date.now();
 }
 
 function updateWaits() {
@@ -659,7 +662,6 @@ async function refresh() {
     showActivity(running, queued, info);
     if (running && running.id !== prev) { startedBy(running); $("#summary").hidden = true; }
     if (running) {
-      showPending((await api("GET", `/api/trials/${running.id}/pending`)).pending);
       await showLive(running.id);
     } else if (prev !== null) {
       showPending([]);
@@ -830,6 +832,29 @@ $$("[data-export]").forEach((b) => b.addEventListener("click", async () => {
   }
 }));
 
+// The questions come as they are asked: the server answers a waiting request as soon as what is
+// pending changes (no polling interval between a question and the page).
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+async function pendingLoop() {
+  let version = null, trial = null;
+  for (;;) {
+    if (!state.running || !state.token) { version = null; await sleep(200); continue; }
+    if (trial !== state.running) { trial = state.running; version = null; }
+    try {
+      const q = version === null ? "" : `?after=${version}&wait_s=15`;
+      const out = await api("GET", `/api/trials/${trial}/pending${q}`, undefined, 20000);
+      if (trial !== state.running) continue;
+      state.fetchedAt = Date.now();
+      if (version === null || out.version !== version) showPending(out.pending);
+      if (out.version === 0) await sleep(200);  // not the running trial (yet): ask again shortly
+      version = out.version;
+    } catch (e) {
+      version = null;
+      await sleep(500);
+    }
+  }
+}
+
 // ---- start -------------------------------------------------------------------------------------
 $("#token").value = state.token;
 $("#token").addEventListener("change", (ev) => {
@@ -842,6 +867,7 @@ applyRole();
 drawMap();
 checkToken().then(refresh);
 setInterval(refresh, 500);
+pendingLoop();
 setInterval(updateWaits, 1000);
 
 // The deadman: while this page is open and shown, each arm it drives is kept going (a manual arm

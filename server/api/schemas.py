@@ -144,6 +144,7 @@ class PendingOut(BaseModel):
     arm: str
     t: float = Field(description="trial time it was asked at [s]")
     waited_s: float = Field(description="how long it has waited for a person [s of wall time]")
+    created: float = Field(0.0, description="when the trial asked it (Unix time [s])")
     content: dict[str, Any] = Field(
         description="what it is about; with images true, its camera images are at .../pending/{id}/left.jpg and right.jpg"
     )
@@ -161,6 +162,7 @@ class SupervisionChange(Body):
 class PendingList(BaseModel):
     trial_id: int
     pending: list[PendingOut]
+    version: int = Field(0, description="pass as ?after= to wait for the next change")
 
 
 class Decision(Body):

@@ -15,6 +15,7 @@ BENCHMARKS = (
     "estop",
     "kill",
     "faults",
+    "supervision",
 )  # each bench/<name>.py has main(argv)
 
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import Response
 
 from autonomy.ports import DetectionDecision, FaultDecision, PlanDecision
@@ -32,13 +32,24 @@ def _supervisor(request: Request, trial_id: int) -> Any:
 
 
 @router.get("/api/trials/{trial_id}/pending", response_model=PendingList, tags=["supervision"])
-def pending(trial_id: TrialId, request: Request, _role: str = Depends(READ)) -> PendingList:
+def pending(
+    trial_id: TrialId,
+    request: Request,
+    after: Annotated[int | None, Query(ge=0, description="wait until what is pending differs from this version")] = None,
+    wait_s: Annotated[float, Query(ge=0, le=25, description="how long to wait for that change at most [s]")] = 10.0,
+    _role: str = Depends(READ),
+) -> PendingList:
+    """What the running trial waits on a person for. With ``after`` (the ``version`` of an earlier
+    answer) the call waits until that changes, up to ``wait_s``: a page learns of a question as
+    it comes, without polling."""
     t = trial_or_404(request, trial_id)
     worker = worker_of(request)
-    if t.status != "running" or worker.running != trial_id or worker.supervisor is None:
-        return PendingList(trial_id=t.id, pending=[])
-    items = [PendingOut.model_validate(vars(p) | {"waited_s": p.waited_s()}) for p in worker.supervisor.pending()]
-    return PendingList(trial_id=trial_id, pending=items)
+    sup = worker.supervisor
+    if t.status != "running" or worker.running != trial_id or sup is None:
+        return PendingList(trial_id=t.id, pending=[], version=0)
+    version = sup.wait_change(after, wait_s) if after is not None else sup.version
+    items = [PendingOut.model_validate(vars(p) | {"waited_s": p.waited_s()}) for p in sup.pending()]
+    return PendingList(trial_id=trial_id, pending=items, version=version)
 
 
 @router.get(
