@@ -62,7 +62,9 @@ class Surgeon(threading.Thread):
             for pid in [p for p in due if p not in waiting]:
                 del due[pid]  # answered, or withdrawn meanwhile
             for pid in [p for p, t in due.items() if t <= time.time()]:
-                code, _ = self.server.call("POST", f"/api/trials/{self.tid}/decisions", {"pending_id": pid, "action": "approve"})
+                code, _ = self.server.call(
+                    "POST", f"/api/trials/{self.tid}/decisions", {"pending_id": pid, "action": "approve"}
+                )
                 self.decisions += code == 200
                 del due[pid]
             if version == 0:
@@ -157,7 +159,9 @@ def report(rows: list[dict[str, Any]], modes: list[str], delay: float) -> tuple[
                 f" {f(s['x_auto'], '.2f'):>7}  {f(s['visible_p50_ms'], '.0f')}/{f(s['visible_p99_ms'], '.0f')}"
                 f" ({s['drawn']}/{s['asked']} drawn)"
             )
-    lines.append("  decisions: the surgeon's answers (a mode asks what it asks; auto asks nothing); visible: asked -> drawn")
+    lines.append(
+        "  decisions: the surgeon's answers (a mode asks what it asks; auto asks nothing); visible: asked -> drawn"
+    )
     return "\n".join(lines), figures
 
 
@@ -196,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
             with sync_playwright() as pw:
                 browser = launch(pw)
                 page = browser.new_page(viewport={"width": 1400, "height": 1200})  # type: ignore[attr-defined]
+                page.on("pageerror", lambda e: say(f"  the page: {e}"))
                 page.goto(f"http://127.0.0.1:{server.port}/")
                 page.fill("#token", RE)
                 page.dispatch_event("#token", "change")

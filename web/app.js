@@ -284,12 +284,12 @@ async function drawCameras() {
   const item = selected();
   if (!item || !item.content.images) { box.hidden = true; return; }
   box.hidden = false;
-  let urls = state.images.get(item.id);
+  let urls = state.images.get(qkey(item));
   if (!urls) {
     try {
       const base = `/api/trials/${state.running}/pending/${item.id}`;
       urls = { left: await blobUrl(`${base}/left.jpg`), right: await blobUrl(`${base}/right.jpg`) };
-      state.images.set(item.id, urls);
+      state.images.set(qkey(item), urls);
     } catch (e) { box.hidden = true; return; }
   }
   const [w, h] = item.content.image_size;
@@ -366,14 +366,17 @@ function buttonsFor(item) {
   return [["Approve plan", "approve-plan", "A", () => decide(item, { action: "approve" })], ["Reject plan", "reject-plan", "R", () => decide(item, { action: "reject", note: "rejected in the console" })]];
 }
 
+// A question's key across trials (each trial numbers its questions from 1).
+const qkey = (item) => `${state.running}:${item.id}`;
+
 function waitedFor(item) {
   if (item.waited_s !== undefined) return item.waited_s + (Date.now() - (state.fetchedAt || Date.now())) / 1000;
-  return (Date.now() - (state.firstSeen.get(item.id) || Date.now())) / 1000;
+  return (Date.now() - (state.firstSeen.get(qkey(item)) || Date.now())) / 1000;
 }
 
 function showPending(items) {
-  const fresh = items.filter((i) => !state.firstSeen.has(i.id));
-  for (const i of fresh) state.firstSeen.set(i.id, Date.now());
+  const fresh = items.filter((i) => !state.firstSeen.has(qkey(i)));
+  for (const i of fresh) state.firstSeen.set(qkey(i), Date.now());
   if (fresh.length && document.hidden) chime();
   state.items = items;
   if (!items.some((i) => i.id === state.sel)) {  // the one shown was answered or withdrawn: the oldest next
@@ -421,7 +424,7 @@ function showPending(items) {
   drawCameras();
   drawSide();
   const drawn = (window.debrideDrawn = window.debrideDrawn || {});  // when each question was first drawn (a benchmark reads it)
-  for (const i of fresh) drawn[`${state.running}:${i.id}`] = Date.now();
+  for (const i of fresh) drawn[qkey(i)] = Date.now();
 }
 
 function updateWaits() {
@@ -459,8 +462,8 @@ async function decide(item, body) {
   const out = await act(`${item.kind}`, () => api("POST", `/api/trials/${state.running}/decisions`, { pending_id: item.id, ...body }));
   if (out) {
     state.decisions.push({ kind: item.kind, waited_s: waited, action: body.action });
-    const urls = state.images.get(item.id);
-    if (urls) { URL.revokeObjectURL(urls.left); URL.revokeObjectURL(urls.right); state.images.delete(item.id); }
+    const urls = state.images.get(qkey(item));
+    if (urls) { URL.revokeObjectURL(urls.left); URL.revokeObjectURL(urls.right); state.images.delete(qkey(item)); }
     showPending(state.items.filter((i) => i.id !== item.id));
   }
   return out;
@@ -586,12 +589,17 @@ function setConnected(ok) {
     b.className = "badge unknown";
   }
 }
+let checking = false;
 setInterval(async () => {
+  if (checking) return;
+  checking = true;
   try {
     await api("GET", "/api/health", undefined, 1200);
     setConnected(true);
   } catch (e) {
     setConnected(false);
+  } finally {
+    checking = false;
   }
 }, 400);
 
@@ -647,8 +655,10 @@ function showTrials(trials) {
   }
 }
 
+let refreshing = false;  // one refresh at a time: a slow server never gets a pile of them
 async function refresh() {
-  if (!state.token) return;
+  if (!state.token || refreshing) return;
+  refreshing = true;
   try {
     const { trials } = await api("GET", "/api/trials");
     showTrials(trials);
@@ -675,6 +685,8 @@ async function refresh() {
     showEstop(await api("GET", "/api/estop"));
   } catch (e) {
     if (e.status) say(e.message);
+  } finally {
+    refreshing = false;
   }
 }
 
@@ -726,6 +738,8 @@ function startedBy(trial) {
   resetModes();
   state.manualArm = null;
   state.decisions = [];
+  state.sel = null;  // the new trial numbers its questions from 1 again
+  state.shownKey = null;
   $("#sup-mode").value = trial.supervision;
   for (const arm of trial.manual_arms || []) {
     state.modes[arm] = "manual";

@@ -1,0 +1,164 @@
+"""The surgeon's view in a real browser (Playwright driving Debian's chromium) against a real
+server: each question drawn where it belongs (the camera image, the map, the side view, the 3D
+scene), answered by key, the detection edits undone, everything waiting approved at once, the
+end-of-trial summary, the e-stop's banner and the banner of a lost connection. Screenshots are
+kept in ``test-artifacts/browser``."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from bench.api import ServerProcess
+from bench.browser import CHROMIUM, launch
+
+OP, RE = "operator-token-for-questions", "researcher-token-for-questions"
+ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "browser"
+
+if not CHROMIUM.exists() and not os.environ.get("DEBRIDE_REQUIRE_BROWSER"):
+    pytest.skip("Debian's chromium is not installed (.ci/run installs it)", allow_module_level=True)
+
+playwright_sync = pytest.importorskip("playwright.sync_api")
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture
+def server(tmp_path, calibration_file):
+    s = ServerProcess(tmp_path, calibration_file, OP, RE, console=True).start()
+    yield s
+    if s.proc is not None and s.proc.poll() is None:
+        s.stop()
+
+
+@pytest.fixture
+def page(server):
+    with playwright_sync.sync_playwright() as p:
+        b = launch(p)
+        pg = b.new_page(viewport={"width": 1400, "height": 1300})
+        pg.goto(f"http://127.0.0.1:{server.port}/")
+        pg.fill("#token", OP)
+        pg.dispatch_event("#token", "change")
+        pg.wait_for_selector("#role.operator")
+        yield pg
+        b.close()
+
+
+def _shot(page, name: str) -> None:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+
+
+def _events(server, tid, kind):
+    _, out = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
+    return [e["payload"] for e in out["events"] if e["kind"] == kind]  # type: ignore[index]
+
+
+def _key(page, key: str) -> None:
+    page.locator("body").press(key)
+
+
+def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):
+    body = {"arms": 2, "fragments": 2, "seed": 8, "profile": "fast", "supervision": "confirm-plans", "pace": 4}
+    _, created = server.call("POST", "/api/trials", body)
+    tid = created["id"]  # type: ignore[index]
+
+    # Detections: on the left camera's image, outlined and numbered, the right image beside it.
+    page.wait_for_selector("#pending .item[data-kind=detections]", timeout=120000)
+    page.wait_for_selector("#cameras:not([hidden]) #cam-left image")
+    _, pending = server.call("GET", f"/api/trials/{tid}/pending", token=RE)
+    item = pending["pending"][0]  # type: ignore[index]
+    assert page.locator("#cam-left polygon.detection-image").count() == len(item["content"]["positions"])
+    assert page.get_attribute("#cam-right", "src").startswith("blob:")
+    assert "holds meanwhile" in page.inner_text("#pending .item")
+    _shot(page, "q1-detections-on-the-camera-image")
+    # A rejection undone by a second click adds nothing; an added detection is removed by a click.
+    page.locator("#map circle.detection[data-index='0']").click()
+    page.wait_for_selector("#map path.dropped")
+    page.locator("#map circle.detection[data-index='0']").click()
+    assert page.locator("#map path.dropped").count() == 0 and page.locator("#map path.added").count() == 0
+    box = page.locator("#map rect.workspace").bounding_box()
+    page.mouse.click(box["x"] + box["width"] * 0.2, box["y"] + box["height"] * 0.2)
+    page.wait_for_selector("#map path.added")
+    page.locator("#map g.added-mark").click()
+    assert page.locator("#map path.added").count() == 0
+    _key(page, "a")  # approve, by key: nothing was edited in the end
+    reviewed = None
+    for _ in range(100):
+        got = _events(server, tid, "DetectionsReviewed")
+        if got:
+            reviewed = got[0]
+            break
+        time.sleep(0.1)
+    assert reviewed is not None and reviewed["action"] == "approve" and reviewed["by"] == "operator (api)"
+    assert reviewed["positions"] == item["content"]["positions"]
+
+    # A plan: its jaw path on the map, a side view with the margin, and in the 3D scene.
+    page.wait_for_selector("#pending .item[data-kind=plan]", timeout=60000)
+    page.wait_for_selector("#side:not([hidden]) line.margin")
+    assert page.locator("#map polyline.plan").count() == 1
+    text = page.inner_text("#pending .item[data-kind=plan]")
+    assert "mm" in text and ("fragment" in text or "safe pose" in text)
+    scene = page.frame_locator("#console")
+    scene.get_by_text("waiting for approval").first.wait_for(timeout=30000)
+    scene.get_by_text("Waiting for you").first.wait_for(timeout=30000)
+    _shot(page, "q2-plan-in-context")
+    _key(page, "r")  # rejected, by key
+    for _ in range(100):
+        if any(r["action"] == "reject" for r in _events(server, tid, "PlanReviewed")):
+            break
+        time.sleep(0.1)
+    assert [r["by"] for r in _events(server, tid, "PlanReviewed") if r["action"] == "reject"] == ["operator (api)"]
+
+    # Left unanswered, both arms' plans wait at once (each holds its own arm): Tab moves between
+    # them; then everything waiting is approved at once, until the trial is done.
+    page.wait_for_selector("#pending .queue:not([hidden]) li:nth-child(2)", timeout=60000)
+    first = page.get_attribute("#pending .queue li.current", "data-id")
+    _key(page, "Tab")
+    page.wait_for_selector(f"#pending .queue li.current:not([data-id='{first}'])")
+    _shot(page, "q3-two-questions-tab")
+    approved = 0
+    t0 = time.time()
+    while time.time() - t0 < 240:
+        status = server.call("GET", f"/api/trials/{tid}", token=RE)[1]["status"]  # type: ignore[index]
+        if status != "running":
+            break
+        if page.locator("#pending .item").count():
+            _key(page, "Shift+A")
+            approved += 1
+        time.sleep(0.2)
+    assert approved
+    by = {r["by"] for r in _events(server, tid, "PlanReviewed") if r["action"] == "approve"}
+    assert "operator (api)" in by
+    trial = server.wait_for(tid, ("done", "failed", "cancelled"))
+    assert trial["status"] == "done" and trial["metrics"]["collisions"] == 0, trial
+    # The end-of-trial summary: what was removed, the time per fragment, the person's decisions.
+    page.wait_for_selector("#summary:not([hidden])", timeout=20000)
+    summary = page.inner_text("#summary")
+    assert f"{trial['metrics']['fragments_removed']}/2" in summary and "Your decisions" in summary
+    _shot(page, "q4-end-of-trial-summary")
+
+
+def test_the_estop_banner_and_the_lost_connection_banner(server, page):
+    page.wait_for_selector("#start-submit:enabled")
+    _key(page, "Space")  # the e-stop, by key
+    page.wait_for_selector("#estop-banner:not([hidden])")
+    assert "E-STOP ENGAGED" in page.inner_text("#estop-banner")
+    page.wait_for_selector("#start-submit:disabled")
+    assert "e-stop" in page.get_attribute("#start-submit", "title")
+    _, state = server.call("GET", "/api/estop", token=RE)
+    assert state["engaged"] is True  # type: ignore[index]
+    _shot(page, "q5-estop-banner")
+    page.click("#estop-reset")
+    page.wait_for_selector("#estop-banner[hidden]")
+    page.wait_for_selector("#start-submit:enabled")
+    # The server goes away: the page says so, and no longer claims the e-stop is clear.
+    assert page.locator("#lost-banner[hidden]").count() == 1
+    server.proc.send_signal(signal.SIGKILL)
+    server.proc.wait(timeout=10)
+    page.wait_for_selector("#lost-banner:not([hidden])", timeout=10000)
+    assert "unknown" in page.inner_text("#estop-state")
+    _shot(page, "q6-connection-lost")
