@@ -321,8 +321,9 @@ class TrialSideSupervisor:
 class ServerSideSupervisor:
     """The server's view of a running trial's questions, and its word on the arms' modes."""
 
-    def __init__(self, ask: Any, answer: Any, modes: Any) -> None:
+    def __init__(self, ask: Any, answer: Any, modes: Any, on_change: Callable[[], None] | None = None) -> None:
         self.ask, self.answer, self.modes = ask, answer, modes
+        self.on_change = on_change or (lambda: None)  # told (outside the lock) when what is pending changes
         self._lock = threading.Lock()
         self._pending: dict[int, Pending] = {}
         self._images: dict[int, dict[str, bytes]] = {}  # the camera images of a pending question, JPEG
@@ -355,6 +356,7 @@ class ServerSideSupervisor:
                     created = float(msg.get("created", time.time()))
                     item = Pending(msg["id"], msg["kind"], msg["arm"], msg["t"], content, time.monotonic(), created)
                     self._pending[msg["id"]] = item
+            self.on_change()
 
     def close(self) -> None:
         self._closed.set()
@@ -391,6 +393,7 @@ class ServerSideSupervisor:
             self._images.pop(pending_id, None)
             self.version += 1
             self._changed.notify_all()
+        self.on_change()
         msg: dict[str, Any] = {"id": pending_id, "action": decision.action, "by": decision.by, "note": decision.note}
         if isinstance(decision, DetectionDecision):
             msg["drop"], msg["add"] = list(decision.drop), [list(p) for p in decision.add]

@@ -178,6 +178,8 @@ class TrialWorker:
         self.running: int | None = None
         self.config: Any = None
         self.supervisor: ServerSideSupervisor | None = None
+        self.questions = threading.Condition()  # told when what waits for a person changes, in any trial
+        self.questions_version = 0
         self._channel: Channel | None = None  # the robot process's (trial or calibration) e-stop channel
         self._closing = threading.Event()
         self.estop = threading.Event()
@@ -337,6 +339,18 @@ class TrialWorker:
         with self.factory() as s:
             return int(s.query(Trial).filter(Trial.status == "queued").count())
 
+    def questions_changed(self) -> None:
+        """What waits for a person changed (a question, an answer, a trial begun or ended)."""
+        with self.questions:
+            self.questions_version += 1
+            self.questions.notify_all()
+
+    def wait_questions(self, after: int, timeout_s: float) -> int:
+        """Wait until what waits for a person has changed since version ``after``; the version now."""
+        with self.questions:
+            self.questions.wait_for(lambda: self.questions_version != after, timeout=timeout_s)
+            return self.questions_version
+
     # ---- the thread ------------------------------------------------------------------------------
     def calibration(self) -> Any:
         """The rig's calibration the running trial uses (loaded before its first trial)."""
@@ -475,7 +489,7 @@ class TrialWorker:
             with self._lock:
                 self.running = None
             return
-        sup = ServerSideSupervisor(ask, answer, modes)
+        sup = ServerSideSupervisor(ask, answer, modes, on_change=self.questions_changed)
         for arm in by_hand:  # queued before the trial's first look, so it starts by hand
             sup.set_mode(arm, ArmMode("manual", None, None, "operator"))
         calib = None if self.calibration_path is None else str(self.calibration_path)
@@ -493,6 +507,8 @@ class TrialWorker:
         self.heart.add(channel)
         with self._lock:
             self.supervisor, self._channel = sup, channel
+        self.questions_changed()  # a page waiting for questions learns of the trial that may ask them
+        with self._lock:
             self.config = config  # the running trial's limits, for checking manual targets
             stopping = self.estop.is_set() or self._closing.is_set()
             with self.factory() as s:
@@ -520,3 +536,4 @@ class TrialWorker:
             self.heart.remove(channel)
             with self._lock:
                 self.running, self.supervisor, self.config, self._channel = None, None, None, None
+            self.questions_changed()

@@ -287,7 +287,7 @@ async function drawCameras() {
   let urls = state.images.get(qkey(item));
   if (!urls) {
     try {
-      const base = `/api/trials/${state.running}/pending/${item.id}`;
+      const base = `/api/trials/${item.trial}/pending/${item.id}`;
       urls = { left: await blobUrl(`${base}/left.jpg`), right: await blobUrl(`${base}/right.jpg`) };
       state.images.set(qkey(item), urls);
     } catch (e) { box.hidden = true; return; }
@@ -367,7 +367,7 @@ function buttonsFor(item) {
 }
 
 // A question's key across trials (each trial numbers its questions from 1).
-const qkey = (item) => `${state.running}:${item.id}`;
+const qkey = (item) => `${item.trial}:${item.id}`;
 
 function waitedFor(item) {
   if (item.waited_s !== undefined) return item.waited_s + (Date.now() - (state.fetchedAt || Date.now())) / 1000;
@@ -459,7 +459,7 @@ function decideDetections(item) {
 async function decide(item, body) {
   if (state.role !== "operator") return null;
   const waited = waitedFor(item);
-  const out = await act(`${item.kind}`, () => api("POST", `/api/trials/${state.running}/decisions`, { pending_id: item.id, ...body }));
+  const out = await act(`${item.kind}`, () => api("POST", `/api/trials/${item.trial}/decisions`, { pending_id: item.id, ...body }));
   if (out) {
     state.decisions.push({ kind: item.kind, waited_s: waited, action: body.action });
     const urls = state.images.get(qkey(item));
@@ -475,7 +475,7 @@ async function approveAll() {
   for (const item of items) {
     const body = item.kind === "detections" ? { action: "approve" } : { action: "approve", note: "approved with everything waiting" };
     try {
-      await api("POST", `/api/trials/${state.running}/decisions`, { pending_id: item.id, ...body });
+      await api("POST", `/api/trials/${item.trial}/decisions`, { pending_id: item.id, ...body });
       state.decisions.push({ kind: item.kind, waited_s: waitedFor(item), action: "approve" });
       n += 1;
     } catch (e) { /* answered or withdrawn meanwhile */ }
@@ -850,17 +850,15 @@ $$("[data-export]").forEach((b) => b.addEventListener("click", async () => {
 // pending changes (no polling interval between a question and the page).
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 async function pendingLoop() {
-  let version = null, trial = null;
+  let version = null;
   for (;;) {
-    if (!state.running || !state.token) { version = null; await sleep(200); continue; }
-    if (trial !== state.running) { trial = state.running; version = null; }
+    if (!state.token) { version = null; await sleep(200); continue; }
     try {
       const q = version === null ? "" : `?after=${version}&wait_s=15`;
-      const out = await api("GET", `/api/trials/${trial}/pending${q}`, undefined, 20000);
-      if (trial !== state.running) continue;
+      const out = await api("GET", `/api/pending${q}`, undefined, 20000);
       state.fetchedAt = Date.now();
-      if (version === null || out.version !== version) showPending(out.pending);
-      if (out.version === 0) await sleep(200);  // not the running trial (yet): ask again shortly
+      state.questionsTrial = out.trial_id;
+      if (version === null || out.version !== version) showPending(out.pending.map((i) => ({ ...i, trial: out.trial_id })));
       version = out.version;
     } catch (e) {
       version = null;

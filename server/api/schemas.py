@@ -150,6 +150,12 @@ class PendingOut(BaseModel):
     )
 
 
+class RunningPending(BaseModel):
+    trial_id: int | None = Field(description="the running trial (null: none)")
+    pending: list[PendingOut]
+    version: int = Field(description="pass as ?after= to wait for the next change")
+
+
 class SupervisionChange(Body):
     """A change of a running trial's supervision: its mode, the approval corridor's width, or both."""
 

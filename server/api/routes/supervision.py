@@ -17,6 +17,7 @@ from server.api.schemas import (
     Message,
     PendingList,
     PendingOut,
+    RunningPending,
     SupervisionChange,
 )
 
@@ -35,7 +36,9 @@ def _supervisor(request: Request, trial_id: int) -> Any:
 def pending(
     trial_id: TrialId,
     request: Request,
-    after: Annotated[int | None, Query(ge=0, description="wait until what is pending differs from this version")] = None,
+    after: Annotated[
+        int | None, Query(ge=0, description="wait until what is pending differs from this version")
+    ] = None,
     wait_s: Annotated[float, Query(ge=0, le=25, description="how long to wait for that change at most [s]")] = 10.0,
     _role: str = Depends(READ),
 ) -> PendingList:
@@ -50,6 +53,25 @@ def pending(
     version = sup.wait_change(after, wait_s) if after is not None else sup.version
     items = [PendingOut.model_validate(vars(p) | {"waited_s": p.waited_s()}) for p in sup.pending()]
     return PendingList(trial_id=trial_id, pending=items, version=version)
+
+
+@router.get("/api/pending", response_model=RunningPending, tags=["supervision"])
+def running_pending(
+    request: Request,
+    after: Annotated[int | None, Query(ge=0, description="wait until what waits differs from this version")] = None,
+    wait_s: Annotated[float, Query(ge=0, le=25, description="how long to wait for that change at most [s]")] = 10.0,
+    _role: str = Depends(READ),
+) -> RunningPending:
+    """What waits for a person in whichever trial is running (none: ``trial_id`` null). With
+    ``after`` the call waits for the next change, a trial's start and end included: a page
+    learns of a new trial's first question as it is asked."""
+    worker = worker_of(request)
+    version = worker.wait_questions(after, wait_s) if after is not None else worker.questions_version
+    sup, tid = worker.supervisor, worker.running
+    if sup is None or tid is None:
+        return RunningPending(trial_id=None, pending=[], version=version)
+    items = [PendingOut.model_validate(vars(p) | {"waited_s": p.waited_s()}) for p in sup.pending()]
+    return RunningPending(trial_id=tid, pending=items, version=version)
 
 
 @router.get(
