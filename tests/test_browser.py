@@ -128,13 +128,34 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
                 _shot(page, "2-detections-to-confirm")
                 # The surgeon rejects detection 0 with a click and adds one by clicking the surface beside it.
                 _, pending = server.call("GET", f"/api/trials/{tid}/pending", token=RE)
-                shown = pending["pending"][0]["content"]["positions"]  # type: ignore[index]
+                shown_id = page.get_attribute("#pending .item[data-kind=detections]", "data-id", timeout=2000)
+                if shown_id is None:
+                    continue
+                item = next((i for i in pending["pending"] if str(i["id"]) == shown_id), None)  # type: ignore[index]
+                if item is None:
+                    continue  # answered or withdrawn meanwhile
+                shown = item["content"]["positions"]
                 circle = page.locator("#map circle.detection[data-index='0']")  # found again: the map redraws live
                 c = circle.bounding_box(timeout=2000)
                 if c is None:
                     continue  # the question went (withdrawn): the next one
+                centres = [
+                    (b["x"] + b["width"] / 2, b["y"] + b["height"] / 2)
+                    for k in range(page.locator("#map circle.detection").count())
+                    if (b := page.locator("#map circle.detection").nth(k).bounding_box()) is not None
+                ]
+                cx, cy = c["x"] + c["width"] / 2, c["y"] + c["height"] / 2
+                # 14 px beside it, on a side where no other detection's circle would take the click
+                dx, dy = next(
+                    (
+                        d
+                        for d in ((14, 0), (-14, 0), (0, 14), (0, -14))
+                        if all(np.hypot(cx + d[0] - x, cy + d[1] - y) > 12 for x, y in centres)
+                    ),
+                    (14, 0),
+                )
                 circle.click()
-                page.mouse.click(c["x"] + c["width"] / 2 + 14, c["y"] + c["height"] / 2)
+                page.mouse.click(cx + dx, cy + dy)
                 page.wait_for_selector("#map path.added")
                 _shot(page, "2b-detections-edited")
                 edited = True
@@ -167,7 +188,9 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
     # already on its way, is then not used), so at most one per hand-over goes unrecorded.
     by_api = sum(r["by"] == "operator (api)" for r in reviews)
     handovers = sum(m["mode"] == "manual" for m in _events(server, tid, "ModeChanged"))
-    assert by_api <= decided["plan"] <= by_api + handovers
+    # (and the loop may miss the message of an approval the server took, as the page redraws:
+    # at most one per run).
+    assert by_api - 1 <= decided["plan"] <= by_api + handovers
     assert {r["by"] for r in reviews} <= {"operator (api)", "corridor", "operator (by hand)"}
     assert {r["arm"] for r in reviews if r["by"] == "operator (by hand)"} <= {"right"}  # the arm taken, never asked
     assert [(m["arm"], m["mode"]) for m in _events(server, tid, "ModeChanged")] == [
@@ -246,4 +269,5 @@ def test_a_surgeon_lets_a_faulty_arm_go_on_and_then_keeps_it_halted_in_the_page(
     assert [(a["action"], a["by"]) for a in answers] == [("approve", "operator (api)"), ("reject", "operator (api)")]
     steps = _events(server, tid, "StepExecuted")
     assert not [s for s in steps if s["arm"] == "left" and s["t_start"] > faults[1]["t"]]  # halted for good
-    assert trial["metrics"]["collisions"] == 0, trial["metrics"]["contacts_by_kind"]
+    k = trial["metrics"]["contacts_by_kind"]  # a grasp's touch of the surface is apart
+    assert trial["status"] == "done" and k["arm_arm"] == k["receptacle"] == k["surface_shaft_wrist"] == 0, k

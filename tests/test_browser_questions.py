@@ -61,6 +61,16 @@ def _key(page, key: str) -> None:
     page.locator("body").press(key)
 
 
+def _box(page, selector: str) -> dict:
+    """An element's box on the page (the map is redrawn live: asked again until it is there)."""
+    for _ in range(50):
+        box = page.locator(selector).first.bounding_box()
+        if box is not None:
+            return box
+        time.sleep(0.05)
+    raise AssertionError(f"{selector} is not on the page")
+
+
 def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):
     body = {"arms": 2, "fragments": 2, "seed": 8, "profile": "fast", "supervision": "confirm-plans", "pace": 4}
     _, created = server.call("POST", "/api/trials", body)
@@ -68,9 +78,10 @@ def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):
 
     # Detections: on the left camera's image, outlined and numbered, the right image beside it.
     page.wait_for_selector("#pending .item[data-kind=detections]", timeout=120000)
-    page.wait_for_selector("#cameras:not([hidden]) #cam-left image")
+    page.wait_for_selector("#cameras:not([hidden]) #cam-left image", state="attached")
+    shown_id = int(page.get_attribute("#pending .item", "data-id"))
     _, pending = server.call("GET", f"/api/trials/{tid}/pending", token=RE)
-    item = pending["pending"][0]  # type: ignore[index]
+    item = next(i for i in pending["pending"] if i["id"] == shown_id)  # type: ignore[index]
     assert page.locator("#cam-left polygon.detection-image").count() == len(item["content"]["positions"])
     assert page.get_attribute("#cam-right", "src").startswith("blob:")
     assert "holds meanwhile" in page.inner_text("#pending .item")
@@ -80,7 +91,7 @@ def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):
     page.wait_for_selector("#map path.dropped")
     page.locator("#map circle.detection[data-index='0']").click()
     assert page.locator("#map path.dropped").count() == 0 and page.locator("#map path.added").count() == 0
-    box = page.locator("#map rect.workspace").bounding_box()
+    box = _box(page, "#map rect.workspace")
     page.mouse.click(box["x"] + box["width"] * 0.2, box["y"] + box["height"] * 0.2)
     page.wait_for_selector("#map path.added")
     page.locator("#map g.added-mark").click()
@@ -98,13 +109,12 @@ def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):
 
     # A plan: its jaw path on the map, a side view with the margin, and in the 3D scene.
     page.wait_for_selector("#pending .item[data-kind=plan]", timeout=60000)
-    page.wait_for_selector("#side:not([hidden]) line.margin")
+    page.wait_for_selector("#side:not([hidden]) line.margin", state="attached")  # a flat line: never "visible"
     assert page.locator("#map polyline.plan").count() == 1
     text = page.inner_text("#pending .item[data-kind=plan]")
     assert "mm" in text and ("fragment" in text or "safe pose" in text)
-    scene = page.frame_locator("#console")
-    scene.get_by_text("waiting for approval").first.wait_for(timeout=30000)
-    scene.get_by_text("Waiting for you").first.wait_for(timeout=30000)
+    # The 3D scene says what waits (its label on the path is drawn in WebGL: test_console_scene).
+    page.frame_locator("#console").get_by_text("Waiting for you: plan").first.wait_for(timeout=30000)
     _shot(page, "q2-plan-in-context")
     _key(page, "r")  # rejected, by key
     for _ in range(100):
@@ -134,7 +144,8 @@ def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):
     by = {r["by"] for r in _events(server, tid, "PlanReviewed") if r["action"] == "approve"}
     assert "operator (api)" in by
     trial = server.wait_for(tid, ("done", "failed", "cancelled"))
-    assert trial["status"] == "done" and trial["metrics"]["collisions"] == 0, trial
+    k = trial["metrics"]["contacts_by_kind"]  # a grasp's touch of the surface is apart
+    assert trial["status"] == "done" and k["arm_arm"] == k["receptacle"] == k["surface_shaft_wrist"] == 0, k
     # The end-of-trial summary: what was removed, the time per fragment, the person's decisions.
     page.wait_for_selector("#summary:not([hidden])", timeout=20000)
     summary = page.inner_text("#summary")
@@ -153,7 +164,7 @@ def test_the_estop_banner_and_the_lost_connection_banner(server, page):
     assert state["engaged"] is True  # type: ignore[index]
     _shot(page, "q5-estop-banner")
     page.click("#estop-reset")
-    page.wait_for_selector("#estop-banner[hidden]")
+    page.wait_for_selector("#estop-banner[hidden]", state="attached")
     page.wait_for_selector("#start-submit:enabled")
     # The server goes away: the page says so, and no longer claims the e-stop is clear.
     assert page.locator("#lost-banner[hidden]").count() == 1

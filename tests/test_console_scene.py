@@ -56,6 +56,11 @@ class FakeSupervisor:
         self.modes[arm] = mode
         self.set.append((arm, mode))
 
+    items: list = []  # what waits for a person (the scene draws a waiting plan)
+
+    def pending(self) -> list:
+        return list(self.items)
+
 
 class FakeWorker:
     """The worker as teleop sees it: a running trial's supervisor, its config and calibration."""
@@ -191,3 +196,31 @@ def test_the_scene_is_behind_the_api_with_a_ticket_and_the_consoles_origin(tmp_p
         assert direct.value.response.status_code == 403
     finally:
         server.stop()
+
+
+def test_a_plan_waiting_for_approval_is_drawn_in_its_own_colour_and_labelled(scene):
+    """The 3D scene draws each plan that waits for a person (its jaw path, in WAITING's colour,
+    labelled) and says what waits; an answered one goes."""
+    from autonomy.harness.snapshots import ArmSnapshot, Snapshot, StaticScene
+    from autonomy.scene import Receptacle
+    from server.scene import WAITING
+    from server.supervision import Pending
+
+    s, worker = scene
+    s.update(
+        1,
+        StaticScene((-0.15, 0.15, -0.12, 0.12), Receptacle((0.0, -0.04), (0.06, 0.04), 0.02, 0.003), ("left", "right")),
+    )
+    tips = np.array([[0.0, 0.0, 0.05], [0.01, 0.0, 0.04], [0.02, 0.005, 0.03]])
+    worker.supervisor.items = [Pending(3, "plan", "left", 4.0, {"tips": tips.tolist()})]
+    seg = np.zeros((4, 2, 3))
+    arms = {a: ArmSnapshot(seg, seg, "auto", (0.0, 0.0, 0.05)) for a in ("left", "right")}
+    s.update(1, Snapshot(4.0, arms, ()))
+    line, label = s._nodes["waiting_left"], s._nodes["waiting_label_left"]
+    assert line.visible and label.visible and not s._nodes["waiting_right"].visible
+    np.testing.assert_allclose(line.points, np.stack([tips[:-1], tips[1:]], axis=1), atol=1e-6)
+    assert tuple(line.colors[0, 0]) == WAITING and "waiting for approval" in label.text
+    assert "Waiting for you:** plan (left)" in s.status.content
+    worker.supervisor.items = []  # answered
+    s.update(1, Snapshot(4.1, arms, ()))
+    assert not line.visible and not label.visible and "Waiting" not in s.status.content

@@ -738,8 +738,11 @@ function startedBy(trial) {
   resetModes();
   state.manualArm = null;
   state.decisions = [];
-  state.sel = null;  // the new trial numbers its questions from 1 again
-  state.shownKey = null;
+  if (state.items.some((i) => i.trial !== trial.id)) {  // questions of another trial: gone
+    state.sel = null;
+    state.shownKey = null;
+    showPending(state.items.filter((i) => i.trial === trial.id));
+  }
   $("#sup-mode").value = trial.supervision;
   for (const arm of trial.manual_arms || []) {
     state.modes[arm] = "manual";
