@@ -79,3 +79,16 @@ if __name__ == "__main__":
     make_calibrated_rig().save(RIG_FILE)
     RIG_FILE.chmod(0o644)
     print(f"wrote {RIG_FILE}")
+
+
+def page_box(page, selector: str) -> dict:
+    """An element's box in a browser page (the console's map is redrawn live: asked again until
+    the element is there)."""
+    import time
+
+    for _ in range(50):
+        box = page.locator(selector).first.bounding_box()
+        if box is not None:
+            return box
+        time.sleep(0.05)
+    raise AssertionError(f"{selector} is not on the page")

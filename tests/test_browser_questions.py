@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import page_box
 
 from bench.api import ServerProcess
 from bench.browser import CHROMIUM, launch
@@ -61,18 +62,8 @@ def _key(page, key: str) -> None:
     page.locator("body").press(key)
 
 
-def _box(page, selector: str) -> dict:
-    """An element's box on the page (the map is redrawn live: asked again until it is there)."""
-    for _ in range(50):
-        box = page.locator(selector).first.bounding_box()
-        if box is not None:
-            return box
-        time.sleep(0.05)
-    raise AssertionError(f"{selector} is not on the page")
-
-
 def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):
-    body = {"arms": 2, "fragments": 2, "seed": 8, "profile": "fast", "supervision": "confirm-plans", "pace": 4}
+    body = {"arms": 2, "fragments": 2, "seed": 8, "profile": "fast", "supervision": "confirm-plans", "pace": 8}
     _, created = server.call("POST", "/api/trials", body)
     tid = created["id"]  # type: ignore[index]
 
@@ -91,7 +82,7 @@ def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):
     page.wait_for_selector("#map path.dropped")
     page.locator("#map circle.detection[data-index='0']").click()
     assert page.locator("#map path.dropped").count() == 0 and page.locator("#map path.added").count() == 0
-    box = _box(page, "#map rect.workspace")
+    box = page_box(page, "#map rect.workspace")
     page.mouse.click(box["x"] + box["width"] * 0.2, box["y"] + box["height"] * 0.2)
     page.wait_for_selector("#map path.added")
     page.locator("#map g.added-mark").click()

@@ -56,23 +56,30 @@ def _replayable(events):
     return [repr(replace(e, compute_s=0.0) if isinstance(e, PlanComputed) else e) for e in events]
 
 
+_FAULTS = ("faults.frame_drop_rate=0.2", "faults.cable_slip_m=0.004", "faults.cable_slip_at_s=4")
+REPLAYED = {
+    "fast-one-arm": TrialSpec(arms=1, fragments=2, seed=5, profile="fast"),
+    "fast-two-arms-faults": TrialSpec(2, 3, 3, "fast", (*_FAULTS, "faults.fragment_push_rate=0.3")),
+    "paper-two-arms": TrialSpec(arms=2, fragments=2, seed=2, profile="paper"),
+}
+
+
 @pytest.mark.slow
-def test_same_seed_and_fixed_compute_charges_give_the_same_trial(calibrated_rig):
-    """One- and two-arm trials of both profiles (one under faults), each run twice with the others
-    in between: the same metrics to the last digit, and the same events in the same order."""
-    faults = ("faults.frame_drop_rate=0.2", "faults.cable_slip_m=0.004", "faults.cable_slip_at_s=4")
-    specs = [
-        TrialSpec(arms=1, fragments=2, seed=5, profile="fast"),
-        TrialSpec(arms=2, fragments=3, seed=3, profile="fast", overrides=(*faults, "faults.fragment_push_rate=0.3")),
-        TrialSpec(arms=2, fragments=2, seed=2, profile="paper"),
-    ]
-    runs = [[run_trial(spec, calibrated_rig, config=fixed(spec)) for spec in specs] for _ in range(2)]
-    for first, again in zip(*runs):
-        a, b = first.metrics(), again.metrics()
-        a.pop("wall_seconds"), b.pop("wall_seconds")
-        assert a == b and a["fragments_removed"] >= 1
-        assert _replayable(first.events) == _replayable(again.events)
-    assert sum(runs[0][1].metrics()["fault_labels"].values()) >= 1  # the faults were met
+@pytest.mark.parametrize("name", list(REPLAYED))
+def test_same_seed_and_fixed_compute_charges_give_the_same_trial(calibrated_rig, name):
+    """One- and two-arm trials of both profiles (one under faults), each run twice with another
+    trial in between: the same metrics to the last digit, and the same events in the same order."""
+    spec = REPLAYED[name]
+    between = TrialSpec(arms=1, fragments=1, seed=9, profile="fast")  # nothing one trial leaves may change the next
+    first = run_trial(spec, calibrated_rig, config=fixed(spec))
+    run_trial(between, calibrated_rig, config=fixed(between))
+    again = run_trial(spec, calibrated_rig, config=fixed(spec))
+    a, b = first.metrics(), again.metrics()
+    a.pop("wall_seconds"), b.pop("wall_seconds")
+    assert a == b and a["fragments_removed"] >= 1
+    assert _replayable(first.events) == _replayable(again.events)
+    if spec.overrides:
+        assert sum(a["fault_labels"].values()) >= 1  # the faults were met
 
 
 @pytest.mark.slow
