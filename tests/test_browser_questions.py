@@ -6,63 +6,29 @@ kept in ``test-artifacts/browser``."""
 
 from __future__ import annotations
 
-import os
 import signal
 import time
-from pathlib import Path
 
 import pytest
 from conftest import page_box
+from test_browser import OP, RE, _events, _open, _shot, browser, server  # noqa: F401 - the fixtures, shared
 
-from bench.api import ServerProcess
-from bench.browser import CHROMIUM, launch
-
-OP, RE = "operator-token-for-questions", "researcher-token-for-questions"
-ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts" / "browser"
-
-if not CHROMIUM.exists() and not os.environ.get("DEBRIDE_REQUIRE_BROWSER"):
-    pytest.skip("Debian's chromium is not installed (.ci/run installs it)", allow_module_level=True)
-
-playwright_sync = pytest.importorskip("playwright.sync_api")
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture
-def server(tmp_path, calibration_file):
-    s = ServerProcess(tmp_path, calibration_file, OP, RE, console=True).start()
-    yield s
-    if s.proc is not None and s.proc.poll() is None:
-        s.stop()
-
-
-@pytest.fixture
-def page(server):
-    with playwright_sync.sync_playwright() as p:
-        b = launch(p)
-        pg = b.new_page(viewport={"width": 1400, "height": 1300})
-        pg.goto(f"http://127.0.0.1:{server.port}/")
-        pg.fill("#token", OP)
-        pg.dispatch_event("#token", "change")
-        pg.wait_for_selector("#role.operator")
-        yield pg
-        b.close()
-
-
-def _shot(page, name: str) -> None:
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
-
-
-def _events(server, tid, kind):
-    _, out = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)
-    return [e["payload"] for e in out["events"] if e["kind"] == kind]  # type: ignore[index]
+def page(server, browser):  # noqa: F811 - the shared fixtures, by name
+    pg = _open(browser, server, OP)
+    pg.wait_for_selector("#role.operator")
+    pg.locator("#token").blur()
+    return pg
 
 
 def _key(page, key: str) -> None:
     page.locator("body").press(key)
 
 
-def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):
+def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):  # noqa: F811 - the shared fixture
     body = {"arms": 2, "fragments": 2, "seed": 8, "profile": "fast", "supervision": "confirm-plans", "pace": 8}
     _, created = server.call("POST", "/api/trials", body)
     tid = created["id"]  # type: ignore[index]
@@ -144,7 +110,7 @@ def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):
     _shot(page, "q4-end-of-trial-summary")
 
 
-def test_the_estop_banner_and_the_lost_connection_banner(server, page):
+def test_the_estop_banner_and_the_lost_connection_banner(server, page):  # noqa: F811 - the shared fixture
     page.wait_for_selector("#start-submit:enabled")
     _key(page, "Space")  # the e-stop, by key
     page.wait_for_selector("#estop-banner:not([hidden])")
