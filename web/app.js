@@ -850,14 +850,15 @@ $$("[data-export]").forEach((b) => b.addEventListener("click", async () => {
 }));
 
 // The questions come as they are asked: the server answers a waiting request as soon as what is
-// pending changes (no polling interval between a question and the page).
+// pending changes (no polling interval between a question and the page). Each wait is short (2 s),
+// so that a server shutting down never waits long on a page's request.
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 async function pendingLoop() {
   let version = null;
   for (;;) {
     if (!state.token) { version = null; await sleep(200); continue; }
     try {
-      const q = version === null ? "" : `?after=${version}&wait_s=15`;
+      const q = version === null ? "" : `?after=${version}&wait_s=2`;
       const out = await api("GET", `/api/pending${q}`, undefined, 20000);
       state.fetchedAt = Date.now();
       state.questionsTrial = out.trial_id;
