@@ -39,7 +39,7 @@ def pending(
     after: Annotated[
         int | None, Query(ge=0, description="wait until what is pending differs from this version")
     ] = None,
-    wait_s: Annotated[float, Query(ge=0, le=25, description="how long to wait for that change at most [s]")] = 10.0,
+    wait_s: Annotated[float, Query(ge=0, le=5, description="how long to wait for that change at most [s]")] = 2.0,
     _role: str = Depends(READ),
 ) -> PendingList:
     """What the running trial waits on a person for. With ``after`` (the ``version`` of an earlier
@@ -59,7 +59,7 @@ def pending(
 def running_pending(
     request: Request,
     after: Annotated[int | None, Query(ge=0, description="wait until what waits differs from this version")] = None,
-    wait_s: Annotated[float, Query(ge=0, le=25, description="how long to wait for that change at most [s]")] = 10.0,
+    wait_s: Annotated[float, Query(ge=0, le=5, description="how long to wait for that change at most [s]")] = 2.0,
     _role: str = Depends(READ),
 ) -> RunningPending:
     """What waits for a person in whichever trial is running (none: ``trial_id`` null). With
