@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from autonomy.execution.corridor import Corridors
+from autonomy.harness.live import jpeg
 from autonomy.kinematics import ArmSide, capsules, tip_positions
 from autonomy.ports import (
     Answered,
@@ -76,16 +77,6 @@ included."""
 
 SAME_FRAGMENT_M = 0.008  # a plan toward this near an approved fragment is about that fragment [m]
 IMAGE_WIDTH = 480  # camera images sent with a question [px], JPEG
-
-
-def _jpeg(image: Any) -> bytes:
-    """A camera image (BGR) as a JPEG ``IMAGE_WIDTH`` wide."""
-    import cv2
-
-    h, w = image.shape[:2]
-    small = cv2.resize(image, (IMAGE_WIDTH, int(round(h * IMAGE_WIDTH / w))), interpolation=cv2.INTER_AREA)
-    ok, buf = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 80])
-    return bytes(buf) if ok else b""
 
 
 def lowest_jaw_z(T_world_rcm: Any, q: Any, arm: ArmSide) -> float:
@@ -211,7 +202,11 @@ class TrialSideSupervisor:
             px = self.camera.project(pts) * k if self.camera is not None and len(pts) else np.zeros((0, 2))
             outlines.append({"index": i, "px": np.round(np.asarray(px), 1).tolist()})
         size = [IMAGE_WIDTH, int(round(left.shape[0] * k))]
-        return {"image_size": size, "outlines_px": outlines, "_images": {"left": _jpeg(left), "right": _jpeg(right)}}
+        return {
+            "image_size": size,
+            "outlines_px": outlines,
+            "_images": {"left": jpeg(left, IMAGE_WIDTH, 80), "right": jpeg(right, IMAGE_WIDTH, 80)},
+        }
 
     def _fragment_number(self, toward: tuple[float, float] | None) -> int | None:
         """The number the fragment ``toward`` had among the detections last shown, if any."""

@@ -22,10 +22,7 @@ def test_a_question_does_not_block_and_its_answer_is_taken_when_it_comes():
     trial, server = pair()
     q = trial.ask_plan(PlanReview("left", np.zeros((2, 6)), np.eye(4), np.eye(4), 1.0))
     assert q.decision() is None  # returns at once: nobody has answered
-    for _ in range(200):
-        if server.pending():
-            break
-        threading.Event().wait(0.01)
+    _waiting(server)
     (item,) = server.pending()
     server.decide(item.id, PlanDecision("approve", "surgeon"))
     assert q.decision() == PlanDecision("approve", "surgeon")
@@ -52,10 +49,7 @@ def test_an_arm_halted_for_a_fault_is_put_to_a_person_even_in_auto_supervision()
     trial, server = pair("auto")
     q = trial.ask_fault(FaultReview("left", "the gripper was seen 11 mm from where its encoders put it", 8.0))
     assert q.decision() is None
-    for _ in range(200):
-        if server.pending():
-            break
-        threading.Event().wait(0.01)
+    _waiting(server)
     (item,) = server.pending()
     assert item.kind == "fault" and "11 mm" in item.content["why"]
     server.decide(item.id, FaultDecision("approve", "surgeon", "cable checked"))

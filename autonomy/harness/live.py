@@ -70,10 +70,11 @@ def _segments(T_world_rcm: Array, q: Array, arm: ArmSide, opening: float) -> Arr
     return np.array([[c.a, c.b] for c in capsules(T_world_rcm, q, arm, opening)])
 
 
-def _jpeg(image: np.ndarray) -> bytes:
+def jpeg(image: np.ndarray, width: int = IMAGE_WIDTH, quality: int = 70) -> bytes:
+    """A camera image (BGR) as a JPEG ``width`` pixels wide (for a view: a snapshot, a question)."""
     h, w = image.shape[:2]
-    small = cv2.resize(image, (IMAGE_WIDTH, int(round(h * IMAGE_WIDTH / w))), interpolation=cv2.INTER_AREA)
-    ok, buf = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 70])
+    small = cv2.resize(image, (width, int(round(h * width / w))), interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, quality])
     return bytes(buf) if ok else b""
 
 
@@ -155,7 +156,7 @@ class LiveFeed:
             cloud = _cloud(det)
             if look.frame.t != self._frame_t:
                 self._frame_t = look.frame.t
-                images = CameraImages(_jpeg(look.frame.left), _jpeg(look.frame.right), float(look.frame.t))
+                images = CameraImages(jpeg(look.frame.left), jpeg(look.frame.right), float(look.frame.t))
         arms = {arm: self._arm(arm) for arm in ARMS}
         return Snapshot(float(t_sim), arms, fragments, detections, cloud, images)
 
