@@ -27,7 +27,12 @@ def static_of(snap: StaticScene) -> dict[str, Any]:
     r = snap.receptacle
     return {
         "worksurface": list(snap.worksurface),
-        "receptacle": {"centre": list(r.centre), "size": list(r.size), "wall_m": r.wall_thickness},
+        "receptacle": {
+            "centre": list(r.centre),
+            "size": list(r.size),
+            "wall_m": r.wall_thickness,
+            "wall_height_m": r.wall_height,
+        },
         "arms": list(snap.arms),
     }
 

@@ -6,13 +6,17 @@ Channels (timestamps in trial seconds from the Unix epoch's start, so that 0 s i
   most ``image_hz`` per trial second;
 * ``/tf`` (``foxglove.FrameTransforms``): each arm's gripper as the brain believes it
   (``<arm>_believed``) and as it truly is (``<arm>_true``), in the frame ``world``;
-* ``/scene`` (``foxglove.SceneUpdate``): the receptacle and worksurface, both arms' capsules
-  believed and true, the plans' tip paths, the true fragments and the detections;
+* ``/scene/static`` (``foxglove.SceneUpdate``, once at 0 s): the worksurface and receptacle;
+  ``/scene/arms``: both arms' capsules, believed and true, when they move; ``/scene/plans``:
+  each plan's and step's tip path, when they change; ``/scene/fragments``: the true fragments and
+  the detections, at each new look. Apart, so that a player that seeks (Foxglove takes the last
+  message of each topic before the time sought) has each whole;
 * ``/stereo_points`` (``foxglove.PointCloud``): the last look's triangulated points;
 * ``/events`` (``foxglove.Log``): every event as its kind and JSON fields, ``/questions`` the
   questions put to a person and their answers apart;
-* ``/debride/view`` (JSON): the console page's own view of each snapshot (``server.live_view``),
-  the static scene first, for a replay in the console.
+* ``/debride/view`` (JSON): the console page's own view of each snapshot (``server.live_view``)
+  and the sim's truth beside it (``truth``: the arms, and the fragments at a new look), the
+  static scene first, for a replay in the console's page and 3D scene.
 
 The file is flushed (a chunk ends) at least every ``flush_s`` wall seconds, so that a crash loses
 at most that much; what is written before is readable by any MCAP reader.
@@ -21,6 +25,7 @@ at most that much; what is written before is readable by any MCAP reader.
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -32,8 +37,8 @@ import numpy as np
 from autonomy.events import Event
 from autonomy.geometry import quat_wxyz
 from autonomy.harness.snapshots import ArmSnapshot, LiveMessage, Snapshot, StaticScene, TrialEnded
+from server.jsonable import plain
 from server.live_view import static_of, view_of
-from server.store import plain
 
 # A person's answers, and what put the question: the reviews, a faulty arm's question, a hand-over.
 QUESTION_KINDS = {
@@ -49,12 +54,27 @@ CHANNELS = (
     "/camera/left",
     "/camera/right",
     "/tf",
-    "/scene",
+    "/scene/static",
+    "/scene/arms",
+    "/scene/plans",
+    "/scene/fragments",
     "/stereo_points",
     "/events",
     "/questions",
     "/debride/view",
 )
+
+
+def _rounded(a: Any) -> Any:
+    """An array as nested lists to 0.01 mm (None stays None): a view's JSON, small."""
+    return None if a is None else np.round(np.asarray(a, dtype=float), 5).tolist()
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Whether two optional arrays hold the same values (both None counts)."""
+    if a is None or b is None:
+        return a is b
+    return a is b or (np.shape(a) == np.shape(b) and np.array_equal(a, b))
 
 
 def _ns(t: float) -> int:
@@ -64,19 +84,30 @@ def _ns(t: float) -> int:
 def gripper_pose(segments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The gripper's frame from an arm's segments (shaft, wrist, jaw 1, jaw 2; (4, 2, 3) [m]):
     origin at the jaws' base, x along the jaws, y from jaw 2's tip to jaw 1's, z = x cross y.
-    Returns (origin (3,), quaternion (x, y, z, w))."""
-    base = segments[2, 0]
-    x = (segments[2, 1] - segments[2, 0]) + (segments[3, 1] - segments[3, 0])
-    x = x / max(np.linalg.norm(x), 1e-12)
-    y = segments[2, 1] - segments[3, 1]
-    y = y - x * float(x @ y)
-    if np.linalg.norm(y) < 1e-6:  # jaws closed: the wrist's axis fixes the turn about x instead
-        w = segments[1, 1] - segments[1, 0]
-        y = np.cross(w, x)
-    y = y / max(np.linalg.norm(y), 1e-12)
-    R = np.column_stack([x, y, np.cross(x, y)])
-    w, x, y, z = quat_wxyz(R)
-    return base, np.array([x, y, z, w])
+    Returns (origin (3,), quaternion (x, y, z, w)). In plain floats: it runs for every arm of
+    every recorded snapshot, where numpy's per-call cost on 3-vectors is most of the work."""
+    (_, _), (w0, w1), (a0, a1), (b0, b1) = np.asarray(segments, dtype=float).tolist()
+    x = [a1[k] - a0[k] + b1[k] - b0[k] for k in range(3)]
+    x = _unit(x)
+    y = [a1[k] - b1[k] for k in range(3)]
+    along = sum(x[k] * y[k] for k in range(3))
+    y = [y[k] - x[k] * along for k in range(3)]
+    if math.sqrt(sum(v * v for v in y)) < 1e-6:  # jaws closed: the wrist's axis fixes the turn about x instead
+        y = _cross([w1[k] - w0[k] for k in range(3)], x)
+    y = _unit(y)
+    z = _cross(x, y)
+    R = np.array([[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]])
+    qw, qx, qy, qz = quat_wxyz(R)
+    return np.array(a0), np.array([qx, qy, qz, qw])
+
+
+def _unit(v: list[float]) -> list[float]:
+    n = max(math.sqrt(sum(c * c for c in v)), 1e-12)
+    return [c / n for c in v]
+
+
+def _cross(a: list[float], b: list[float]) -> list[float]:
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
 class TrialRecorder:
@@ -104,7 +135,10 @@ class TrialRecorder:
         c = self._ctx
         self._images = {side: ch.CompressedImageChannel(f"/camera/{side}", context=c) for side in ("left", "right")}
         self._tf = ch.FrameTransformsChannel("/tf", context=c)
-        self._scene = ch.SceneUpdateChannel("/scene", context=c)
+        self._scenes = {
+            part: ch.SceneUpdateChannel(f"/scene/{part}", context=c)
+            for part in ("static", "arms", "plans", "fragments")
+        }
         self._cloud = ch.PointCloudChannel("/stereo_points", context=c)
         self._events = ch.LogChannel("/events", context=c)
         self._questions = ch.LogChannel("/questions", context=c)
@@ -113,32 +147,35 @@ class TrialRecorder:
         self._view = foxglove.Channel("/debride/view", schema=view, message_encoding="json", context=c)
         self._last_image_t = -np.inf
         self._last_flush = time.monotonic()
-        self._first = True
-        self._look_t: float | None = None
+        self._look_t: float | None = float("nan")  # no snapshot yet: the first is a new look
+        self._sent_arms: dict[str, np.ndarray] = {}  # the capsules last sent, by entity name
+        self._sent_plans: dict[str, tuple[Any, Any]] = {}  # by arm: the plan and step last sent
         self.counts: dict[str, int] = dict.fromkeys(CHANNELS, 0)
         self.closed = False
+
         self.error: str | None = None  # why the recording stopped early, if it did
 
     # ---- the live feed --------------------------------------------------------------------
     def live(self, msg: LiveMessage) -> None:
-        """One message of the trial's recorded feed (``run_trial(recorder=...)``); a failure to
-        record (a full disk) ends the recording, never the trial."""
+        """One message of the trial's recorded feed (``run_trial(recorder=...)``); the trial's end
+        closes the file. A failure to record (a full disk) ends the recording, never the trial."""
         if self.closed:
+            return
+        if isinstance(msg, TrialEnded):
+            self.close()
             return
         try:
             self._live(msg)
+            self._maybe_flush()
         except Exception as e:  # noqa: BLE001 - the trial goes on unrecorded; the reason is kept
             self._failed(e)
 
     def _live(self, msg: LiveMessage) -> None:
         if isinstance(msg, StaticScene):
-            self._log(self._scene, self._scene_update(self._static_entities(msg)), 0.0, "/scene")
+            self._scene("static", self._static_entities(msg), 0.0)
             self._log(self._view, {"static": static_of(msg)}, 0.0, "/debride/view")
         elif isinstance(msg, Snapshot):
             self._snapshot(msg)
-        elif isinstance(msg, TrialEnded):
-            self.close()
-        self._maybe_flush()
 
     def _snapshot(self, s: Snapshot) -> None:
         from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Vector3
@@ -160,11 +197,13 @@ class TrialRecorder:
                     )
                 )
         self._log(self._tf, FrameTransforms(transforms=transforms), s.t, "/tf")
-        self._log(self._view, view_of(s), s.t, "/debride/view")
         look = s.look_t != self._look_t  # a new look since the last snapshot: what it saw, and the fragments then
         self._look_t = s.look_t
-        self._log(self._scene, self._scene_update(self._dynamic_entities(s, look or self._first)), s.t, "/scene")
-        self._first = False
+        self._log(self._view, self._view_of(s, look), s.t, "/debride/view")
+        self._scene("arms", self._arms(s), s.t)
+        self._scene("plans", self._plans(s), s.t)
+        if look:
+            self._scene("fragments", self._fragments(s), s.t)
         if look and s.cloud is not None and len(s.cloud):
             self._log(self._cloud, self._point_cloud(s.t, np.asarray(s.cloud, dtype=np.float32)), s.t, "/stereo_points")
         if (
@@ -189,6 +228,7 @@ class TrialRecorder:
             return
         try:
             self._emit(event)
+            self._maybe_flush()
         except Exception as e:  # noqa: BLE001
             self._failed(e)
 
@@ -210,7 +250,6 @@ class TrialRecorder:
         self._log(self._events, msg, event.t, "/events")
         if kind in QUESTION_KINDS:
             self._log(self._questions, msg, event.t, "/questions")
-        self._maybe_flush()
 
     def close(self) -> None:
         """End the file (its summary and index); safe to call twice, and never raises (what was
@@ -240,10 +279,29 @@ class TrialRecorder:
         ns = _ns(t)
         return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
-    def _scene_update(self, entities: list[Any]) -> Any:
+    def _scene(self, part: str, entities: list[Any], t: float) -> None:
+        """The entities that changed, as one ``SceneUpdate`` on ``/scene/<part>`` (none: nothing sent)."""
         from foxglove.messages import SceneUpdate
 
-        return SceneUpdate(entities=entities)
+        if entities:
+            self._log(self._scenes[part], SceneUpdate(entities=entities), t, f"/scene/{part}")
+
+    def _view_of(self, s: Snapshot, look: bool) -> dict[str, Any]:
+        """The page's view of a snapshot, with the sim's truth beside it for a replay's 3D scene
+        (the arms every time; the fragments at a new look, kept by the reader until the next)."""
+        view = view_of(s)
+        if not look:  # the same look's detections as the last view's: the reader carries them on
+            del view["detections"]
+        truth: dict[str, Any] = {"arms": {arm: _rounded(a.true) for arm, a in s.arms.items()}}
+        if look:
+            truth["fragments"] = [
+                {"outline": _rounded(f.outline), "z": float(f.xyz[2])}
+                for f in s.fragments_true
+                if f.status == "surface"
+            ]
+            truth["cloud"] = None if s.cloud is None else _rounded(s.cloud)
+        view["truth"] = truth
+        return view
 
     def _static_entities(self, s: StaticScene) -> list[Any]:
         x0, x1, y0, y1 = s.worksurface
@@ -262,34 +320,50 @@ class TrialRecorder:
             self._entity(0.0, "receptacle", [(w, "loop", 0.002, (0.3, 0.3, 0.8, 1.0)) for w in walls]),
         ]
 
-    def _dynamic_entities(self, s: Snapshot, look: bool) -> list[Any]:
-        """The arms and their plans; with ``look``, also the true fragments and the detections
-        (an entity keeps its last update until the next, so they are sent when a look is new)."""
+    def _arms(self, s: Snapshot) -> list[Any]:
+        """The arms' capsules, true and believed, those that moved since they were last sent."""
         out = []
         for arm, a in s.arms.items():
-            out.append(self._arm(s.t, f"{arm}/true", a.true, (0.5, 0.5, 0.5, 0.5)))
-            if a.est is not None:
-                out.append(self._arm(s.t, f"{arm}/believed", a.est, (0.1, 0.6, 0.9, 1.0)))
-            out.append(self._paths(s.t, arm, a))
-        if not look:
-            return out
+            for which, seg, color in (
+                ("true", a.true, (0.5, 0.5, 0.5, 0.5)),
+                ("believed", a.est, (0.1, 0.6, 0.9, 1.0)),
+            ):
+                name = f"{arm}/{which}"
+                last = self._sent_arms.get(name)
+                if seg is None or (last is not None and np.array_equal(last, seg)):
+                    continue
+                self._sent_arms[name] = np.array(seg)
+                out.append(self._arm(s.t, name, seg, color))
+        return out
+
+    def _plans(self, s: Snapshot) -> list[Any]:
+        """Each arm's plan and step, when either changed (by value: a snapshot may come pickled)."""
+        out = []
+        for arm, a in s.arms.items():
+            last = self._sent_plans.get(arm)
+            if last is None or not (_same(last[0], a.plan) and _same(last[1], a.step)):
+                self._sent_plans[arm] = (a.plan, a.step)
+                out.append(self._paths(s.t, arm, a))
+        return out
+
+    def _fragments(self, s: Snapshot) -> list[Any]:
+        """The true fragments on the surface and the last look's detections."""
         frags = [
             ([(float(x), float(y), f.xyz[2]) for x, y in np.asarray(f.outline)], "loop", 0.0007, (0.8, 0.2, 0.2, 1.0))
             for f in s.fragments_true
             if f.status == "surface"
         ]
-        out.append(self._entity(s.t, "fragments/true", frags))
-        if s.detections is not None:
-            dets = [
-                (
-                    [(float(x), float(y), d.centroid[2]) for x, y in np.asarray(d.outline)],
-                    "loop",
-                    0.0007,
-                    (0.1, 0.8, 0.2, 1.0),
-                )
-                for d in s.detections
-            ]
-            out.append(self._entity(s.t, "fragments/detected", dets))
+        out = [self._entity(s.t, "fragments/true", frags)]
+        dets = [
+            (
+                [(float(x), float(y), d.centroid[2]) for x, y in np.asarray(d.outline)],
+                "loop",
+                0.0007,
+                (0.1, 0.8, 0.2, 1.0),
+            )
+            for d in s.detections or ()
+        ]
+        out.append(self._entity(s.t, "fragments/detected", dets))
         return out
 
     def _arm(self, t: float, name: str, segments: np.ndarray, color: tuple[float, ...]) -> Any:

@@ -99,6 +99,9 @@ class ConsoleScene:
         self.applied = 0  # snapshots drawn
         self._times: deque[float] = deque(maxlen=120)  # wall times of the last snapshots drawn
         self._trial: int | None = None
+        self._live = False  # a trial runs: the 3D scene is its, and a replay waits
+        self._replaying = False  # the scene shows a past trial from its recording
+        self.replay_t: float | None = None  # ... at this trial time [s]
         self._built = False
         self._arms: list[str] = []
         self._modes: dict[str, str] = {}
@@ -177,20 +180,44 @@ class ConsoleScene:
         """Draw one snapshot of the running trial (``autonomy.harness.live.LiveFeed``)."""
         with self._lock:
             if isinstance(snap, StaticScene):
+                self._live, self._replaying = True, False
                 self._static(trial_id, snap)
                 return
             if isinstance(snap, TrialEnded):
-                if trial_id == self._trial:
+                if trial_id == self._trial and not self._replaying:
+                    self._live = False
                     self.status.content = f"**Trial {trial_id}** ended: {snap.status}"
                     for gizmo in self._gizmos.values():
                         gizmo.visible = False
                 return
-            if not self._built or trial_id != self._trial:
+            if not self._built or trial_id != self._trial or self._replaying:
                 return
             with self.viser.atomic():
                 self._pose(snap)
             self.applied += 1
             self._times.append(time.perf_counter())
+
+    def replay(self, trial_id: int, static: StaticScene, snap: Snapshot, duration_s: float) -> bool:
+        """Draw a past trial at one time of its recording (``server.replay``). Refused (False)
+        while a trial runs: the running trial keeps the 3D scene; it takes it back when one starts."""
+        with self._lock:
+            if self._live:
+                return False
+            if not self._replaying or trial_id != self._trial:
+                self._static(trial_id, static)
+                self._replaying = True
+            with self.viser.atomic():
+                self._pose(snap)
+                for gizmo in self._gizmos.values():
+                    gizmo.visible = False  # a past trial's arm is not driven
+            self.status.content = f"**Replay of trial {trial_id}** · t = {snap.t:.1f} s of {duration_s:.1f} s"
+            self.replay_t = snap.t
+            return True
+
+    @property
+    def replaying(self) -> int | None:
+        """The trial the scene replays (None: it shows the live one, or nothing)."""
+        return self._trial if self._replaying else None
 
     def rate_hz(self) -> float:
         """Snapshots drawn per wall second, over the last ones."""
@@ -267,16 +294,17 @@ class ConsoleScene:
             if entry.mode != self._modes.get(arm):  # the gizmo appears at the jaws when a person takes the arm
                 self._modes[arm] = entry.mode
                 self._gizmos[arm].position = entry.tip
-                self._gizmos[arm].visible = entry.mode == "manual"
-            if entry.plan is not None:
-                _set_points(self._nodes[f"plan_{arm}"], _polyline(entry.plan), PLAN[arm])
+                self._gizmos[arm].visible = entry.mode == "manual" and not self._replaying
+            if entry.plan is not None or self._replaying:  # live, the last plan stays drawn until the next
+                plan = entry.plan if entry.plan is not None else np.zeros((1, 3))
+                _set_points(self._nodes[f"plan_{arm}"], _polyline(plan), PLAN[arm])
             step = entry.step if entry.step is not None else np.zeros((1, 3))
             _set_points(self._nodes[f"step_{arm}"], _polyline(step), STEP)
         outlines = [np.column_stack([f.outline, np.full(len(f.outline), 0.0005)]) for f in snap.fragments_true
                     if f.status == "surface"]  # fmt: skip
-        if outlines:
-            segs = np.vstack([_polyline(np.vstack([o, o[:1]])) for o in outlines])
-            _set_points(self._nodes["fragments_true"], segs, TRUE_FRAGMENT)
+        # None left on the surface: one point, drawn as nothing (the last ones must not stay drawn)
+        segs = np.vstack([_polyline(np.vstack([o, o[:1]])) for o in outlines]) if outlines else np.zeros((1, 2, 3))
+        _set_points(self._nodes["fragments_true"], segs.astype(np.float32), TRUE_FRAGMENT)
         if snap.detections is not None:
             self._show_detections(snap.detections)
         if snap.cloud is not None and len(snap.cloud):

@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import shutil
 import subprocess
@@ -23,24 +22,8 @@ from autonomy.events import Event
 from autonomy.harness.trial import TrialResult, TrialSpec
 from autonomy.sim.scene_gen import generate_scene
 from server.db import db_folder
+from server.jsonable import plain
 from server.models import AttemptRow, ContactRow, EventRow, FailureRow, SceneFragment, Trial, utcnow
-
-
-def plain(value: Any) -> Any:
-    """``value`` as JSON-ready data: arrays to lists, numpy scalars to Python numbers, inf to None."""
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, dict):
-        return {str(k): plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return plain(value.tolist())
-    if isinstance(value, np.generic):
-        return plain(value.item())
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
 
 
 @functools.cache
@@ -234,7 +217,7 @@ def run_and_store(
             trial.recording = recording_name(trial.id)
         s.commit()
         tid, name = trial.id, trial.recording
-    from server.recording import TrialRecorder  # (it uses this module's plain())
+    from server.recording import TrialRecorder
 
     recorder = None
     try:

@@ -294,7 +294,8 @@ def test_a_surgeon_lets_a_faulty_arm_go_on_and_then_keeps_it_halted_in_the_page(
 
 def test_the_trials_table_sorts_by_a_column_and_shows_only_what_matches_the_filter(server, browser):
     """Three trials of different seeds and profiles: a click on ``seed`` orders them by it (again:
-    the other way), and typing in the filter hides the rows that do not match."""
+    the other way), and typing in the filter hides the rows that do not match; the operator
+    writes notes and labels in the table, kept by the API; an export takes what the table shows."""
     made = []
     for seed, prof in ((7, "fast"), (2, "paper"), (5, "fast")):
         status, created = server.call(
@@ -327,19 +328,61 @@ def test_the_trials_table_sorts_by_a_column_and_shows_only_what_matches_the_filt
     assert shown() == [("2", "paper")]
     page.fill("#trial-filter", "")
     assert len(shown()) == 3
+    assert page.locator("#trial-table button.edit").first.is_disabled()  # a researcher reads, writes nothing
     _shot(page, "6-trials-table-sorted")
+
+    # The operator writes in the table: a note (then a newer one), a failure mode seen.
+    seven, two = made[0], made[1]
+    page = _open(browser, server, OP)
+    row = page.locator(f"#trial-table tbody tr[data-id='{two}']")
+    row.wait_for()
+    for text in ("jaws slipped on the second fragment", "checked again: the first fragment"):
+        row.locator("button[data-edit=note]").click()
+        row.locator("input.field").fill(text)
+        row.locator("input.field").press("Enter")
+        row.locator("td", has_text=text).wait_for()
+    row.locator("button[data-edit=label]").click()
+    row.locator("select.field").select_option("grasp_failure")
+    row.locator("td", has_text="grasp_failure").wait_for()
+    _, notes = server.call("GET", f"/api/trials/{two}/notes", token=RE)
+    assert [n["text"] for n in notes["notes"]] == [  # type: ignore[index]
+        "jaws slipped on the second fragment",
+        "checked again: the first fragment",
+    ]  # the older note is kept
+    _, failures = server.call("GET", f"/api/trials/{two}/failures", token=RE)
+    assert [(f["mode"], f["source"], f["by"]) for f in failures["failures"]] == [  # type: ignore[index]
+        ("grasp_failure", "person", "operator")
+    ]
+    _, listed = server.call("GET", "/api/trials", token=RE)
+    mine = next(t for t in listed["trials"] if t["id"] == two)  # type: ignore[index]
+    assert (mine["note"], mine["notes"], mine["labels"]) == ("checked again: the first fragment", 2, ["grasp_failure"])
+
+    # A ticked row the filter hides is not exported: with none shown ticked, the rows shown are.
+    page.check(f"#trial-table tbody tr[data-id='{seven}'] input[type=checkbox]")
+    page.fill("#trial-filter", "paper")
+    with page.expect_download() as got:
+        page.click("button[data-export=trials]")
+    rows = Path(got.value.path()).read_text().strip().splitlines()
+    header = rows[0].split(",")
+    assert [r.split(",")[header.index("trial_id")] for r in rows[1:]] == [str(two)]
+    page.fill("#trial-filter", "")
+    with page.expect_download() as got:
+        page.click("button[data-export=trials]")
+    rows = Path(got.value.path()).read_text().strip().splitlines()
+    assert [r.split(",")[header.index("trial_id")] for r in rows[1:]] == [str(seven)]  # ticked and shown
+    _shot(page, "6-trials-table-notes")
 
 
 def test_a_past_trial_is_replayed_in_the_page_from_its_recording(server, browser):
-    """A finished trial, replayed: the map shows the arms where the recording had them at the
-    time the slider says, the event list stops there, and play at 16x moves the time on."""
+    """A finished trial, replayed: the map and the 3D scene show the arms where the recording had
+    them at the time the slider says, the event list stops there, and play at 16x moves the time on."""
     status, created = server.call(
         "POST", "/api/trials", {"arms": 2, "fragments": 2, "seed": 3, "profile": "fast"}, token=OP
     )
     tid = created["id"]  # type: ignore[index]
     trial = server.wait_for(tid, ("done", "failed"))
     assert trial["status"] == "done" and trial["recording"]
-    page = _open(browser, server, RE)
+    page = _open(browser, server, OP)  # the operator watches the 3D scene (serve --scene-viewers)
     page.check(f"#trial-table tbody tr[data-id='{tid}'] input[type=checkbox]")
     page.click("#replay-btn")
     page.wait_for_selector("#replay:not([hidden])")
@@ -361,8 +404,19 @@ def test_a_past_trial_is_replayed_in_the_page_from_its_recording(server, browser
     _, view = server.call("GET", f"/api/trials/{tid}/replay?t=4", token=RE)
     t4, arms4 = at(4.0)
     assert t4 == pytest.approx(view["t"]) and len(arms4) == 8  # type: ignore[index]  # both arms, four segments each
+    # The 3D scene follows the same time, drawn from the same recording.
+    page.wait_for_function(
+        f"() => Math.abs(parseFloat(document.querySelector('#replay-scene').dataset.t) - {t4}) < 1e-6"
+    )
+    _, info = server.call("GET", "/api/console", token=RE)
+    assert info["replaying"] == tid and info["replay_t"] == pytest.approx(t4)  # type: ignore[index]
     t9, arms9 = at(9.0)
     assert t9 > t4 and arms9 != arms4  # the arms moved between the two times
+    page.wait_for_function(
+        f"() => Math.abs(parseFloat(document.querySelector('#replay-scene').dataset.t) - {t9}) < 1e-6"
+    )
+    _, info = server.call("GET", "/api/console", token=RE)
+    assert info["replay_t"] == pytest.approx(t9)  # type: ignore[index]
     times = [float(li.split(" s ")[0]) for li in page.locator("#replay-events li").all_inner_texts()]
     assert times and max(times) <= 9.0 + 1e-9
     _, events = server.call("GET", f"/api/trials/{tid}/events?limit=10000", token=RE)

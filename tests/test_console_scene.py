@@ -224,3 +224,48 @@ def test_a_plan_waiting_for_approval_is_drawn_in_its_own_colour_and_labelled(sce
     worker.supervisor.items = []  # answered
     s.update(1, Snapshot(4.1, arms, ()))
     assert not line.visible and not label.visible and "Waiting" not in s.status.content
+
+
+@pytest.mark.slow
+def test_a_past_trial_is_drawn_at_a_scrubbed_time_where_its_recording_had_it(scene, calibrated_rig, tmp_path):
+    """A replay in the 3D scene: at each time asked, the arms (believed, and the ghost of the
+    truth) stand where the live feed had them in the snapshot recorded then; a trial that starts
+    takes the scene back, and a replay waits until it ends."""
+    from autonomy.harness.snapshots import Snapshot, StaticScene, TrialEnded
+    from autonomy.harness.trial import TrialSpec, run_trial
+    from server.recording import TrialRecorder
+    from server.replay import Recording
+
+    s, _ = scene
+    fed: list[Snapshot] = []
+
+    class Keeping(TrialRecorder):
+        def live(self, msg) -> None:  # noqa: ANN001
+            if isinstance(msg, Snapshot):
+                fed.append(msg)
+            super().live(msg)
+
+    rec = Keeping(tmp_path / "r.mcap")
+    run_trial(TrialSpec(2, 2, 3, "fast", ("execution.compute_charge=fixed",)), calibrated_rig, recorder=rec)
+    rec.close()
+    recording = Recording(tmp_path / "r.mcap")
+    static = recording.static_scene()
+    assert isinstance(static, StaticScene) and static.arms == ("left", "right")
+    drawn = 0
+    for t in (0.0, 2.3, 7.9, recording.duration_s / 2, recording.duration_s + 5.0):
+        snap = recording.snapshot_at(t)
+        assert s.replay(7, static, snap, recording.duration_s) and s.replaying == 7
+        then = [f for f in fed if f.t <= t + 1e-9][-1] if t >= fed[0].t else fed[0]
+        assert snap.t == pytest.approx(then.t, abs=1e-9)
+        for arm in ("left", "right"):
+            np.testing.assert_allclose(s._nodes[f"arm_{arm}"].points, np.asarray(then.arms[arm].est), atol=1e-5)
+            np.testing.assert_allclose(s._nodes[f"ghost_{arm}"].points, np.asarray(then.arms[arm].true), atol=1e-5)
+            assert not s._gizmos[arm].visible
+        on_surface = sum(f.status == "surface" for f in then.fragments_true)
+        assert (len(s._nodes["fragments_true"].points) > 1) == (on_surface > 0)
+        drawn += 1
+    assert "Replay of trial 7" in s.status.content and drawn == 5
+    s.update(8, static)  # a trial starts: the scene is its own again
+    assert s.replaying is None and not s.replay(7, static, recording.snapshot_at(1.0), recording.duration_s)
+    s.update(8, TrialEnded("done"))
+    assert s.replay(7, static, recording.snapshot_at(1.0), recording.duration_s)

@@ -3,10 +3,11 @@ beside truth, and watching changes nothing."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
-from autonomy.harness.live import RESYNC_S, Pacer
+from autonomy.harness.live import RESYNC_S, Pacer, shrink
 
 
 class FakeWall:
@@ -115,3 +116,14 @@ def _sim_only(events: list) -> list:
         tuple(x for f in dataclasses.fields(e) if f.name != "compute_s" for x in flat(getattr(e, f.name)))
         for e in events
     ]
+
+
+@pytest.mark.parametrize("shape", [(960, 1280, 3), (720, 1280, 3), (480, 640, 3), (600, 900, 3)])
+def test_a_snapshots_image_is_shrunk_as_opencvs_area_filter_shrinks_it(shape):
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 256, shape, dtype=np.uint8)
+    width = 320
+    ours = shrink(image, width)
+    theirs = cv2.resize(image, (width, int(round(shape[0] * width / shape[1]))), interpolation=cv2.INTER_AREA)
+    assert ours.shape == theirs.shape
+    assert np.abs(ours.astype(int) - theirs).max() <= 1  # rounding of the halvings, no more

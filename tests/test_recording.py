@@ -22,7 +22,10 @@ SCHEMAS = {
     "/camera/left": "foxglove.CompressedImage",
     "/camera/right": "foxglove.CompressedImage",
     "/tf": "foxglove.FrameTransforms",
-    "/scene": "foxglove.SceneUpdate",
+    "/scene/static": "foxglove.SceneUpdate",
+    "/scene/arms": "foxglove.SceneUpdate",
+    "/scene/plans": "foxglove.SceneUpdate",
+    "/scene/fragments": "foxglove.SceneUpdate",
     "/stereo_points": "foxglove.PointCloud",
     "/events": "foxglove.Log",
     "/questions": "foxglove.Log",
@@ -156,10 +159,8 @@ def test_a_recording_that_fails_stops_itself_and_never_the_trial(calibrated_rig,
     rec._events = Full()  # type: ignore[assignment]
     result = run_trial(SPEC, calibrated_rig, recorder=rec)
     assert rec.closed and "No space left" in (rec.error or "") and "recording" in capsys.readouterr().err
-    plain = run_trial(SPEC, calibrated_rig).metrics()
-    assert {k: v for k, v in result.metrics().items() if k != "wall_seconds"} == {
-        k: v for k, v in plain.items() if k != "wall_seconds"
-    }
+    plain = {k: v for k, v in run_trial(SPEC, calibrated_rig).metrics().items() if k != "wall_seconds"}
+    assert {k: v for k, v in result.metrics().items() if k != "wall_seconds"} == plain
 
 
 def test_a_gripper_frame_read_off_its_segments_is_the_frame_they_were_drawn_from():
@@ -194,7 +195,7 @@ def test_a_replay_reads_a_recording_still_being_written_or_cut_short(calibrated_
     last record) gives the views before the cut, the same as the whole file's up to there."""
     from server.replay import Recording
 
-    rec = TrialRecorder(tmp_path / "w.mcap")
+    rec = TrialRecorder(tmp_path / "w.mcap", flush_s=0.3)  # flushed as the trial runs
     run_trial(SPEC, calibrated_rig, recorder=rec)
     rec.close()
     whole = Recording(tmp_path / "w.mcap")

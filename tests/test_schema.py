@@ -32,3 +32,17 @@ def test_no_generated_request_breaks_the_api_or_its_document(tmp_path, calibrati
         assert " passed" in out.stdout
     finally:
         server.stop()
+
+
+def test_the_pages_failure_modes_are_the_ones_the_api_takes():
+    """The trials table offers a person the paper's nine failure modes to label a trial with: the
+    same nine, in the same order, as ``POST /api/trials/{id}/labels`` takes."""
+    import re
+    from pathlib import Path
+
+    from autonomy.harness.labelling import FAILURE_MODES
+
+    page = (Path(__file__).resolve().parents[1] / "web" / "app.js").read_text()
+    block = re.search(r"const FAILURE_MODES = \[(.*?)\];", page, re.S)
+    assert block is not None
+    assert tuple(re.findall(r'"([a-z_]+)"', block.group(1))) == FAILURE_MODES

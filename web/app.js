@@ -32,7 +32,7 @@ const state = {
 };
 const ARM_COLOUR = { left: "#2a8a55", right: "#c28a10" };
 const WAITING = "#c828c8";  // a plan waiting for approval: its own colour, here and in 3D
-const OPERATOR_ONLY = "#start-form button[type=submit], .arm button, #estop, #estop-reset, #queue-resume, #pending button, #apply-supervision";
+const OPERATOR_ONLY = "#start-form button[type=submit], .arm button, #estop, #estop-reset, #queue-resume, #pending button, #apply-supervision, #trial-table button.edit";
 
 // ---- HTTP ------------------------------------------------------------------------------------
 async function api(method, path, body, timeoutMs = 5000) {
@@ -630,6 +630,13 @@ const COLUMNS = [
   (t) => (t.metrics || {}).stop_reason || (t.status === "failed" ? "error" : "-"),
   (t) => `${fmt(100 * t.progress, 0)}%`, (t) => String((t.metrics || {}).fragments_removed ?? "-"),
   (t) => fmt((t.metrics || {}).per_fragment_s), (t) => String((t.metrics || {}).collisions ?? "-"),
+  (t) => t.note || "", (t) => (t.labels || []).join(", "),
+];
+const NOTE = 16, LABELS = 17;  // the cells a person writes in (the operator): a note, a failure mode seen
+// The paper's nine failure modes, as the API takes them (autonomy.harness.labelling.FAILURE_MODES).
+const FAILURE_MODES = [
+  "fragment_false_negative", "fragment_false_positive", "pickup_false_negative", "pickup_false_positive",
+  "grasp_failure", "multiple_grasp", "pickup_failure", "drop_en_route", "dropoff_failure",
 ];
 const NUMERIC = new Set([0, 4, 5, 6, 10, 12, 13, 14, 15]);
 const sorting = { column: 0, descending: true };  // newest first, as the server lists them
@@ -667,11 +674,14 @@ function showTrials(trials) {
       box.append(input);
       tr.append(box);
       COLUMNS.forEach((_, k) => tr.append(Object.assign(document.createElement("td"), { className: NUMERIC.has(k) ? "num" : "" })));
+      editable(tr.children[NOTE + 1], t.id, "note");
+      editable(tr.children[LABELS + 1], t.id, "label");
     }
     const texts = COLUMNS.map((f) => f(t));
     texts.forEach((v, k) => {
       const td = tr.children[k + 1];
-      if (td.textContent !== v) td.textContent = v;
+      const text = k === NOTE || k === LABELS ? td.querySelector(".text") : td;
+      if (text.textContent !== v) text.textContent = v;
     });
     tr.children[2].className = `status-${t.status}`;
     const row = `${texts.join(" ")} seed ${t.seed} ${(t.overrides || []).join(" ")}`.toLowerCase();
@@ -679,10 +689,53 @@ function showTrials(trials) {
     if (before) { if (before.nextSibling !== tr) before.after(tr); } else if (tbody.firstChild !== tr) tbody.prepend(tr);
     before = tr;
   }
+  if (tbody.querySelector("button.edit:not([data-role-applied])")) {  // new rows: their buttons as the role allows
+    applyRole();
+    for (const b of tbody.querySelectorAll("button.edit")) b.dataset.roleApplied = "1";
+  }
   for (const th of $$("#trial-table th[data-sort]")) {
     const k = parseInt(th.dataset.sort, 10);
     th.dataset.order = k === column ? (descending ? "descending" : "ascending") : "";
   }
+}
+
+// A note or a label written in the table: the cell's text, and a button that opens a field
+// (a note: Enter keeps it, a click elsewhere leaves it; a label: one of the nine). Each is kept by the API as
+// a new record: an older note stays in GET /api/trials/{id}/notes, nothing is overwritten.
+function editable(td, tid, what) {
+  td.classList.add("editable");
+  const text = Object.assign(document.createElement("span"), { className: "text" });
+  const button = Object.assign(document.createElement("button"), {
+    className: "edit", textContent: what === "note" ? "edit" : "+", title: what === "note" ? "write a note" : "label a failure mode",
+  });
+  button.dataset.edit = what;
+  td.append(text, button);
+  button.addEventListener("click", () => {
+    if (td.querySelector(".field")) return;
+    const field = what === "note"
+      ? Object.assign(document.createElement("input"), { className: "field", value: text.textContent, maxLength: 4000 })
+      : Object.assign(document.createElement("select"), { className: "field" });
+    if (what === "label") {
+      field.append(new Option("failure mode...", ""), ...FAILURE_MODES.map((m) => new Option(m.replaceAll("_", " "), m)));
+    }
+    const done = () => field.remove();
+    const save = async (value) => {
+      done();
+      const path = what === "note" ? `/api/trials/${tid}/notes` : `/api/trials/${tid}/labels`;
+      const out = await act(what, () => api("POST", path, what === "note" ? { text: value } : { mode: value }));
+      if (out) { say(`trial ${tid}: ${what} kept`, "ok"); refresh(); }
+    };
+    if (what === "note") {
+      field.addEventListener("keydown", (ev) => {
+        if (ev.key === "Enter" && field.value.trim()) { ev.preventDefault(); save(field.value.trim()); }
+      });  // Esc stays the e-stop, even here: a click elsewhere leaves the field
+    } else {
+      field.addEventListener("change", () => { if (field.value) save(field.value); else done(); });
+    }
+    field.addEventListener("blur", () => setTimeout(done, 150));
+    td.insertBefore(field, button);
+    field.focus();
+  });
 }
 
 for (const th of $$("#trial-table th[data-sort]")) {
@@ -800,7 +853,21 @@ function resetModes() {
 }
 
 // ---- Table I and exports: ours beside the paper's, as the CLI prints it --------------------------
-function query() { return state.selected.size ? `?trials=${[...state.selected].sort((a, b) => a - b).join(",")}` : ""; }
+// What a report or an export takes: the ticked trials the table shows; none ticked, the rows
+// the filter shows; no filter either, every trial. A ticked row the filter hides is left out.
+function chosen() {
+  const shown = $$("#trial-table tbody tr:not([hidden])").map((tr) => parseInt(tr.dataset.id, 10));
+  const ticked = shown.filter((id) => state.selected.has(id));
+  if (ticked.length) return ticked.sort((a, b) => a - b);
+  if (($("#trial-filter").value || "").trim()) return shown.sort((a, b) => a - b);
+  return null;  // every trial
+}
+
+function query() {
+  const ids = chosen();
+  if (ids && !ids.length) throw new Error("no trial matches the filter");
+  return ids ? `?trials=${ids.join(",")}` : "";
+}
 
 $("#report-btn").addEventListener("click", async () => {
   const groups = await act("Table I", () => api("GET", `/api/reports/table1${query()}`));
@@ -874,8 +941,9 @@ function breakdownChart(groups, colours) {
 
 $$("[data-export]").forEach((b) => b.addEventListener("click", async () => {
   const table = b.dataset.export;
-  const path = table === "table1" ? `/api/reports/table1${query()}${query() ? "&" : "?"}format=csv` : `/api/export/${table}.csv${query()}`;
   try {
+    const q = query();
+    const path = table === "table1" ? `/api/reports/table1${q}${q ? "&" : "?"}format=csv` : `/api/export/${table}.csv${q}`;
     const res = await fetch(path, { headers: { Authorization: `Bearer ${state.token}` } });
     if (!res.ok) throw new Error(`${res.status}: ${(await res.json()).detail}`);
     const url = URL.createObjectURL(await res.blob());
@@ -951,7 +1019,10 @@ async function replayAt(t) {
   if (replay.busy) { replay.wanted = replay.t; return; }  // one request at a time: the newest time wins
   replay.busy = true;
   try {
-    const view = await api("GET", `/api/trials/${replay.tid}/replay?t=${replay.t}`);
+    const [view] = await Promise.all([
+      api("GET", `/api/trials/${replay.tid}/replay?t=${replay.t}`),
+      replayScene(replay.t),
+    ]);
     if (!state.running) {  // a running trial's live view has the map
       state.live = view;
       state.surface = view.worksurface;
@@ -967,6 +1038,21 @@ async function replayAt(t) {
   }
 }
 
+// The 3D scene replays too, where this page shows it; a running trial keeps it (409), and a
+// refusal is said once beside the slider, not at every step.
+async function replayScene(t) {
+  if (!state.sceneOpen) return;
+  const note = $("#replay-scene");
+  try {
+    const out = await api("POST", `/api/trials/${replay.tid}/replay/scene`, { t });
+    note.textContent = "3D scene follows";
+    note.dataset.t = String(out.t);
+  } catch (e) {
+    note.textContent = `3D scene: ${e.message || String(e)}`;
+    delete note.dataset.t;
+  }
+}
+
 function replayStop() {
   if (replay.timer) clearInterval(replay.timer);
   replay.timer = null;
@@ -974,7 +1060,7 @@ function replayStop() {
 }
 
 $("#replay-btn").addEventListener("click", async () => {
-  const tid = [...state.selected].sort((a, b) => a - b)[0];
+  const tid = (chosen() || []).filter((id) => state.selected.has(id))[0];  // ticked and shown
   if (tid === undefined) { say("tick the trial to replay"); return; }
   const view = await act("replay", () => api("GET", `/api/trials/${tid}/replay?t=0`));
   if (!view) return;

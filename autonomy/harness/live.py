@@ -70,11 +70,23 @@ def _segments(T_world_rcm: Array, q: Array, arm: ArmSide, opening: float) -> Arr
     return np.array([[c.a, c.b] for c in capsules(T_world_rcm, q, arm, opening)])
 
 
+def shrink(image: np.ndarray, width: int) -> np.ndarray:
+    """An image scaled to ``width`` pixels wide by area averaging (as ``cv2.INTER_AREA``, within a
+    grey level of rounding). Halving with linear interpolation averages each 2x2 block exactly,
+    at a fifth of INTER_AREA's cost on a full frame, while an even factor is left; the rest is
+    INTER_AREA's."""
+    h, w = image.shape[:2]
+    small = image
+    while small.shape[1] % (2 * width) == 0 and small.shape[0] % 2 == 0:  # an even factor is left
+        small = cv2.resize(small, (small.shape[1] // 2, small.shape[0] // 2), interpolation=cv2.INTER_LINEAR)
+    if small.shape[1] != width:
+        small = cv2.resize(small, (width, int(round(h * width / w))), interpolation=cv2.INTER_AREA)
+    return small
+
+
 def jpeg(image: np.ndarray, width: int = IMAGE_WIDTH, quality: int = 70) -> bytes:
     """A camera image (BGR) as a JPEG ``width`` pixels wide (for a view: a snapshot, a question)."""
-    h, w = image.shape[:2]
-    small = cv2.resize(image, (width, int(round(h * width / w))), interpolation=cv2.INTER_AREA)
-    ok, buf = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    ok, buf = cv2.imencode(".jpg", shrink(image, width), [cv2.IMWRITE_JPEG_QUALITY, quality])
     return bytes(buf) if ok else b""
 
 
@@ -97,10 +109,13 @@ class LiveFeed:
         self.clock = clock
         self._last_wall = -np.inf
         self._frame_t: float | None = None
-        self._plans: dict[ArmSide, tuple[int, Array]] = {}  # by the plan array's id: tips computed once
+        self._plans: dict[ArmSide, tuple[Any, Array]] = {}  # the plan running and its tips, computed once
         self._steps: dict[ArmSide, tuple[Array, Array]] = {}  # the step under way and its tips
         self.image_gap_s = image_gap_s
         self._image_t = -np.inf
+        self._look: tuple[Any, tuple[DetectionSnapshot, ...], Array] | None = (
+            None  # the last look, its detections, points
+        )
 
     def static(self) -> StaticScene:
         """What does not move: the worksurface and receptacle, sent once."""
@@ -130,8 +145,8 @@ class LiveFeed:
         plan = None
         if slot.running_plan is not None:
             cached = self._plans.get(arm)
-            if cached is None or cached[0] != id(slot.running_plan):
-                cached = (id(slot.running_plan), tip_positions(slot.running_plan, arm, est.T_world_rcm))
+            if cached is None or cached[0] is not slot.running_plan:
+                cached = (slot.running_plan, tip_positions(slot.running_plan, arm, est.T_world_rcm))
                 self._plans[arm] = cached
             plan = cached[1]
         step = slot.under_way()
@@ -159,12 +174,14 @@ class LiveFeed:
         look = self.executor.looker.last
         detections = cloud = images = look_t = None
         if look is not None:
-            det = look.detections
-            detections = tuple(
-                DetectionSnapshot(tuple(float(v) for v in d.centroid), np.asarray(d.outline))  # type: ignore[arg-type]
-                for d in det.fragments
-            )
-            cloud = _cloud(det)
+            if self._look is None or self._look[0] is not look:  # what a look saw, worked out once
+                det = look.detections
+                seen = tuple(
+                    DetectionSnapshot(tuple(float(v) for v in d.centroid), np.asarray(d.outline))  # type: ignore[arg-type]
+                    for d in det.fragments
+                )
+                self._look = (look, seen, _cloud(det))
+            _, detections, cloud = self._look
             look_t = float(look.frame.t)
             if look.frame.t != self._frame_t and look.frame.t - self._image_t >= self.image_gap_s - 1e-9:
                 self._frame_t = self._image_t = look.frame.t

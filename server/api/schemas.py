@@ -119,6 +119,9 @@ class TrialOut(BaseModel):
     metrics: dict[str, Any] | None
     error: str | None
     recording: str | None = Field(None, description="its MCAP beside the database: GET /api/trials/{id}/recording.mcap")
+    note: str | None = Field(None, description="its newest note (every note: GET /api/trials/{id}/notes)")
+    notes: int = Field(0, description="how many notes it has")
+    labels: list[str] = Field([], description="the failure modes people labelled it with, oldest first")
 
 
 class TrialList(BaseModel):
@@ -226,6 +229,18 @@ class ArmTargetBody(Body):
     )
 
 
+class SceneReplayBody(Body):
+    """A time of a past trial for the 3D scene to draw from its recording."""
+
+    t: float = Field(..., ge=0, le=1e6, description="trial time [s]")
+
+
+class SceneReplayOut(BaseModel):
+    trial_id: int
+    t: float | None = Field(description="the drawn snapshot's trial time [s] (the last at or before the one asked)")
+    duration_s: float
+
+
 class LabelIn(Body):
     """A failure mode a person observed (for trials with no sim truth, or to correct it)."""
 
@@ -280,6 +295,8 @@ class ConsoleInfo(BaseModel):
     activity: str = Field("", description="what the robot is busy with before the next trial can start")
     activity_progress: float | None = Field(None, description="the share of it done (0-1), when it says")
     activity_eta_s: float | None = Field(None, description="the wall time it expects to take still [s]")
+    replaying: int | None = Field(None, description="the past trial the 3D scene replays (None: live, or nothing)")
+    replay_t: float | None = Field(None, description="the trial time [s] of the replay's drawn snapshot")
 
 
 class JawsBody(Body):

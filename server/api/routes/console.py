@@ -37,6 +37,8 @@ def console(request: Request, role: str = Depends(READ)) -> ConsoleInfo:
         activity=w.activity,
         activity_progress=w.activity_progress,
         activity_eta_s=w.activity_eta_s,
+        replaying=None if scene is None else scene.replaying,
+        replay_t=None if scene is None or scene.replaying is None else scene.replay_t,
     )
 
 

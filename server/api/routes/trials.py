@@ -14,11 +14,20 @@ from sqlalchemy import select
 
 from autonomy.harness.trial import TrialSpec
 from server.api.auth import OPERATE, READ
-from server.api.routes.common import After, TrialId, events_after, trial_or_404, trial_out, worker_of
-from server.api.schemas import EventList, Message, TrialCreated, TrialList, TrialOut, TrialRequest
+from server.api.routes.common import After, TrialId, annotated, events_after, trial_or_404, trial_out, worker_of
+from server.api.schemas import (
+    EventList,
+    Message,
+    SceneReplayBody,
+    SceneReplayOut,
+    TrialCreated,
+    TrialList,
+    TrialOut,
+    TrialRequest,
+)
 from server.db import db_folder
 from server.models import Trial
-from server.replay import Recordings
+from server.replay import Recording, Recordings
 from server.store import create_trial
 
 router = APIRouter(tags=["trials"])
@@ -49,12 +58,14 @@ def list_trials(
     if status is not None:
         q = q.where(Trial.status == status)
     with request.app.state.factory() as s:
-        return TrialList(trials=[trial_out(t) for t in s.scalars(q)])
+        return TrialList(trials=annotated(s, list(s.scalars(q))))
 
 
 @router.get("/api/trials/{trial_id}", response_model=TrialOut, responses={404: {"model": Message}})
 def get_trial(trial_id: TrialId, request: Request, _role: str = Depends(READ)) -> TrialOut:
-    return trial_out(trial_or_404(request, trial_id))
+    t = trial_or_404(request, trial_id)
+    with request.app.state.factory() as s:
+        return annotated(s, [t])[0]
 
 
 @router.get(
@@ -90,11 +101,42 @@ def trial_replay(
 ) -> dict[str, Any]:
     """The trial as the robot believed it at trial time ``t`` [s], from its recording, in the
     shape of ``GET /api/trials/{id}/live`` (and ``duration_s``, its last recorded time)."""
+    return {"trial_id": trial_id, **_recording(request, trial_id).at(t)}
+
+
+def _recording(request: Request, trial_id: int) -> Recording:
     path = _recording_path(request, trial_id)
     recordings = getattr(request.app.state, "recordings", None)
     if recordings is None:
         recordings = request.app.state.recordings = Recordings()
-    return {"trial_id": trial_id, **recordings.get(path).at(t)}
+    return recordings.get(path)  # type: ignore[no-any-return]
+
+
+@router.post(
+    "/api/trials/{trial_id}/replay/scene",
+    response_model=SceneReplayOut,
+    responses={403: {"model": Message}, 404: {"model": Message}, 409: {"model": Message}, 503: {"model": Message}},
+)
+def trial_replay_scene(
+    trial_id: TrialId, body: SceneReplayBody, request: Request, role: str = Depends(READ)
+) -> SceneReplayOut:
+    """Draw the trial at trial time ``t`` [s] in the 3D scene, from its recording: the arms as
+    believed and (faint) as they were, the plans, the detections, the true fragments and the
+    last look's images. Every viewer of the 3D scene sees it. 409 while a trial runs: the
+    running trial keeps the 3D scene (the page's map replays all the same)."""
+    scene, door = request.app.state.scene, request.app.state.door
+    if scene is None:
+        raise HTTPException(503, "this server runs without the 3D scene (serve --no-console)")
+    if not door.allowed(role):
+        raise HTTPException(403, f"the {role} role may not watch the 3D scene on this server")
+    rec = _recording(request, trial_id)
+    static, snap = rec.static_scene(), rec.snapshot_at(body.t)
+    if static is None or snap is None:
+        raise HTTPException(404, f"trial {trial_id}'s recording holds no scene yet")
+    if not scene.replay(trial_id, static, snap, rec.duration_s):
+        running = worker_of(request).running
+        raise HTTPException(409, f"trial {running} is running: the 3D scene follows it (the page's map replays)")
+    return SceneReplayOut(trial_id=trial_id, t=snap.t, duration_s=rec.duration_s)
 
 
 @router.post(
