@@ -1,8 +1,9 @@
 """What recording a trial costs: the same seeds run with and without the MCAP recorder, in one
-run and alternating (so that the machine's load falls on both alike), their wall times and the
-recordings' sizes.
+run, each seed several times each way in mirrored order (plain, recorded, recorded, plain: the
+machine's drift and load fall on both alike; one run of each varies by +-6% here), their wall
+and CPU times and the recordings' sizes.
 
-    debride bench recording [--trials N] [--held-out H] [--arms A] [--fragments F] [--profile P] [--seed S] [--json]
+    debride bench recording [--trials N] [--held-out H] [--repeats R] [--arms A] [--fragments F] [--profile P] [--seed S] [--json]
 
 Targets (issue: every trial recorded): at most 5% slower with the recording (wall time, all seeds
 of a range together; the CPU time of the process, every thread, is printed beside it, as the
@@ -24,25 +25,29 @@ MAX_SLOWDOWN = 1.05
 MAX_MB = 20.0
 
 
-def _pair(spec: Any, calib: Any, folder: Path, recorded_first: bool) -> dict[str, float]:
-    """One seed without and with the recorder (in the given order): wall seconds and megabytes."""
+def _pair(spec: Any, calib: Any, folder: Path, recorded_first: bool, repeats: int) -> dict[str, float]:
+    """One seed without and with the recorder, ``repeats`` times each in mirrored order (ABBA...,
+    so that a drift of the machine's speed falls on both alike): summed wall and CPU seconds, and
+    the recording's megabytes."""
     from autonomy.harness.trial import run_trial
     from server.recording import TrialRecorder
 
-    out: dict[str, float] = {}
-    for recorded in (recorded_first, not recorded_first):
-        path = folder / f"seed{spec.seed}.mcap"
-        rec = TrialRecorder(path, spec.config().recording.image_hz) if recorded else None
-        t0, c0 = time.perf_counter(), time.process_time()
-        m = run_trial(spec, calib, recorder=rec).metrics()
-        if rec is not None:
-            rec.close()
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        out["recorded_s" if recorded else "plain_s"] = wall
-        out["recorded_cpu_s" if recorded else "plain_cpu_s"] = cpu
-        if recorded:
-            out["mb"] = path.stat().st_size / 1e6
-            out["sim_s"] = float(m["sim_seconds"])
+    out: dict[str, float] = {"plain_s": 0.0, "recorded_s": 0.0, "plain_cpu_s": 0.0, "recorded_cpu_s": 0.0}
+    order = [recorded_first, not recorded_first]
+    for k in range(repeats):
+        for recorded in order if k % 2 == 0 else order[::-1]:
+            path = folder / f"seed{spec.seed}.mcap"
+            rec = TrialRecorder(path, spec.config().recording.image_hz) if recorded else None
+            t0, c0 = time.perf_counter(), time.process_time()
+            m = run_trial(spec, calib, recorder=rec).metrics()
+            if rec is not None:
+                rec.close()
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            out["recorded_s" if recorded else "plain_s"] += wall
+            out["recorded_cpu_s" if recorded else "plain_cpu_s"] += cpu
+            if recorded:
+                out["mb"] = path.stat().st_size / 1e6
+                out["sim_s"] = float(m["sim_seconds"])
     return out
 
 
@@ -53,9 +58,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--arms", type=int, choices=(1, 2), default=2)
     p.add_argument("--fragments", type=int, default=6)
     p.add_argument("--profile", choices=("paper", "fast"), default="fast")
+    p.add_argument("--repeats", type=int, default=2, help="runs of each seed, each way, in mirrored order (default 2)")
     a = p.parse_args(argv)
-    if a.trials < 1 or a.held_out < 0:
-        p.error("--trials must be at least 1 and --held-out at least 0")
+    if a.trials < 1 or a.held_out < 0 or a.repeats < 1:
+        p.error("--trials and --repeats must be at least 1 and --held-out at least 0")
     from autonomy.config import profile
     from autonomy.harness.rig_calibration import load_or_calibrate
     from autonomy.harness.trial import TrialSpec
@@ -67,13 +73,15 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for k, (range_, seed) in enumerate(seeds):
             spec = TrialSpec(a.arms, a.fragments, seed, a.profile, ("execution.compute_charge=fixed",))
-            row = {"range": range_, "seed": seed, **_pair(spec, calib, Path(tmp), recorded_first=k % 2 == 1)}
+            row = {"range": range_, "seed": seed, **_pair(spec, calib, Path(tmp), k % 2 == 1, a.repeats)}
             rows.append(row)
             say(
-                f"[{k + 1}/{len(seeds)}] {range_} seed {seed}: {row['plain_s']:.2f} s, recorded {row['recorded_s']:.2f} s, {row['mb']:.2f} MB"
+                f"[{k + 1}/{len(seeds)}] {range_} seed {seed}: {row['plain_s']:.2f} s, recorded {row['recorded_s']:.2f} s"
+                f" ({a.repeats} runs each), {row['mb']:.2f} MB"
             )
     lines = [
-        f"Recording's cost, {a.profile}, {a.arms} arm(s), {a.fragments} fragments (fixed compute charges; alternating order)"
+        f"Recording's cost, {a.profile}, {a.arms} arm(s), {a.fragments} fragments (fixed compute charges;"
+        f" each seed {a.repeats}x each way, mirrored order)"
     ]
     figures: dict[str, Any] = {}
     for range_ in ("tuning", "held-out"):

@@ -117,7 +117,7 @@ class TrialRecorder:
     def __init__(self, path: Path | str, image_hz: float = 2.0, flush_s: float = 1.0) -> None:
         import foxglove
         from foxglove import channels as ch
-        from foxglove.mcap import MCAPWriteOptions
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
         if not image_hz >= 0:
             raise ValueError(f"image_hz must be 0 (no images) or positive, got {image_hz}")
@@ -130,7 +130,8 @@ class TrialRecorder:
             str(self.path),
             allow_overwrite=True,
             context=self._ctx,
-            writer_options=MCAPWriteOptions(profile="", compression_threads=0),
+            # lz4: compresses in half of zstd's time, for a file 1.4x the size (1 MB a six-fragment trial)
+            writer_options=MCAPWriteOptions(profile="", compression=MCAPCompression.Lz4, compression_threads=0),
         )
         c = self._ctx
         self._images = {side: ch.CompressedImageChannel(f"/camera/{side}", context=c) for side in ("left", "right")}

@@ -113,9 +113,8 @@ class LiveFeed:
         self._steps: dict[ArmSide, tuple[Array, Array]] = {}  # the step under way and its tips
         self.image_gap_s = image_gap_s
         self._image_t = -np.inf
-        self._look: tuple[Any, tuple[DetectionSnapshot, ...], Array] | None = (
-            None  # the last look, its detections, points
-        )
+        self._look: tuple[Any, tuple[DetectionSnapshot, ...], Array] | None = None  # the last look, what it saw
+        self._fragments: dict[int, tuple[tuple[str, bytes], FragmentSnapshot]] = {}  # by id: status, pose, drawn
 
     def static(self) -> StaticScene:
         """What does not move: the worksurface and receptacle, sent once."""
@@ -160,17 +159,20 @@ class LiveFeed:
             steps = kept[1]
         return ArmSnapshot(true, believed, slot.mode, tip, plan, steps)  # type: ignore[arg-type]
 
+    def _fragment(self, fs: Any) -> FragmentSnapshot:
+        """A true fragment as drawn, worked out again only when it moved or changed status."""
+        T = np.asarray(fs.T_world_fragment)
+        key = (fs.status, T.tobytes())
+        kept = self._fragments.get(fs.fragment.id)
+        if kept is None or kept[0] != key:
+            xyz = tuple(float(v) for v in T[:3, 3])
+            kept = (key, FragmentSnapshot(fs.fragment.id, xyz, fs.status, _outline(fs)))  # type: ignore[arg-type]
+            self._fragments[fs.fragment.id] = kept
+        return kept[1]
+
     def snapshot(self, t_sim: float) -> Snapshot:
         """Belief and truth now."""
-        fragments = tuple(
-            FragmentSnapshot(
-                fs.fragment.id,
-                tuple(float(v) for v in np.asarray(fs.T_world_fragment)[:3, 3]),  # type: ignore[arg-type]
-                fs.status,
-                _outline(fs),
-            )
-            for fs in self.world.truth.fragments()
-        )
+        fragments = tuple(self._fragment(fs) for fs in self.world.truth.fragments())
         look = self.executor.looker.last
         detections = cloud = images = look_t = None
         if look is not None:
