@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -71,16 +72,37 @@ def cmd_trial(args: argparse.Namespace) -> int:
     return 0
 
 
-def _progress(done: int, total: int, label: str) -> None:
-    width = 30
-    filled = int(width * done / max(total, 1))
-    end = "\n" if done == total else ""
-    print(
-        f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} {label[:60]:60s}",
-        end=end,
-        file=sys.stderr,
-        flush=True,
-    )
+class Progress:
+    """A progress bar on stderr: trials done of all, those crashed and those with a failure mode,
+    and the wall time left at the pace so far."""
+
+    def __init__(self, total: int) -> None:
+        self.total, self.done, self.crashed, self.failing = total, 0, 0, 0
+        self.started = time.monotonic()
+        self._show("starting")
+
+    def step(self, r: object) -> None:
+        """One trial back (a result, or a crash as ``_run_one`` gives it)."""
+        self.done += 1
+        if isinstance(r, tuple):
+            self.crashed += 1
+        elif any(r.metrics()["failures"].values()):  # type: ignore[attr-defined]
+            self.failing += 1
+        self._show(_label(r))
+
+    def _show(self, label: str) -> None:
+        width = 30
+        filled = int(width * self.done / max(self.total, 1))
+        left = (time.monotonic() - self.started) / self.done * (self.total - self.done) if self.done else None
+        eta = "" if left is None else f", {left:.0f} s left" if self.done < self.total else ""
+        tally = f"{self.crashed} crashed, {self.failing} with failure modes{eta}"
+        end = "\n" if self.done == self.total else ""
+        print(
+            f"\r[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} ({tally}) {label[:50]:50s}",
+            end=end,
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _run_one(job: tuple) -> object:  # type: ignore[type-arg]
@@ -124,6 +146,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if args.trials < 1:
         print("error: --trials must be at least 1", file=sys.stderr)
         return 2
+    if args.jobs < 1:
+        print("error: --jobs must be at least 1", file=sys.stderr)
+        return 2
+    if args.address and args.engine != "ray":
+        print("error: --address names a Ray cluster: use it with --engine ray", file=sys.stderr)
+        return 2
     specs = [
         TrialSpec(a, args.fragments, args.seed + k, p, tuple(args.set or ()))
         for p in profiles
@@ -146,14 +174,17 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         )
         for k, s in enumerate(specs)
     ]
-    results = _run_all(jobs, keep, args.jobs)
-    crashed = [r for r in results if isinstance(r, tuple)]
-    results = [r for r in results if not isinstance(r, tuple)]
+    got, interrupted = _run_all(jobs, keep, args.jobs, args.engine, args.address)
+    if not got:
+        return 130 if interrupted else 1
+    crashed = [r for k, r in sorted(got.items()) if isinstance(r, tuple)]
+    done = [k for k, r in sorted(got.items()) if not isinstance(r, tuple)]
+    results = [got[k] for k in done]
     metrics = [r.metrics() for r in results]  # type: ignore[attr-defined]
     groups = table1(metrics)
     print(format_table1(groups))
     out = Path(args.out)
-    ids = None if args.no_db else keep.ids
+    ids = None if args.no_db else [keep.ids.get(k) for k in done]
     paths = write_csvs(results, out, ids)  # type: ignore[arg-type]  # (a trial not stored: its label)
     paths += _parquet(paths)
     chart = out / "breakdown.png"
@@ -173,30 +204,54 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if ids is not None:
         stored = [i for i in ids if i is not None]
         print(f"stored as trials {stored[0]}-{stored[-1]} in {args.db}" if stored else f"nothing stored in {args.db}")
+    if interrupted:
+        print(f"interrupted after {len(got)} of {len(jobs)} trials: what is written holds those", file=sys.stderr)
+        return 130
     return 1 if crashed else 0
 
 
-def _run_all(jobs: list[tuple], keep: Any, workers: int) -> list[object]:  # type: ignore[type-arg]
-    """Every trial of an experiment, in order (``workers`` at once), each kept as it comes back,
-    with a progress bar; a crashed trial comes back as (spec, error)."""
-    results: list[object] = []
-    _progress(0, len(jobs), "starting")
+def _run_all(
+    jobs: list[tuple],  # type: ignore[type-arg]
+    keep: Any,
+    workers: int,
+    engine: str = "local",
+    address: str | None = None,
+) -> tuple[dict[int, object], bool]:
+    """Every trial of an experiment (``workers`` at once, in processes here or as Ray tasks), each
+    kept as it comes back (``keep(k, result, recording)``), with a progress bar. Returns the
+    results by job, a crashed trial as (spec, error), and whether a Ctrl-C stopped it early (what
+    had finished is kept)."""
+    got: dict[int, object] = {}
+    bar = Progress(len(jobs))
 
-    def one(k: int, r: object) -> None:
-        results.append(r)
-        keep(r, jobs[k][2])
-        _progress(k + 1, len(jobs), _label(r))
+    def one(k: int, r: object, recording: str | None) -> None:
+        got[k] = r
+        keep(k, r, recording)
+        bar.step(r)
 
-    if workers > 1:
-        from concurrent.futures import ProcessPoolExecutor
+    try:
+        if engine == "ray":
+            from server.cli.ray_engine import run_on_ray
 
-        with ProcessPoolExecutor(workers) as pool:
-            for k, r in enumerate(pool.map(_run_one, jobs)):
-                one(k, r)
-    else:
-        for k, job in enumerate(jobs):
-            one(k, _run_one(job))
-    return results
+            run_on_ray(jobs, one, address, workers if address is None else None)
+        elif workers > 1:
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            with ProcessPoolExecutor(workers) as pool:
+                futures = {pool.submit(_run_one, job): k for k, job in enumerate(jobs)}
+                try:
+                    for f in as_completed(futures):
+                        one(futures[f], f.result(), jobs[futures[f]][2])
+                except KeyboardInterrupt:
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
+        else:
+            for k, job in enumerate(jobs):
+                one(k, _run_one(job), job[2])
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: the {len(got)} trials finished are kept", file=sys.stderr)
+        return got, True
+    return got, False
 
 
 def _parquet(csvs: list[Path]) -> list[Path]:
@@ -215,23 +270,23 @@ def _store(args: argparse.Namespace) -> Any:
     """What keeps each finished trial of an experiment: in the database (``--db``, the console's
     by default) as it comes back, or nowhere with ``--no-db``."""
     if args.no_db:
-        return lambda r, recording: None
+        return lambda k, r, recording: None
     from server.db import open_db
     from server.store import store_result
 
     _, factory = open_db(args.db)
-    ids: list[int | None] = []  # one per trial that did not crash, in order (None: it could not be stored)
+    ids: dict[int, int | None] = {}  # by job, each trial that did not crash (None: it could not be stored)
 
-    def keep(r: object, recording: str | None) -> None:
+    def keep(k: int, r: object, recording: str | None) -> None:
         rec = Path(recording) if recording is not None else None
         if isinstance(r, tuple):  # a crash is reported with the others, not stored
             if rec is not None:
                 rec.unlink(missing_ok=True)
             return
         try:
-            ids.append(store_result(factory, r, origin="experiment", recording=rec))  # type: ignore[arg-type]
+            ids[k] = store_result(factory, r, origin="experiment", recording=rec)  # type: ignore[arg-type]
         except Exception as e:  # noqa: BLE001 - the experiment goes on; this trial is in its CSVs only
-            ids.append(None)
+            ids[k] = None
             print(f"\nerror: trial {_label(r)} was not stored in {args.db}: {e}", file=sys.stderr)
 
     keep.ids = ids  # type: ignore[attr-defined]
@@ -287,5 +342,18 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     e.add_argument("--out", default="out/experiment", help="folder for the CSVs, table1.json and breakdown.png")
     e.add_argument("--jobs", type=int, default=1, help="trials run at once (default 1; compute is charged as measured)")
     e.add_argument("--calibration", help="calibration file (default out/calibration.json)")
+    engine_flags(e)
     _db_flags(e, "every trial, with its events, as it ends,")
     e.set_defaults(func=cmd_experiment)
+
+
+def engine_flags(p: argparse.ArgumentParser) -> None:
+    """Where an experiment's trials run: processes on this machine, or Ray tasks."""
+    p.add_argument(
+        "--engine",
+        choices=("local", "ray"),
+        default="local",
+        help="local: --jobs processes here (default); ray: each trial a Ray task (Ray started here with"
+        " --jobs CPUs, or the cluster at --address)",
+    )
+    p.add_argument("--address", help="with --engine ray: join the Ray cluster there (e.g. ray://head:10001 or auto)")
