@@ -62,6 +62,7 @@ class Trial(Base):
     metrics: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     error: Mapped[str | None] = mapped_column(Text)
     recording: Mapped[str | None] = mapped_column(String(255))  # its MCAP, relative to the database's folder
+    experiment: Mapped[str | None] = mapped_column(String(255), index=True)  # the sweep it belongs to, if any
 
     scene: Mapped[list[SceneFragment]] = relationship(back_populates="trial", cascade="all, delete-orphan")
     events: Mapped[list[EventRow]] = relationship(back_populates="trial", cascade="all, delete-orphan")

@@ -241,16 +241,21 @@ def recording_name(trial_id: int) -> str:
 
 
 def store_result(
-    factory: sessionmaker[Session], result: TrialResult, origin: str = "experiment", recording: Path | None = None
+    factory: sessionmaker[Session],
+    result: TrialResult,
+    origin: str = "experiment",
+    recording: Path | None = None,
+    experiment: str | None = None,
 ) -> int:
     """Store a trial that ran elsewhere (an experiment's worker process): its row, then every
     event it recorded and its end in one commit (a failure between leaves the row ``failed``,
-    never half its events); its ``recording``, if any, moves beside the database. Returns its id."""
+    never half its events); its ``recording``, if any, moves beside the database; ``experiment``
+    names the sweep it belongs to. Returns its id."""
     spec = result.spec
     folder = db_folder(factory)
     with factory() as s:  # never queued, so that no server would ever run it on the robot
         trial = create_trial(s, spec, result.config, origin=origin, status="running")
-        trial.started_at = utcnow()
+        trial.started_at, trial.experiment = utcnow(), experiment
         s.commit()
         tid = trial.id
     try:

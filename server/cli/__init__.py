@@ -4,7 +4,8 @@ debride scene  --seed S [--layout random|packed|edge] [--fragments N] [--json]
 debride render --seed S --out DIR [--layout ...] [--fragments N] [--bracket left|right]
 debride calibrate [--out FILE] ...
 debride trial --arms {1,2} --fragments N --seed S --profile {paper,fast} [--set K=V ...] [--json]
-debride experiment --arms 1,2 --trials N --seed S --profile P[,P] --out DIR [--set K=V ...]
+debride experiment --arms 1,2 --trials N --seed S --profile P[,P] --out DIR [--set K=V ...] [--engine local|ray]
+debride sweep --grid K=V1,V2 [--grid ...] --trials N [--resume] [--engine local|ray] [experiment's flags]
 debride serve [--host H] [--port P] [--viser-port V] [--db PATH]
 debride db upgrade [--db PATH]
 debride export trials|fragments|failures|events|table1 [--db PATH] [--trials IDS] [--profile P] [--arms N] ...
@@ -16,9 +17,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from server.cli import bench, export, serve, trials, world
+from server.cli import bench, export, serve, sweep, trials, world
 
-GROUPS = (world, trials, serve, export, bench)  # each adds its commands with register(sub)
+GROUPS = (world, trials, sweep, serve, export, bench)  # each adds its commands with register(sub)
 
 
 def build_parser() -> argparse.ArgumentParser:

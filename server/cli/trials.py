@@ -133,9 +133,7 @@ def _run_one(job: tuple) -> object:  # type: ignore[type-arg]
 def cmd_experiment(args: argparse.Namespace) -> int:
     """Many trials: Table I beside the paper's, tidy CSVs and a chart of the time breakdown."""
     from autonomy.harness.report import breakdown_chart, format_table1, table1, write_csvs
-    from autonomy.harness.rig_calibration import DEFAULT_CALIBRATION, load_or_calibrate
     from autonomy.harness.trial import TrialSpec
-    from autonomy.perception.calibration import CalibrationError
 
     try:
         arms = [int(a) for a in args.arms.split(",")]
@@ -158,22 +156,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         for a in arms
         for k in range(args.trials)
     ]
-    calib_path = Path(args.calibration or DEFAULT_CALIBRATION)
-    try:
-        load_or_calibrate(calib_path, specs[0].config(), _say)
-    except CalibrationError as e:
-        print(f"error: {e}", file=sys.stderr)
+    jobs = experiment_jobs(specs, args)
+    if jobs is None:
         return 1
     keep = _store(args)
-    pending = None if args.no_db else Path(args.db).resolve().parent / "recordings"
-    jobs = [
-        (
-            (s.arms, s.fragments, s.seed, s.profile, s.overrides),
-            str(calib_path),
-            str(pending / f"pending-{os.getpid()}-{k}.mcap") if pending is not None else None,
-        )
-        for k, s in enumerate(specs)
-    ]
     got, interrupted = _run_all(jobs, keep, args.jobs, args.engine, args.address)
     if not got:
         return 130 if interrupted else 1
@@ -191,14 +177,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     breakdown_chart(groups, chart)
     (out / "table1.json").write_text(json.dumps(groups, indent=1, default=float))
     written = [*paths, chart, out / "table1.json"]
-    if crashed:
-        errors = out / "errors.txt"
-        errors.write_text("\n\n".join(f"{s.arms} arm(s), seed {s.seed}, {s.profile}: {msg}" for s, msg in crashed))
-        written.append(errors)
-        for s, msg in crashed:
-            print(
-                f"error: trial {s.profile} {s.arms} arm seed {s.seed} crashed: {msg.splitlines()[0]}", file=sys.stderr
-            )
+    written += _errors(out, crashed)
     for p in written:
         print(f"wrote {p}")
     if ids is not None:
@@ -208,6 +187,63 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         print(f"interrupted after {len(got)} of {len(jobs)} trials: what is written holds those", file=sys.stderr)
         return 130
     return 1 if crashed else 0
+
+
+def experiment_jobs(specs: list[Any], args: argparse.Namespace) -> list[tuple] | None:  # type: ignore[type-arg]
+    """The jobs of an experiment's trials (spec, calibration file, where each records), the rig
+    calibrated first if it was not (None, said, when it cannot be)."""
+    from autonomy.harness.rig_calibration import DEFAULT_CALIBRATION, load_or_calibrate
+    from autonomy.perception.calibration import CalibrationError
+
+    calib_path = Path(args.calibration or DEFAULT_CALIBRATION)
+    try:
+        load_or_calibrate(calib_path, specs[0].config(), _say)
+    except CalibrationError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return None
+    pending = None if args.no_db else Path(args.db).resolve().parent / "recordings"
+    return [
+        (
+            (s.arms, s.fragments, s.seed, s.profile, s.overrides),
+            str(calib_path),
+            str(pending / f"pending-{os.getpid()}-{k}.mcap") if pending is not None else None,
+        )
+        for k, s in enumerate(specs)
+    ]
+
+
+def _errors(out: Path, crashed: list[Any]) -> list[Path]:
+    """The crashed trials' tracebacks in errors.txt (and each said in a line), if any crashed."""
+    if not crashed:
+        return []
+    errors = out / "errors.txt"
+    errors.write_text("\n\n".join(f"{s.arms} arm(s), seed {s.seed}, {s.profile}: {msg}" for s, msg in crashed))
+    for s, msg in crashed:
+        print(f"error: trial {s.profile} {s.arms} arm seed {s.seed} crashed: {msg.splitlines()[0]}", file=sys.stderr)
+    return [errors]
+
+
+def write_outputs(args: argparse.Namespace, out: Path, got: dict[int, object], ids: list[int]) -> list[Path]:
+    """A sweep's CSVs (and Parquet) in an experiment's columns: every trial of it in the store
+    (``ids``), or with --no-db the trials just run."""
+    from autonomy.harness.report import write_csvs
+
+    out.mkdir(parents=True, exist_ok=True)
+    crashed = [r for r in got.values() if isinstance(r, tuple)]
+    if args.no_db:
+        paths = write_csvs([r for _, r in sorted(got.items()) if not isinstance(r, tuple)], out)  # type: ignore[misc]
+    else:
+        from server.db import open_db
+        from server.export import TrialFilter, export
+
+        _, factory = open_db(args.db)
+        paths = []
+        with factory() as s:
+            for table in ("trials", "fragments", "failures", "collisions"):
+                path = out / f"{table}.csv"
+                path.write_text(export(s, table, TrialFilter(ids=tuple(sorted(ids)))))
+                paths.append(path)
+    return [*paths, *_parquet(paths), *_errors(out, crashed)]
 
 
 def _run_all(
@@ -266,9 +302,9 @@ def _parquet(csvs: list[Path]) -> list[Path]:
     return out
 
 
-def _store(args: argparse.Namespace) -> Any:
+def _store(args: argparse.Namespace, experiment: str | None = None) -> Any:
     """What keeps each finished trial of an experiment: in the database (``--db``, the console's
-    by default) as it comes back, or nowhere with ``--no-db``."""
+    by default) as it comes back, as part of the named ``experiment`` if any; nowhere with ``--no-db``."""
     if args.no_db:
         return lambda k, r, recording: None
     from server.db import open_db
@@ -284,7 +320,7 @@ def _store(args: argparse.Namespace) -> Any:
                 rec.unlink(missing_ok=True)
             return
         try:
-            ids[k] = store_result(factory, r, origin="experiment", recording=rec)  # type: ignore[arg-type]
+            ids[k] = store_result(factory, r, origin="experiment", recording=rec, experiment=experiment)  # type: ignore[arg-type]
         except Exception as e:  # noqa: BLE001 - the experiment goes on; this trial is in its CSVs only
             ids[k] = None
             print(f"\nerror: trial {_label(r)} was not stored in {args.db}: {e}", file=sys.stderr)
