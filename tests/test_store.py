@@ -5,6 +5,7 @@ import csv
 import io
 import sqlite3
 from datetime import datetime, timedelta
+from pathlib import Path
 
 import pytest
 from alembic.autogenerate import compare_metadata
@@ -18,6 +19,8 @@ from server.db import BUSY_TIMEOUT_MS, current_revision, make_engine, sessions, 
 from server.export import TrialFilter, export
 from server.models import Base, EventRow, Trial
 from server.store import DbSink, create_trial, run_and_store
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_every_connection_is_durable_and_checks_foreign_keys(tmp_path):
@@ -61,7 +64,8 @@ def test_a_fresh_database_and_an_upgraded_one_end_identical_and_match_the_models
                        " VALUES (1, 'left', 'grasp_failure', -1, '', 'truth', '2026-01-01')"))  # fmt: skip
         s.commit()
     upgrade(old)
-    assert current_revision(old) == current_revision(fresh) == "0008"
+    latest = max(p.name[:4] for p in (ROOT / "migrations" / "versions").glob("0*.py"))  # the last migration
+    assert current_revision(old) == current_revision(fresh) == latest
     assert _schema(tmp_path / "old.sqlite") == _schema(tmp_path / "fresh.sqlite")
     with sessions(old)() as s:
         assert s.scalar(select(Trial.seed)) == 7  # nothing lost on the way
