@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from server.db import DEFAULT_DB, make_engine, sessions, upgrade
+from server.db import DEFAULT_DB, is_url, make_engine, sessions, upgrade
 from server.export import TrialFilter, export
 
 TABLES = ("trials", "fragments", "failures", "collisions", "events")
@@ -50,12 +50,12 @@ class TrialData:
 
 
 def load(db: Path | str = DEFAULT_DB, which: TrialFilter | None = None) -> TrialData:
-    """Every stored trial (or those ``which`` selects) of the SQLite file ``db`` as DataFrames."""
-    path = Path(db)
-    if not path.exists():
-        raise FileNotFoundError(f"no database at {path}: run a trial first (debride trial), or pass its path")
+    """Every stored trial (or those ``which`` selects) of the store ``db`` (a SQLite file, or a
+    ``postgresql://`` URL) as DataFrames."""
+    if not is_url(db) and not Path(db).exists():
+        raise FileNotFoundError(f"no database at {db}: run a trial first (debride trial), or pass its path")
     which = which or TrialFilter()
-    engine = make_engine(path)
+    engine = make_engine(db)
     upgrade(engine)
     with sessions(engine)() as s:
         frames = {name: pd.read_csv(io.StringIO(export(s, name, which))) for name in TABLES}

@@ -1,18 +1,21 @@
-"""The SQLite database: one engine per file, every connection set up for durability.
+"""The store: a SQLite file (the default) or a PostgreSQL server (a lab's, from one URL), with the
+same models and the same Alembic migrations (``migrations/``, applied with :func:`upgrade`).
 
-WAL lets readers (the REST API, exports) work while a trial writes; ``synchronous=FULL`` makes
-each commit durable before it returns, so that a crash loses nothing that was reported; foreign
-keys are enforced and a busy writer is waited for rather than failed. The schema is made only
-by the Alembic migrations in ``migrations/``, applied with :func:`upgrade`.
+SQLite: WAL lets readers (the REST API, exports) work while a trial writes; ``synchronous=FULL``
+makes each commit durable before it returns, so that a crash loses nothing that was reported;
+foreign keys are enforced and a busy writer is waited for rather than failed. PostgreSQL does all
+of that itself. Recordings live beside a SQLite file; beside a server's store, in the folder
+``DEBRIDE_RECORDINGS`` names (default ``out``).
 """
 
 from __future__ import annotations
 
+import os
 import sqlite3
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Engine, create_engine, event, make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 BUSY_TIMEOUT_MS = 5000
@@ -29,9 +32,22 @@ def _on_connect(dbapi_connection: sqlite3.Connection, _record: Any) -> None:
     cur.close()
 
 
-def make_engine(path: Path | str) -> Engine:
-    """An engine on the SQLite file at ``path`` (made, with its folder, if missing)."""
-    p = Path(path)
+def is_url(target: Path | str) -> bool:
+    """Whether a ``--db`` names a server (``postgresql://...``) rather than a SQLite file."""
+    return "://" in str(target)
+
+
+def make_engine(target: Path | str) -> Engine:
+    """An engine on the SQLite file at ``target`` (made, with its folder, if missing), or on the
+    PostgreSQL server a ``postgresql://user@host:port/database`` URL names."""
+    if is_url(target):
+        url = make_url(str(target))
+        if url.get_backend_name() != "postgresql":
+            raise ValueError(f"--db takes a SQLite file or a postgresql:// URL, not {url.get_backend_name()}://")
+        if url.drivername == "postgresql":
+            url = url.set(drivername="postgresql+psycopg")  # psycopg 3, a dependency
+        return create_engine(url, pool_pre_ping=True)
+    p = Path(target)
     p.parent.mkdir(parents=True, exist_ok=True)
     engine = create_engine(f"sqlite:///{p}", connect_args={"check_same_thread": False})
     event.listen(engine, "connect", _on_connect)
@@ -39,9 +55,13 @@ def make_engine(path: Path | str) -> Engine:
 
 
 def db_folder(factory: sessionmaker[Session]) -> Path | None:
-    """The folder of the SQLite file a session factory opens (None: in memory)."""
+    """Where a store keeps its recordings: the folder of its SQLite file (None: in memory), or for
+    a server's store the folder ``DEBRIDE_RECORDINGS`` names (default ``out``)."""
     engine = factory.kw.get("bind")
-    database = getattr(getattr(engine, "url", None), "database", None)
+    url = getattr(engine, "url", None)
+    if url is not None and url.get_backend_name() != "sqlite":
+        return Path(os.environ.get("DEBRIDE_RECORDINGS", "out")).resolve()
+    database = getattr(url, "database", None)
     return Path(database).resolve().parent if database and database != ":memory:" else None
 
 
@@ -54,7 +74,7 @@ def _alembic_config(engine: Engine) -> Any:
 
     cfg = Config()
     cfg.set_main_option("script_location", str(MIGRATIONS))
-    cfg.set_main_option("sqlalchemy.url", str(engine.url))
+    cfg.set_main_option("sqlalchemy.url", engine.url.render_as_string(hide_password=False).replace("%", "%%"))
     return cfg
 
 
@@ -63,6 +83,11 @@ def upgrade(engine: Engine, revision: str = "head") -> None:
     from alembic import command
 
     cfg = _alembic_config(engine)
+    if engine.dialect.name != "sqlite":  # a server alters its tables in place, keys and all
+        with engine.begin() as conn:
+            cfg.attributes["connection"] = conn
+            command.upgrade(cfg, revision)
+        return
     with engine.connect() as conn:
         # Batch mode copies a table and drops the old one: with foreign keys on, that drop would
         # cascade to every row that refers to it. Keys are off while migrating (the pragma has
@@ -87,7 +112,8 @@ def current_revision(engine: Engine) -> str | None:
 
 
 def open_db(path: Path | str | None = None) -> tuple[Engine, sessionmaker[Session]]:
-    """The database at ``path`` (default ``out/debride.sqlite``), migrated to the newest schema."""
+    """The store at ``path``, a SQLite file (default ``out/debride.sqlite``) or a PostgreSQL URL,
+    migrated to the newest schema."""
     engine = make_engine(path if path is not None else DEFAULT_DB)
     upgrade(engine)
     return engine, sessions(engine)

@@ -75,6 +75,37 @@ def calibration_file(calibrated_rig, tmp_path_factory):
     return p
 
 
+@pytest.fixture(scope="session")
+def postgres():
+    """A real PostgreSQL server for this test session (its database emptied by ``store``);
+    skipped, with the reason, where it cannot start, but required where DEBRIDE_REQUIRE_POSTGRES
+    is set (``.ci/run``)."""
+    import os
+
+    from pg import PostgresServer
+
+    try:
+        server = PostgresServer().start()
+    except (RuntimeError, OSError) as e:
+        if os.environ.get("DEBRIDE_REQUIRE_POSTGRES"):
+            raise
+        pytest.skip(f"no PostgreSQL server: {e}")
+    yield server
+    server.stop()
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def store(request, tmp_path, monkeypatch):
+    """A store's ``--db``, empty: a SQLite file, and a PostgreSQL server's database (its
+    recordings in this test's folder)."""
+    if request.param == "sqlite":
+        return str(tmp_path / "store.sqlite")
+    server = request.getfixturevalue("postgres")
+    server.reset()
+    monkeypatch.setenv("DEBRIDE_RECORDINGS", str(tmp_path))
+    return server.url
+
+
 if __name__ == "__main__":
     make_calibrated_rig().save(RIG_FILE)
     RIG_FILE.chmod(0o644)

@@ -345,7 +345,10 @@ def _db_flags(p: argparse.ArgumentParser, what: str) -> None:
 
     g = p.add_mutually_exclusive_group()
     g.add_argument(
-        "--db", default=str(DEFAULT_DB), help=f"store {what} in this SQLite file (default {DEFAULT_DB}, the console's)"
+        "--db",
+        default=str(DEFAULT_DB),
+        help=f"store {what} in this SQLite file or PostgreSQL server (postgresql://user@host/db;"
+        f" default {DEFAULT_DB}, the console's)",
     )
     g.add_argument("--no-db", action="store_true", help="keep nothing in a database")
 
