@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -191,6 +192,8 @@ class SimWorld:
         self.board: BoardView | None = None
         self._spans: dict[int, float] = {}
         self._checker = ContactChecker(self.scene.receptacle.walls())
+        self._posed: dict[ArmSide, tuple[tuple[bytes, float, bytes], Array, list[Any]]] = {}  # by arm: its last pose
+        self._proximities: tuple[dict[ArmSide, list[Any]], list[Any]] | None = None  # the last capsules' answer
         self._watch: Callable[[float], None] | None = None
         self.tap: Callable[[float], None] | None = None  # harness: told after every servo tick (a bench's truth)
         self._watch_period, self._watch_next = 1 / 30, 0.0
@@ -394,9 +397,16 @@ class SimWorld:
                     self._capture(arm, st.closing_on)
                     st.closing_on = None
             q_true = self.true_joints(arm)
-            Fs = frames(q_true, arm)  # once per tick: the gripper's pose and the capsules
-            self._carry(arm, self.mounts[arm] @ Fs[-1])
-            caps[arm] = capsules(self.mounts[arm], q_true, arm, st.grasp, Fs)
+            # Once per tick, the gripper's pose and the capsules; an arm standing still (joints,
+            # jaws and mount as at the last tick) keeps the very same ones, worked out once.
+            key = (q_true.tobytes(), float(st.grasp), self.mounts[arm].tobytes())
+            posed = self._posed.get(arm)
+            if posed is None or posed[0] != key:
+                Fs = frames(q_true, arm)
+                posed = (key, self.mounts[arm] @ Fs[-1], capsules(self.mounts[arm], q_true, arm, st.grasp, Fs))
+                self._posed[arm] = posed
+            self._carry(arm, posed[1])
+            caps[arm] = posed[2]
         self._contacts(caps)
 
     def true_joints(self, arm: ArmSide) -> Array:
@@ -523,8 +533,13 @@ class SimWorld:
 
     # ---- contacts -------------------------------------------------------------------------
     def _contacts(self, caps: dict[ArmSide, list]) -> None:  # type: ignore[type-arg]
+        # Proximities depend on the capsules alone (the floor only leaves out pairs that can be
+        # neither a contact nor a new least distance): with every arm's the same objects as at
+        # the last tick, the last answer is this one's.
+        if self._proximities is None or any(caps[a] is not self._proximities[0].get(a) for a in caps):
+            self._proximities = (dict(caps), self._checker.proximities(caps, self.min_clearance))  # type: ignore[arg-type]
         seen = set()
-        for p in self._checker.proximities(caps, self.min_clearance):  # type: ignore[arg-type]
+        for p in self._proximities[1]:
             key = (p.a, p.b)
             self.min_clearance[p.kind] = min(self.min_clearance[p.kind], p.distance)
             if p.distance < 0:

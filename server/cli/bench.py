@@ -18,6 +18,7 @@ BENCHMARKS = (
     "supervision",
     "fidelity",
     "recording",
+    "sweep",
 )  # each bench/<name>.py has main(argv)
 
 
