@@ -294,8 +294,7 @@ def test_a_surgeon_lets_a_faulty_arm_go_on_and_then_keeps_it_halted_in_the_page(
 
 def test_the_trials_table_sorts_by_a_column_and_shows_only_what_matches_the_filter(server, browser):
     """Three trials of different seeds and profiles: a click on ``seed`` orders them by it (again:
-    the other way), and typing in the filter hides the rows that do not match; the operator
-    writes notes and labels in the table, kept by the API; an export takes what the table shows."""
+    the other way), and typing in the filter hides the rows that do not match."""
     made = []
     for seed, prof in ((7, "fast"), (2, "paper"), (5, "fast")):
         status, created = server.call(
@@ -331,8 +330,20 @@ def test_the_trials_table_sorts_by_a_column_and_shows_only_what_matches_the_filt
     assert page.locator("#trial-table button.edit").first.is_disabled()  # a researcher reads, writes nothing
     _shot(page, "6-trials-table-sorted")
 
-    # The operator writes in the table: a note (then a newer one), a failure mode seen.
-    seven, two = made[0], made[1]
+
+def test_the_operator_writes_notes_and_labels_in_the_table_and_an_export_takes_what_it_shows(server, browser):
+    """A note (then a newer one) and a failure mode written in a row's cells are kept by the API,
+    the older note too; a ticked row the filter hides is not exported."""
+    made = []
+    for seed, prof in ((7, "fast"), (2, "paper")):
+        status, created = server.call(
+            "POST", "/api/trials", {"arms": 1, "fragments": 0, "seed": seed, "profile": prof}, token=OP
+        )
+        assert status == 201, created
+        made.append(created["id"])  # type: ignore[index]
+    for tid in made:
+        server.wait_for(tid, ("done", "failed"))
+    seven, two = made
     page = _open(browser, server, OP)
     row = page.locator(f"#trial-table tbody tr[data-id='{two}']")
     row.wait_for()

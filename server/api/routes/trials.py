@@ -115,7 +115,7 @@ def _recording(request: Request, trial_id: int) -> Recording:
 @router.post(
     "/api/trials/{trial_id}/replay/scene",
     response_model=SceneReplayOut,
-    responses={403: {"model": Message}, 404: {"model": Message}, 409: {"model": Message}, 503: {"model": Message}},
+    responses={403: {"model": Message}, 404: {"model": Message}, 409: {"model": Message}},
 )
 def trial_replay_scene(
     trial_id: TrialId, body: SceneReplayBody, request: Request, role: str = Depends(READ)
@@ -123,10 +123,11 @@ def trial_replay_scene(
     """Draw the trial at trial time ``t`` [s] in the 3D scene, from its recording: the arms as
     believed and (faint) as they were, the plans, the detections, the true fragments and the
     last look's images. Every viewer of the 3D scene sees it. 409 while a trial runs: the
-    running trial keeps the 3D scene (the page's map replays all the same)."""
+    running trial keeps the 3D scene (the page's map replays all the same); 404 on a server
+    without the 3D scene, or for a trial without a recording."""
     scene, door = request.app.state.scene, request.app.state.door
     if scene is None:
-        raise HTTPException(503, "this server runs without the 3D scene (serve --no-console)")
+        raise HTTPException(404, "this server runs without the 3D scene (serve --no-console): the page's map replays")
     if not door.allowed(role):
         raise HTTPException(403, f"the {role} role may not watch the 3D scene on this server")
     rec = _recording(request, trial_id)
