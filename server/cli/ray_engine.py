@@ -28,6 +28,13 @@ def trial_task(spec_args: tuple, calibration: str, record: bool) -> tuple[object
     return result, data
 
 
+def warm() -> None:
+    """A Ray worker's start: the modules a trial runs, imported before the first trial comes."""
+    import autonomy.harness.trial  # noqa: F401
+    import server.cli.trials  # noqa: F401
+    import server.recording  # noqa: F401
+
+
 def run_on_ray(
     jobs: list[tuple],  # type: ignore[type-arg]
     arrived: Callable[[int, object, str | None], None],
@@ -40,10 +47,13 @@ def run_on_ray(
     is told (job k). A Ctrl-C cancels the tasks not yet back and is raised again."""
     import ray
 
+    # Each worker imports the trial's code as it starts (Ray starts them with the driver), not
+    # when its first trial arrives.
+    env = {"worker_process_setup_hook": "server.cli.ray_engine.warm"}
     if address is None:
-        ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False, configure_logging=False, runtime_env=env)
     else:
-        ray.init(address=address, log_to_driver=False, configure_logging=False)
+        ray.init(address=address, log_to_driver=False, configure_logging=False, runtime_env=env)
     try:
         remote = ray.remote(num_cpus=1, max_retries=RETRIES)(task)
         calibrations: dict[str, str] = {}
