@@ -53,6 +53,31 @@ def _experiment(engine: list[str], trials: int, seed: int, calib: str, folder: P
     return wall
 
 
+RAY_PHASES = """
+import json, time
+t0 = time.perf_counter()
+import ray
+ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
+         runtime_env={"worker_process_setup_hook": "server.cli.ray_engine.warm"})
+t1 = time.perf_counter()
+f = ray.remote(num_cpus=1)(lambda: 0)
+ray.get([f.remote() for _ in range(2)])
+t2 = time.perf_counter()
+ray.shutdown()
+t3 = time.perf_counter()
+print(json.dumps({"start_s": t1 - t0, "first_tasks_s": t2 - t1, "shutdown_s": t3 - t2}))
+"""
+
+
+def _ray_fixed() -> dict[str, float]:
+    """Ray's own cost, whatever the experiment: its start, two fresh workers' first (empty) tasks
+    with the trial's code imported, its shutdown [s]."""
+    import json
+
+    done = subprocess.run([sys.executable, "-c", RAY_PHASES], capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
+
+
 def _where(seed: int, calib: Any) -> dict[str, float]:
     """One headless trial under the profiler: its wall seconds, and each part's share of its time
     (a function's own time, given to the part of its module)."""
@@ -110,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         for k, (name, flags) in enumerate(engines.items()):
             say(f"[{k + 1}/{len(engines)}] {name}: {a.trials} trials")
             walls[name] = _experiment(flags, a.trials, a.seed, str(DEFAULT_CALIBRATION), Path(tmp) / str(k))
+    say("Ray's own start and stop")
+    fixed = _ray_fixed()
     parts = {}
     for range_, seed in (("tuning", a.seed), ("held-out", HELD_OUT)):
         say(f"one trial, {range_} seed {seed}, where its time goes")
@@ -121,10 +148,17 @@ def main(argv: list[str] | None = None) -> int:
     for name, wall in walls.items():
         lines.append(f"  {name:16s} {wall:6.1f} s  {60 * a.trials / wall:5.1f} trials per minute")
     ratio = walls["ray, 2 CPUs"] / walls["local, --jobs 2"]
+    overhead = sum(fixed.values())
+    net = (walls["ray, 2 CPUs"] - overhead) / walls["local, --jobs 2"]
     best = min(walls["local, --jobs 2"], walls["ray, 2 CPUs"])
     per60 = best * 60 / fragments  # the same pace for 60 fragments
     lines.append(
         f"  ray / --jobs 2: {ratio:.3f}x (target <= {RAY_WITHIN:.2f}x): {'met' if ratio <= RAY_WITHIN else 'NOT met'}"
+    )
+    lines.append(
+        f"  Ray's own start and stop, whatever the size: {overhead:.1f} s (start {fixed['start_s']:.1f}, fresh workers'"
+        f" first tasks {fixed['first_tasks_s']:.1f}, shutdown {fixed['shutdown_s']:.1f}) ="
+        f" {overhead / walls['local, --jobs 2']:.0%} of --jobs 2's wall here; without it ray / --jobs 2 is {net:.3f}x"
     )
     lines.append(
         f"  60 fragments at the best pace: {per60:.1f} s (target <= {EXPERIMENT_S:.0f} s):"
@@ -133,5 +167,12 @@ def main(argv: list[str] | None = None) -> int:
     for range_, f in parts.items():
         shares = ", ".join(f"{k} {f[k]:.0%}" for k in [name for name, _ in PARTS] + ["the rest"])
         lines.append(f"  one trial, {range_}: {f['wall_s']:.2f} s headless; its time: {shares}")
-    result = {"walls_s": walls, "ray_over_jobs2": ratio, "sixty_fragments_s": per60, "parts": parts}
+    result = {
+        "walls_s": walls,
+        "ray_over_jobs2": ratio,
+        "ray_fixed_s": fixed,
+        "ray_over_jobs2_without_fixed": net,
+        "sixty_fragments_s": per60,
+        "parts": parts,
+    }
     return finish("\n".join(lines), result, a.json, started)
