@@ -34,7 +34,7 @@ from autonomy.harness.trial import FAULT_LABELS
 from server.models import AttemptRow, ContactRow, EventRow, FailureRow, Trial
 
 TABLES = ("trials", "fragments", "failures", "collisions", "events")
-TRIAL_HEAD = ("trial_id", "created_at", "status", "origin", "supervision", "code_version", "error")
+TRIAL_HEAD = ("trial_id", "created_at", "status", "origin", "experiment", "supervision", "code_version", "error")
 METRIC_COLUMNS = tuple(c for c in TRIAL_COLUMNS if c not in TRIAL_HEAD)
 EVENT_COLUMNS = ("trial_id", "seq", "t", "kind", "arm", "payload", "created_at")
 
@@ -97,6 +97,7 @@ def trial_rows(session: Session, which: TrialFilter) -> list[dict[str, Any]]:
             "created_at": t.created_at,
             "status": t.status,
             "origin": t.origin,
+            "experiment": t.experiment or "",
             "supervision": t.supervision,
             "code_version": t.code_version,
             "error": t.error,

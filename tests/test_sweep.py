@@ -46,6 +46,10 @@ def test_a_sweep_stores_every_cell_once_and_resume_runs_only_what_is_missing(cal
         assert cell["per_fragment_s_ci95"] == pytest.approx(sum(mine) / 2 - lo)
     lines = (out / "trials.csv").read_text().strip().splitlines()
     assert len(lines) == 5 and "trial_id" in lines[0]  # the whole sweep, in an experiment's columns
+    from server.data import load
+
+    trials = load(db).trials
+    assert set(trials["experiment"]) == {"sweep execution.max_step_m=0.025,0.1"}  # a sweep in one line
     assert (out / "sweep-per_fragment_s.png").stat().st_size > 1000
 
 
