@@ -4,8 +4,8 @@ same models and the same Alembic migrations (``migrations/``, applied with :func
 SQLite: WAL lets readers (the REST API, exports) work while a trial writes; ``synchronous=FULL``
 makes each commit durable before it returns, so that a crash loses nothing that was reported;
 foreign keys are enforced and a busy writer is waited for rather than failed. PostgreSQL does all
-of that itself. Recordings live beside a SQLite file; beside a server's store, in the folder
-``DEBRIDE_RECORDINGS`` names (default ``out``).
+of that itself. Recordings live beside a SQLite file; for a server's store, in the folder
+``DEBRIDE_RECORDINGS`` names (default ``out/<database>@<host>-<port>``).
 """
 
 from __future__ import annotations
@@ -59,10 +59,22 @@ def db_folder(factory: sessionmaker[Session]) -> Path | None:
     a server's store the folder ``DEBRIDE_RECORDINGS`` names (default ``out``)."""
     engine = factory.kw.get("bind")
     url = getattr(engine, "url", None)
-    if url is not None and url.get_backend_name() != "sqlite":
-        return Path(os.environ.get("DEBRIDE_RECORDINGS", "out")).resolve()
-    database = getattr(url, "database", None)
-    return Path(database).resolve().parent if database and database != ":memory:" else None
+    return None if url is None else recordings_folder(url)
+
+
+def recordings_folder(target: Any) -> Path | None:
+    """Where the store at ``target`` (a SQLite path, a URL or an engine's URL) keeps its
+    recordings: beside a SQLite file (None: in memory); for a server's store, ``DEBRIDE_RECORDINGS``
+    or, by default, ``out/<database>@<host>-<port>`` (its own: never another store's trial N)."""
+    if isinstance(target, (str, Path)) and not is_url(target):
+        return Path(target).resolve().parent
+    url = make_url(str(target)) if isinstance(target, (str, Path)) else target
+    if url.get_backend_name() == "sqlite":
+        database = url.database
+        return Path(database).resolve().parent if database and database != ":memory:" else None
+    if os.environ.get("DEBRIDE_RECORDINGS"):
+        return Path(os.environ["DEBRIDE_RECORDINGS"]).resolve()
+    return (Path("out") / f"{url.database}@{url.host or 'localhost'}-{url.port or 5432}").resolve()
 
 
 def sessions(engine: Engine) -> sessionmaker[Session]:

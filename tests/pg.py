@@ -41,7 +41,10 @@ class PostgresServer:
         self.url = f"postgresql://postgres@127.0.0.1:{self.port}/debride"
         self._as: list[str] = []
         if os.geteuid() == 0:
-            shutil.chown(self.folder, "postgres", "postgres")
+            try:
+                shutil.chown(self.folder, "postgres", "postgres")
+            except LookupError as e:
+                raise RuntimeError("no postgres user to run the server as (the server refuses root)") from e
             self._as = ["runuser", "-u", "postgres", "--"]
 
     def _run(self, *cmd: str) -> None:

@@ -14,6 +14,7 @@ from server.cli import main
 from server.cli.sweep import cells_of, interval, parse_grid
 
 pytestmark = pytest.mark.slow
+NAME = "sweep execution.max_step_m=0.025,0.1 | arms=1 fragments=1 seed=0 execution.compute_charge=fixed"  # the grid, and what every cell shares
 
 
 def test_a_sweep_stores_every_cell_once_and_resume_runs_only_what_is_missing(calibration_file, tmp_path, capsys):
@@ -29,10 +30,12 @@ def test_a_sweep_stores_every_cell_once_and_resume_runs_only_what_is_missing(cal
     assert "2 already stored, 2 to run" in capsys.readouterr().err
     assert main([*base, "--trials", "2", "--resume"]) == 0  # nothing left
     assert "4 already stored, 0 to run" in capsys.readouterr().err
+    assert main([*base, "--trials", "2"]) == 2  # the same sweep again, without --resume: refused, said
+    assert "add --resume" in capsys.readouterr().err
     with sqlite3.connect(db) as c:
         rows = c.execute("SELECT seed, overrides, experiment, metrics FROM trials ORDER BY id").fetchall()
     assert len(rows) == 4 and len({(seed, o) for seed, o, _, _ in rows}) == 4  # each trial once
-    assert {e for _, _, e, _ in rows} == {"sweep execution.max_step_m=0.025,0.1"}
+    assert {e for _, _, e, _ in rows} == {NAME}
     cells = json.loads((out / "cells.json").read_text())["cells"]
     for cell in cells:
         mine = [
@@ -49,7 +52,7 @@ def test_a_sweep_stores_every_cell_once_and_resume_runs_only_what_is_missing(cal
     from server.data import load
 
     trials = load(db).trials
-    assert set(trials["experiment"]) == {"sweep execution.max_step_m=0.025,0.1"}  # a sweep in one line
+    assert set(trials["experiment"]) == {NAME}  # a sweep in one line
     assert (out / "sweep-per_fragment_s.png").stat().st_size > 1000
 
 
@@ -65,6 +68,7 @@ def test_a_grid_is_every_combination_and_a_bad_one_is_refused_with_its_reason():
         (["profile=slow"], "paper and fast"),
         (["arms=3"], "1 and 2"),
         (["profile=fast", "profile=paper"], "twice"),
+        (["execution.max_step_m=0.05,0.05"], "value twice"),
     ):
         with pytest.raises(ValueError, match=why):
             parse_grid(bad)

@@ -37,11 +37,19 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if getattr(args, "fragments", 0) is not None and getattr(args, "fragments", 0) < 0:
         parser.error("--fragments must be >= 0")
+    from sqlalchemy.exc import OperationalError
+
     try:
         return int(args.func(args))
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except OperationalError as e:  # a store that cannot be reached or opened
+        print(f"error: the store cannot be opened: {str(e.orig).strip().splitlines()[0]}", file=sys.stderr)
+        return 1
+    except ConnectionError as e:  # a Ray cluster that cannot be reached
+        print(f"error: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -66,7 +66,12 @@ def run_on_ray(
             while pending:
                 done, pending = ray.wait(pending, num_returns=1)
                 k = refs[done[0]]
-                result, data = ray.get(done[0])
+                try:
+                    result, data = ray.get(done[0])
+                except Exception as e:  # noqa: BLE001 - its retries spent (or Ray's own error): a crash
+                    from autonomy.harness.trial import TrialSpec
+
+                    result, data = (TrialSpec(*jobs[k][0]), f"{type(e).__name__}: {e}"), None
                 recording = jobs[k][2]
                 if recording is not None and data is not None:
                     Path(recording).parent.mkdir(parents=True, exist_ok=True)

@@ -39,6 +39,8 @@ def parse_grid(items: list[str]) -> list[tuple[str, list[str]]]:
             raise ValueError(f"--grid takes KEY=V1,V2,... (e.g. execution.max_step_m=0.025,0.05), got {item!r}")
         if key in (k for k, _ in grid):
             raise ValueError(f"--grid names {key} twice: give all its values in one --grid")
+        if len(set(vals)) != len(vals):
+            raise ValueError(f"--grid {key} names a value twice: {values}")
         for v in vals:
             if key == "profile" and v not in ("paper", "fast"):
                 raise ValueError(f"--grid profile takes paper and fast, got {v!r}")
@@ -65,7 +67,23 @@ def specs_of(cell: dict[str, str], args: argparse.Namespace) -> list[Any]:
 
 
 def _key(arms: int, fragments: int, seed: int, profile: str, overrides: Any) -> tuple:  # type: ignore[type-arg]
-    return (int(arms), int(fragments), int(seed), str(profile), tuple(overrides))
+    """A trial of a sweep, whatever order its settings were given in."""
+    return (int(arms), int(fragments), int(seed), str(profile), tuple(sorted(overrides)))
+
+
+def experiment_name(grid: list[tuple[str, list[str]]], args: argparse.Namespace) -> str:
+    """The sweep's name in the store: ``--name``, or its grid and what every cell shares (at most
+    255 characters: a longer one ends in a digest of the whole)."""
+    import hashlib
+
+    if args.name:
+        name = args.name
+    else:
+        shared = [f"arms={args.arms}", f"fragments={args.fragments}", f"seed={args.seed}", *(args.set or ())]
+        name = "sweep " + "; ".join(f"{k}={','.join(v)}" for k, v in grid) + " | " + " ".join(shared)
+    if len(name) > 255:
+        name = name[:230] + " #" + hashlib.sha1(name.encode()).hexdigest()[:16]
+    return name
 
 
 def interval(values: list[float]) -> tuple[float, float]:
@@ -144,15 +162,25 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.resume and args.no_db:
         print("error: --resume finds the trials already run in the database: not with --no-db", file=sys.stderr)
         return 2
+    if args.address and args.engine != "ray":
+        print("error: --address names a Ray cluster: use it with --engine ray", file=sys.stderr)
+        return 2
     try:
         grid = parse_grid(args.grid)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     cells = cells_of(grid)
-    name = args.name or "sweep " + "; ".join(f"{k}={','.join(v)}" for k, v in grid)
+    name = experiment_name(grid, args)
     planned = [(ci, s) for ci, cell in enumerate(cells) for s in specs_of(cell, args)]
     stored = {} if args.no_db else _stored(args.db, name)
+    if stored and not args.resume:
+        print(
+            f"error: the store holds {len(stored)} trials of {name!r}: add --resume to run only what is missing,"
+            " or give the sweep another --name",
+            file=sys.stderr,
+        )
+        return 2
     todo = [(ci, s) for ci, s in planned if _key(s.arms, s.fragments, s.seed, s.profile, s.overrides) not in stored]
     print(
         f"sweep {name!r}: {len(cells)} cells x {args.trials} trials = {len(planned)};"
@@ -227,7 +255,7 @@ def register(sub: Any) -> None:
     p.add_argument("--out", default="out/sweep", help="folder for trials.csv, cells.json and the charts")
     p.add_argument("--jobs", type=int, default=1, help="trials run at once (default 1)")
     p.add_argument("--calibration", help="calibration file (default out/calibration.json)")
-    p.add_argument("--name", help="the experiment's name in the store (default: from the grid)")
+    p.add_argument("--name", help="the experiment's name in the store (default: the grid and what the cells share)")
     p.add_argument("--resume", action="store_true", help="run only the trials the store does not hold yet")
     engine_flags(p)
     _db_flags(p, "every trial, with its events, as it ends,")

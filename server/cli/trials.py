@@ -201,7 +201,10 @@ def experiment_jobs(specs: list[Any], args: argparse.Namespace) -> list[tuple] |
     except CalibrationError as e:
         print(f"error: {e}", file=sys.stderr)
         return None
-    pending = None if args.no_db else Path(args.db).resolve().parent / "recordings"
+    from server.db import recordings_folder
+
+    folder = None if args.no_db else recordings_folder(args.db)
+    pending = None if folder is None else folder / "recordings"
     return [
         (
             (s.arms, s.fragments, s.seed, s.profile, s.overrides),
@@ -241,7 +244,8 @@ def write_outputs(args: argparse.Namespace, out: Path, got: dict[int, object], i
         with factory() as s:
             for table in ("trials", "fragments", "failures", "collisions"):
                 path = out / f"{table}.csv"
-                path.write_text(export(s, table, TrialFilter(ids=tuple(sorted(ids)))))
+                # No trial stored: the header alone (no ids would mean every trial of the store).
+                path.write_text(export(s, table, TrialFilter(ids=tuple(sorted(ids)) or (0,))))
                 paths.append(path)
     return [*paths, *_parquet(paths), *_errors(out, crashed)]
 
@@ -257,6 +261,8 @@ def _run_all(
     kept as it comes back (``keep(k, result, recording)``), with a progress bar. Returns the
     results by job, a crashed trial as (spec, error), and whether a Ctrl-C stopped it early (what
     had finished is kept)."""
+    from autonomy.harness.trial import TrialSpec
+
     got: dict[int, object] = {}
     bar = Progress(len(jobs))
 
@@ -277,7 +283,12 @@ def _run_all(
                 futures = {pool.submit(_run_one, job): k for k, job in enumerate(jobs)}
                 try:
                     for f in as_completed(futures):
-                        one(futures[f], f.result(), jobs[futures[f]][2])
+                        k = futures[f]
+                        try:
+                            r = f.result()
+                        except Exception as e:  # noqa: BLE001 - its worker died: a crash, the others go on
+                            r = (TrialSpec(*jobs[k][0]), f"{type(e).__name__}: {e}")
+                        one(k, r, jobs[k][2])
                 except KeyboardInterrupt:
                     pool.shutdown(wait=False, cancel_futures=True)
                     raise
