@@ -292,11 +292,10 @@ def test_a_surgeon_lets_a_faulty_arm_go_on_and_then_keeps_it_halted_in_the_page(
     assert k["receptacle"] == 0, seen
 
 
-def test_the_trials_table_sorts_by_a_column_and_shows_only_what_matches_the_filter(server, browser):
-    """Three trials of different seeds and profiles: a click on ``seed`` orders them by it (again:
-    the other way), and typing in the filter hides the rows that do not match."""
+def _empty_trials(server, seeds_and_profiles) -> list[int]:  # noqa: ANN001
+    """One-arm trials of no fragment (a second each), one per (seed, profile), run to their end."""
     made = []
-    for seed, prof in ((7, "fast"), (2, "paper"), (5, "fast")):
+    for seed, prof in seeds_and_profiles:
         status, created = server.call(
             "POST", "/api/trials", {"arms": 1, "fragments": 0, "seed": seed, "profile": prof}, token=OP
         )
@@ -304,6 +303,13 @@ def test_the_trials_table_sorts_by_a_column_and_shows_only_what_matches_the_filt
         made.append(created["id"])  # type: ignore[index]
     for tid in made:
         server.wait_for(tid, ("done", "failed"))
+    return made
+
+
+def test_the_trials_table_sorts_by_a_column_and_shows_only_what_matches_the_filter(server, browser):
+    """Three trials of different seeds and profiles: a click on ``seed`` orders them by it (again:
+    the other way), and typing in the filter hides the rows that do not match."""
+    made = _empty_trials(server, ((7, "fast"), (2, "paper"), (5, "fast")))
     page = _open(browser, server, RE)
     for tid in made:
         page.wait_for_selector(f"#trial-table tbody tr[data-id='{tid}']")
@@ -334,15 +340,7 @@ def test_the_trials_table_sorts_by_a_column_and_shows_only_what_matches_the_filt
 def test_the_operator_writes_notes_and_labels_in_the_table_and_an_export_takes_what_it_shows(server, browser):
     """A note (then a newer one) and a failure mode written in a row's cells are kept by the API,
     the older note too; a ticked row the filter hides is not exported."""
-    made = []
-    for seed, prof in ((7, "fast"), (2, "paper")):
-        status, created = server.call(
-            "POST", "/api/trials", {"arms": 1, "fragments": 0, "seed": seed, "profile": prof}, token=OP
-        )
-        assert status == 201, created
-        made.append(created["id"])  # type: ignore[index]
-    for tid in made:
-        server.wait_for(tid, ("done", "failed"))
+    made = _empty_trials(server, ((7, "fast"), (2, "paper")))
     seven, two = made
     page = _open(browser, server, OP)
     row = page.locator(f"#trial-table tbody tr[data-id='{two}']")
