@@ -58,17 +58,27 @@ class ServerProcess:
         self.viser_port = free_port() if console else None
         self.proc: subprocess.Popen[bytes] | None = None
 
-    def start(self) -> ServerProcess:
-        """Start the server and wait until it answers."""
+    def start(self, timeout_s: float = 90.0) -> ServerProcess:
+        """Start the server and wait until it answers (a loaded machine's imports and rig can take
+        tens of seconds); a server that exits first is reported with the end of its stderr."""
         self.launch()
-        for _ in range(400):
+        assert self.proc is not None
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"the server exited with {self.proc.returncode}: {self.stderr_tail()}")
             try:
                 if self.call("GET", "/api/health")[0] == 200:
                     return self
             except OSError:
                 pass
             time.sleep(0.05)
-        raise RuntimeError("the server did not come up")
+        raise RuntimeError(f"the server did not answer in {timeout_s:.0f} s: {self.stderr_tail()}")
+
+    def stderr_tail(self, chars: int = 2000) -> str:
+        """The end of the server's stderr so far (it is written to a file in the folder)."""
+        path = self.folder / "server.stderr"
+        return path.read_text(errors="replace")[-chars:] if path.exists() else "(no stderr)"
 
     def launch(self) -> None:
         """Start the server's process, without waiting for it."""
@@ -87,7 +97,9 @@ class ServerProcess:
         if self.calibration is not None:
             cmd += ["--calibration", str(self.calibration)]
         cmd += ["--viser-port", str(self.viser_port)] if self.viser_port is not None else ["--no-console"]
-        self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        with open(self.folder / "server.stderr", "wb") as err:  # the child keeps its own handle
+            self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err)
 
     def stop(self, sig: int = signal.SIGTERM) -> None:
         assert self.proc is not None
