@@ -32,20 +32,28 @@ def _pair(spec: Any, calib: Any, folder: Path, recorded_first: bool, repeats: in
     from autonomy.harness.trial import run_trial
     from server.recording import TrialRecorder
 
-    out: dict[str, float] = {"plain_s": 0.0, "recorded_s": 0.0, "plain_cpu_s": 0.0, "recorded_cpu_s": 0.0}
+    out: dict[str, float] = {
+        "plain_s": 0.0,
+        "recorded_s": 0.0,
+        "plain_cpu_s": 0.0,
+        "recorded_cpu_s": 0.0,
+        "own_s": 0.0,  # the recorder's own time inside the recorded trials (timed around its calls)
+    }
     order = [recorded_first, not recorded_first]
     for k in range(repeats):
         for recorded in order if k % 2 == 0 else order[::-1]:
             path = folder / f"seed{spec.seed}.mcap"
             rec = TrialRecorder(path, spec.config().recording.image_hz) if recorded else None
             t0, c0 = time.perf_counter(), time.process_time()
-            m = run_trial(spec, calib, recorder=rec).metrics()
+            result = run_trial(spec, calib, recorder=rec)
+            m = result.metrics()
             if rec is not None:
                 rec.close()
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             out["recorded_s" if recorded else "plain_s"] += wall
             out["recorded_cpu_s" if recorded else "plain_cpu_s"] += cpu
             if recorded:
+                out["own_s"] += result.recording_wall_s
                 out["mb"] = path.stat().st_size / 1e6
                 out["sim_s"] = float(m["sim_seconds"])
     return out
@@ -93,18 +101,26 @@ def main(argv: list[str] | None = None) -> int:
         mb = max(r["mb"] for r in sel)
         rate = statistics.mean(r["mb"] / r["sim_s"] for r in sel)
         cpu = sum(r["recorded_cpu_s"] for r in sel) / sum(r["plain_cpu_s"] for r in sel)
+        own = sum(r["own_s"] for r in sel) / sum(r["recorded_s"] for r in sel)
         figures[range_] = {
             "slowdown": ratio,
             "median_slowdown": per,
             "cpu_ratio": cpu,
+            "own_share": own,
             "max_mb": mb,
             "mb_per_trial_s": rate,
         }
         lines.append(
             f"  {range_:8s} {len(sel)} seeds: wall {sum(r['plain_s'] for r in sel):.1f} s plain, "
             f"{sum(r['recorded_s'] for r in sel):.1f} s recorded: {ratio:.3f}x (median {per:.3f}x; CPU {cpu:.3f}x); "
-            f"file at most {mb:.2f} MB ({rate * 1000:.0f} kB per trial second)"
+            f"file at most {mb:.2f} MB ({rate * 1000:.0f} kB per trial second); the recorder's own calls"
+            f" {own * 100:.1f}% of the recorded trials' wall"
         )
     ok = all(f["slowdown"] <= MAX_SLOWDOWN and f["max_mb"] <= MAX_MB for f in figures.values())
     lines.append(f"targets: at most {MAX_SLOWDOWN:.2f}x and {MAX_MB:.0f} MB: {'met' if ok else 'NOT met'}")
+    own_ok = all(f["own_share"] <= MAX_SLOWDOWN - 1 for f in figures.values())
+    lines.append(
+        f"  the recorder's own share (timed inside the trial, steadier than the wall ratio) at most"
+        f" {(MAX_SLOWDOWN - 1) * 100:.0f}%: {'met' if own_ok else 'NOT met'}"
+    )
     return finish("\n".join(lines), {"figures": figures, "rows": rows, "met": ok}, a.json, started)

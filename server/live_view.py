@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Collection
 from typing import Any
 
 import numpy as np
@@ -37,9 +38,11 @@ def static_of(snap: StaticScene) -> dict[str, Any]:
     }
 
 
-def view_of(snap: Snapshot | None) -> dict[str, Any]:
+def view_of(snap: Snapshot | None, paths_of: Collection[str] | None = None) -> dict[str, Any]:
     """A snapshot as the page's map draws it: the time, each arm as believed (segments, jaw tip,
-    mode, plan and step under way) and the last look's detections (the live view and a replay)."""
+    mode, plan and step under way) and the last look's detections (the live view and a replay).
+    ``paths_of``: the arms whose plan and step are given (None: every arm's); a recording leaves
+    out those that did not change, and its reader carries them on."""
     out: dict[str, Any] = {"t": None, "arms_now": {}, "detections": []}
     if snap is None:
         return out
@@ -47,13 +50,13 @@ def view_of(snap: Snapshot | None) -> dict[str, Any]:
     for arm, a in snap.arms.items():
         if a.est is None:
             continue
-        out["arms_now"][arm] = {
+        now = out["arms_now"][arm] = {
             "segments": _r(a.est),
             "tip": None if a.tip is None else list(a.tip),
             "mode": a.mode,
-            "plan": _r(a.plan),
-            "step": _r(a.step),
         }
+        if paths_of is None or arm in paths_of:
+            now["plan"], now["step"] = _r(a.plan), _r(a.step)
     out["detections"] = [{"centroid": list(d.centroid), "outline": _r(d.outline)} for d in snap.detections or ()]
     return out
 

@@ -16,7 +16,9 @@ Channels (timestamps in trial seconds from the Unix epoch's start, so that 0 s i
   questions put to a person and their answers apart;
 * ``/debride/view`` (JSON): the console page's own view of each snapshot (``server.live_view``)
   and the sim's truth beside it (``truth``: the arms, and the fragments at a new look), the
-  static scene first, for a replay in the console's page and 3D scene.
+  static scene first, for a replay in the console's page and 3D scene. A view leaves out what
+  has not changed since the one before (a look's detections, fragments and points; an arm's
+  ``plan`` and ``step``), which ``server.replay`` carries on.
 
 The file is flushed (a chunk ends) at least every ``flush_s`` wall seconds, so that a crash loses
 at most that much; what is written before is readable by any MCAP reader.
@@ -28,7 +30,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -155,6 +157,7 @@ class TrialRecorder:
         self.closed = False
 
         self.error: str | None = None  # why the recording stopped early, if it did
+        self.emit_s = 0.0  # wall seconds spent recording events (the snapshots are timed by their feed)
 
     # ---- the live feed --------------------------------------------------------------------
     def live(self, msg: LiveMessage) -> None:
@@ -200,9 +203,10 @@ class TrialRecorder:
         self._log(self._tf, FrameTransforms(transforms=transforms), s.t, "/tf")
         look = s.look_t != self._look_t  # a new look since the last snapshot: what it saw, and the fragments then
         self._look_t = s.look_t
-        self._log(self._view, self._view_of(s, look), s.t, "/debride/view")
+        plans = self._plans(s)  # the arms whose plan or step changed, with their paths drawn
+        self._log(self._view, self._view_of(s, look, plans), s.t, "/debride/view")
         self._scene("arms", self._arms(s), s.t)
-        self._scene("plans", self._plans(s), s.t)
+        self._scene("plans", list(plans.values()), s.t)
         if look:
             self._scene("fragments", self._fragments(s), s.t)
         if look and s.cloud is not None and len(s.cloud):
@@ -227,11 +231,13 @@ class TrialRecorder:
         answer); a failure ends the recording, never the trial."""
         if self.closed:
             return
+        t0 = time.perf_counter()
         try:
             self._emit(event)
             self._maybe_flush()
         except Exception as e:  # noqa: BLE001
             self._failed(e)
+        self.emit_s += time.perf_counter() - t0
 
     def _failed(self, e: Exception) -> None:
         self.error = f"{type(e).__name__}: {e}"
@@ -287,10 +293,11 @@ class TrialRecorder:
         if entities:
             self._log(self._scenes[part], SceneUpdate(entities=entities), t, f"/scene/{part}")
 
-    def _view_of(self, s: Snapshot, look: bool) -> dict[str, Any]:
+    def _view_of(self, s: Snapshot, look: bool, paths_of: Collection[str]) -> dict[str, Any]:
         """The page's view of a snapshot, with the sim's truth beside it for a replay's 3D scene
-        (the arms every time; the fragments at a new look, kept by the reader until the next)."""
-        view = view_of(s)
+        (the arms every time; the fragments at a new look, and an arm's plan and step when they
+        changed, kept by the reader until the next)."""
+        view = view_of(s, paths_of)
         if not look:  # the same look's detections as the last view's: the reader carries them on
             del view["detections"]
         truth: dict[str, Any] = {"arms": {arm: _rounded(a.true) for arm, a in s.arms.items()}}
@@ -337,14 +344,15 @@ class TrialRecorder:
                 out.append(self._arm(s.t, name, seg, color))
         return out
 
-    def _plans(self, s: Snapshot) -> list[Any]:
-        """Each arm's plan and step, when either changed (by value: a snapshot may come pickled)."""
-        out = []
+    def _plans(self, s: Snapshot) -> dict[str, Any]:
+        """Each arm's plan and step drawn, by arm, for those where either changed (by value: a
+        snapshot may come pickled)."""
+        out = {}
         for arm, a in s.arms.items():
             last = self._sent_plans.get(arm)
             if last is None or not (_same(last[0], a.plan) and _same(last[1], a.step)):
                 self._sent_plans[arm] = (a.plan, a.step)
-                out.append(self._paths(s.t, arm, a))
+                out[arm] = self._paths(s.t, arm, a)
         return out
 
     def _fragments(self, s: Snapshot) -> list[Any]:

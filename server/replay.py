@@ -47,7 +47,7 @@ class Recording:
         schemas: dict[int, Schema] = {}
         topics: dict[int, Channel] = {}
         decode: dict[int, Any] = {}
-        carried: dict[str, Any] = {"detections": [], "fragments": [], "cloud": None}
+        carried: dict[str, Any] = {"detections": [], "fragments": [], "cloud": None, "paths": {}}
         with open(path, "rb") as f:
             try:
                 for record in StreamReader(f, skip_magic=False).records:
@@ -79,7 +79,13 @@ class Recording:
             for key in ("fragments", "cloud"):
                 truth.setdefault(key, carried[key])
                 carried[key] = truth[key]
-            self.times.append(t)
+            # and an arm's plan and step only when they changed
+            paths = carried["paths"]
+            for arm, now in view.get("arms_now", {}).items():
+                if "plan" in now:
+                    paths[arm] = (now["plan"], now.get("step"))
+                now["plan"], now["step"] = paths.get(arm, (None, None))
+            self.times.append(float(view["t"]) if view.get("t") is not None else t)  # exact, not the log's ns
             self.views.append(view)
         elif topic in CAMERAS and decoder is not None:
             side = CAMERAS[topic]

@@ -206,3 +206,42 @@ def test_a_replay_reads_a_recording_still_being_written_or_cut_short(calibrated_
     assert cut.views == whole.views[: len(cut.views)] and cut.times == whole.times[: len(cut.times)]
     (tmp_path / "junk.mcap").write_bytes(b"not a recording")
     assert Recording(tmp_path / "junk.mcap").at(3.0)["arms_now"] == {}
+
+
+def test_a_replay_gives_at_each_recorded_time_the_snapshot_the_recorder_was_handed(calibrated_rig, tmp_path):
+    """What a view leaves out because it did not change (an arm's plan and step, a look's
+    detections and points) the replay carries on: at each recorded time its snapshot holds the
+    believed and true arms, plans, steps, detections and points of the snapshot recorded then."""
+    from autonomy.harness.snapshots import Snapshot
+    from server.replay import Recording
+
+    handed = []
+    rec = TrialRecorder(tmp_path / "r.mcap")
+    live = rec.live
+
+    def keep(msg):
+        if isinstance(msg, Snapshot):
+            handed.append(msg)
+        live(msg)
+
+    rec.live = keep  # type: ignore[method-assign]
+    run_trial(SPEC, calibrated_rig, recorder=rec)
+    rec.close()
+    replay = Recording(tmp_path / "r.mcap")
+    assert len(replay.views) == len(handed) > 20
+
+    def near(a, b):
+        return (a is None and b is None) or (a is not None and b is not None and np.allclose(a, b, atol=1e-5))
+
+    changed = 0
+    for s in handed:
+        r = replay.snapshot_at(s.t)
+        assert r.t == s.t
+        for arm, a in s.arms.items():
+            got = r.arms[arm]
+            assert near(got.true, a.true) and near(got.est, a.est) and got.mode == a.mode
+            assert near(got.plan, a.plan) and near(got.step, a.step), (s.t, arm)
+        assert [d.centroid for d in r.detections] == [d.centroid for d in s.detections or ()]
+        assert near(r.cloud, s.cloud)
+        changed += any(a.plan is not None for a in s.arms.values())
+    assert changed > 5  # plans were under way at many of the times compared

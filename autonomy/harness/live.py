@@ -115,6 +115,7 @@ class LiveFeed:
         self._image_t = -np.inf
         self._look: tuple[Any, tuple[DetectionSnapshot, ...], Array] | None = None  # the last look, what it saw
         self._fragments: dict[int, tuple[tuple[str, bytes], FragmentSnapshot]] = {}  # by id: status, pose, drawn
+        self.busy_s = 0.0  # wall seconds spent taking and publishing snapshots (what following costs)
 
     def static(self) -> StaticScene:
         """What does not move: the worksurface and receptacle, sent once."""
@@ -126,11 +127,13 @@ class LiveFeed:
         if now - self._last_wall < self.min_gap_s:
             return
         self._last_wall = now
+        t0 = time.perf_counter()
         self.publish(self.snapshot(t_sim))
+        self.busy_s += time.perf_counter() - t0
 
     def _arm(self, arm: ArmSide) -> ArmSnapshot:
         truth = self.world.truth
-        true = _segments(truth.T_world_rcm(arm), truth.joints(arm), arm, truth.grasp(arm))
+        true = np.array([[c.a, c.b] for c in truth.capsules(arm)])
         slot = self.executor.slots.get(arm)
         if slot is None:
             return ArmSnapshot(true)

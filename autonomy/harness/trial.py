@@ -107,6 +107,7 @@ class TrialResult:
     min_clearances: dict[str, float] = field(default_factory=dict)  # the least true clearance per kind [m]
     watchdog_holds: int = 0  # times the robot's watchdog held the arms (a server that went quiet)
     attempt_fragments: list[int] = field(default_factory=list)  # each attempt's true fragment id (-1: none)
+    recording_wall_s: float = 0.0  # wall seconds the recorder's feed and events took inside the trial
 
     def attempt_rows(self) -> list[dict[str, Any]]:
         """Each attempt as a plain row with ``fragment_id``, the true fragment it went for (the
@@ -316,11 +317,13 @@ def _watch(
     live: Callable[[LiveMessage], None] | None,
     record: Callable[[LiveMessage], None] | None = None,
     record_image_gap_s: float = 0.0,
-) -> None:
+) -> LiveFeed | None:
     """Hold the trial to ``pace`` x the wall clock and feed ``live`` snapshots (at most
     ``LIVE_RATE_HZ`` per wall second) and ``record`` ones (``RECORD_RATE_HZ`` per trial second,
-    the same on any computer), as sim time passes."""
+    the same on any computer), as sim time passes. Returns the recorded feed (None without
+    ``record``)."""
     watchers: list[Callable[[float], None]] = []
+    recorded = None
     if pace is not None:
         watchers.append(Pacer(pace))
     for publish, rate, clock in ((live, LIVE_RATE_HZ, None), (record, RECORD_RATE_HZ, lambda: world.t)):
@@ -333,14 +336,17 @@ def _watch(
         )
         publish(feed.static())
         watchers.append(feed)
+        if publish is record:
+            recorded = feed
     if not watchers:
-        return
+        return recorded
 
     def look(t: float) -> None:
         for w in watchers:
             w(t)
 
     world.watch(look, (pace or 1.0) / LIVE_RATE_HZ)
+    return recorded
 
 
 def _monitor(world: SimWorld, executor: MPCExecutor, cfg: Config, bus: EventSink) -> SafetyMonitor | None:
@@ -436,9 +442,9 @@ def run_trial(
             stop.bind(group)
         group.halt_when(stop.is_set)  # type: ignore[attr-defined]
     if recorder is None:
-        _watch(world, executor, pace, live)
+        feed = _watch(world, executor, pace, live)
     else:
-        _watch(world, executor, pace, live, recorder.live, recorder.image_gap_s)
+        feed = _watch(world, executor, pace, live, recorder.live, recorder.image_gap_s)
     if tap is not None:
         world.tap = lambda t: tap(world, t)
     monitor = _monitor(world, executor, cfg, bus)
@@ -449,4 +455,7 @@ def run_trial(
         world.watch(None)
         if monitor is not None:
             monitor.detach()
-    return _result(spec, cfg, world, executor, labeller, summary, t_start, bound, wall0, record, stop)
+    result = _result(spec, cfg, world, executor, labeller, summary, t_start, bound, wall0, record, stop)
+    if feed is not None:
+        result.recording_wall_s = feed.busy_s + float(getattr(recorder, "emit_s", 0.0))
+    return result

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from autonomy.geometry import Array
-from autonomy.kinematics import ARMS, ArmSide, fk
+from autonomy.kinematics import ARMS, ArmSide, Capsule, fk
 from autonomy.ports import StereoFrame
 from autonomy.scene import nominal_mount
 
@@ -201,6 +201,10 @@ class Truth:
 
     def grasp(self, arm: ArmSide) -> float:
         return float(self._w._arms[arm].grasp)
+
+    def capsules(self, arm: ArmSide) -> list[Capsule]:
+        """The arm's true link capsules now (shaft, wrist, two jaws; world frame [m])."""
+        return self._w.true_capsules(arm)
 
     def fragments(self) -> list[FragmentState]:
         return list(self._w.fragments.values())

@@ -17,7 +17,7 @@ import numpy as np
 
 from autonomy.config import FaultConfig, SimConfig
 from autonomy.geometry import Array, invert, make, rot_z, transform_points
-from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, JointLimits, capsules, frames, jacobian, reach_grasp
+from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, Capsule, JointLimits, capsules, frames, jacobian, reach_grasp
 from autonomy.ports import ArmsHalted
 from autonomy.scene import (
     BRACKET_BOARD_SQUARE_M,
@@ -408,6 +408,16 @@ class SimWorld:
             self._carry(arm, posed[1])
             caps[arm] = posed[2]
         self._contacts(caps)
+
+    def true_capsules(self, arm: ArmSide) -> list[Capsule]:
+        """The arm's capsules as they truly are now (world frame [m]): the servo tick's own, when
+        the arm has not changed since (the same values as computing them again)."""
+        st = self._arms[arm]
+        q_true = self.true_joints(arm)
+        posed = self._posed.get(arm)
+        if posed is not None and posed[0] == (q_true.tobytes(), float(st.grasp), self.mounts[arm].tobytes()):
+            return posed[2]  # type: ignore[no-any-return]
+        return capsules(self.mounts[arm], q_true, arm, st.grasp)
 
     def true_joints(self, arm: ArmSide) -> Array:
         """The arm's true joints: what its cables make of its motors, and any fault of a joint."""
