@@ -247,6 +247,9 @@ class ExecutionConfig:
     estimator: str = "adjustment"  # "adjustment" (the paper's) or "calibrated" (ours)
     adjustment_alpha: float = 0.5
     step_policy: str = "fixed"  # "fixed" or "uncertainty"
+    allocation: str = (
+        "greedy"  # "greedy" (the paper's left-most / right-most) or "planned" (the split that ends soonest)
+    )
     step_sigma_m: float = 0.0005
     min_step_m: float = 0.01
     via_tol_m: float = 0.002
@@ -336,6 +339,8 @@ class ExecutionConfig:
             )
         if self.estimator not in ("adjustment", "calibrated"):
             raise ValueError(f"execution.estimator must be 'adjustment' or 'calibrated', not {self.estimator!r}")
+        if self.allocation not in ("greedy", "planned"):
+            raise ValueError(f"execution.allocation must be 'greedy' or 'planned', not {self.allocation!r}")
         if self.step_policy not in ("fixed", "uncertainty"):
             raise ValueError(f"execution.step_policy must be 'fixed' or 'uncertainty', not {self.step_policy!r}")
         if self.compute_charge not in ("measured", "fixed", "jitter"):

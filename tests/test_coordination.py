@@ -102,3 +102,68 @@ def test_the_planner_barrier_charges_the_early_arm_its_wait():
         barrier.arrive("left", 30.5)
     with pytest.raises(ValueError, match="before an arm has asked"):
         barrier.release(29.0)
+
+
+# ---- the planned allocation ----------------------------------------------------------------
+DROPS = {"left": (-0.025, -0.05, 0.03), "right": (0.025, -0.05, 0.03)}
+
+
+def _makespan(alloc, arm, pick, free, start, other_left):
+    """By brute force over every assignment of the rest to the two arms, with the shares not
+    crossing: the longer share's travel [m] when ``arm`` takes ``pick`` first from ``start``."""
+    import itertools
+
+    other = "right" if arm == "left" else "left"
+    rest = [c for c in free if c is not pick]
+    best = float("inf")
+    for side in itertools.product((arm, other), repeat=len(rest)):
+        mine = [pick] + [c for c, s in zip(rest, side) if s == arm]
+        theirs = [c for c, s in zip(rest, side) if s == other]
+        left, right = (mine, theirs) if arm == "left" else (theirs, mine)
+        if left and right and max(c.x for c in left) > min(c.x for c in right):
+            continue  # crossing shares
+        # the arm's own share: best first from here, the others from its drop point
+        own = min(alloc.cost(arm, f, start) + sum(alloc.cost(arm, c) for c in mine if c is not f) for f in mine)
+        best = min(best, max(own, other_left + sum(alloc.cost(other, c) for c in theirs)))
+    return best
+
+
+def test_the_planned_allocator_gives_the_fragment_of_the_split_that_ends_soonest():
+    """Against brute force over every non-crossing split of random scenes: the fragment given
+    leads to the least longest share (of tip travel), whichever arm asks."""
+    import numpy as np
+
+    from autonomy.execution.coordination import PlannedAllocator
+
+    rng = np.random.default_rng(4)
+    for trial in range(40):
+        n = int(rng.integers(2, 8))
+        free = [Candidate(k, float(x), float(y)) for k, (x, y) in enumerate(rng.uniform(-0.1, 0.1, (n, 2)))]
+        alloc = PlannedAllocator(DROPS)
+        arm = "left" if trial % 2 else "right"
+        start = tuple(rng.uniform(-0.05, 0.05, 3))
+        pick = alloc.request(arm, free, 0.0, start)
+        best = min(_makespan(alloc, arm, c, free, start, 0.0) for c in free)
+        assert _makespan(alloc, arm, pick, free, start, 0.0) == pytest.approx(best, abs=1e-9)
+
+
+def test_the_planned_allocator_never_reaches_across_the_other_arms_share_and_alone_takes_the_best_first():
+    from autonomy.execution.coordination import PlannedAllocator
+
+    row = [Candidate(k, x, 0.03) for k, x in enumerate((-0.08, -0.05, -0.02, 0.01, 0.04, 0.07))]
+    alloc = PlannedAllocator(DROPS)
+    a = alloc.request("left", row, 0.0, (-0.06, 0.0, 0.05))
+    b = alloc.request("right", row, 0.0, (0.06, 0.0, 0.05))
+    assert a.x < b.x  # each on its own side
+    # One arm alone: the fragment it takes first is the one that saves most from where it is
+    # (every later one starts from its drop point, so only the first is a choice).
+    alone = PlannedAllocator(DROPS, arms=("left",))
+    here = (0.07, 0.03, 0.02)
+    first = alone.request("left", row, 0.0, here)
+    assert first.index == min(row, key=lambda c: alone.cost("left", c, here) - alone.cost("left", c)).index
+    with pytest.raises(ValueError, match="allocation"):
+        from dataclasses import replace
+
+        from autonomy.config import ExecutionConfig
+
+        replace(ExecutionConfig(), allocation="random")

@@ -260,3 +260,43 @@ def test_jaws_that_close_into_the_other_arm_are_halted_by_the_monitor():
     r = run_trial(TrialSpec(2, 2, 10, "paper", ("sim.scene.layout=packed", "execution.compute_charge=fixed")), calib)
     assert [c for c in r.contacts if c["kind"] == "arm"] == [] and r.min_clearances["arm"] > 0
     assert any(type(e).__name__ == "SafetyTripped" and e.kind == "arm" for e in r.events)  # it was the monitor
+
+
+def test_the_planned_bound_is_the_best_split_and_order_and_a_planned_trial_reports_it(calibrated_rig):
+    """The planned bound against brute force: every assignment of the fragments to the arms and
+    every order of each share, timed with the bound's own table; with any split it is at most
+    the non-crossing one; a trial with ``execution.allocation=planned`` reports that bound."""
+    import itertools
+
+    from autonomy.harness.lower_bound import _cycles, planned_lower_bound
+    from autonomy.kinematics import ARMS
+    from autonomy.sim.world import SimWorld
+
+    spec = TrialSpec(2, 4, 7, "fast", ("execution.allocation=planned", "execution.compute_charge=fixed"))
+    cfg = spec.config()
+    world = SimWorld(cfg.sim, seed=spec.seed, faults=cfg.faults)
+    frags, cost, home_s = _cycles(world, ARMS, cfg.execution)
+
+    def share(arm, order):
+        if not order:
+            return home_s[(arm, -1)]
+        t, prev = 0.0, -1
+        for k in order:
+            t, prev = t + cost[(arm, prev, k)], k
+        return t + home_s[(arm, prev)]
+
+    brute = min(
+        max(
+            min(share("left", p) for p in itertools.permutations(a)),
+            min(share("right", p) for p in itertools.permutations(b)),
+        )
+        for side in itertools.product((0, 1), repeat=len(frags))
+        for a, b in [(tuple(k for k, s in zip(frags, side) if s == 0), tuple(k for k, s in zip(frags, side) if s == 1))]
+    )
+    anyway = planned_lower_bound(world, ARMS, cfg.execution, crossing=True)
+    assert anyway == pytest.approx(brute, abs=1e-9)
+    uncrossed = planned_lower_bound(world, ARMS, cfg.execution)
+    assert anyway <= uncrossed + 1e-12
+    m = run_trial(spec, calibrated_rig).metrics()
+    assert m["motion_lower_bound_s"] == pytest.approx(uncrossed, abs=1e-4)
+    assert m["fragments_removed"] == 4 and m["collisions"] == 0

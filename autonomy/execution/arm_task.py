@@ -26,7 +26,7 @@ from autonomy.events import AttemptEnded, BackedOff, EventSink, NullSink, StageE
 from autonomy.execution.coordination import Candidate, FragmentAllocator, ReceptacleToken
 from autonomy.execution.poses import drop_pose, grasp_poses, home_pose
 from autonomy.geometry import Array, pose_error
-from autonomy.kinematics import ArmSide, JointLimits
+from autonomy.kinematics import ArmSide, JointLimits, fk
 from autonomy.perception.fragments import FragmentDetection
 from autonomy.planning.collision import Box
 from autonomy.scene import Receptacle
@@ -237,7 +237,8 @@ class ArmTaskMachine:
 
     def _fetch(self, b: Beliefs) -> Intent | None:
         cands = [Candidate(i, float(d.centroid[0]), float(d.centroid[1])) for i, d in enumerate(b.fragments)]
-        pick = self.allocator.request(self.arm, cands, b.t)
+        tip = (self.T_world_rcm @ fk(b.q, self.arm))[:3, 3]
+        pick = self.allocator.request(self.arm, cands, b.t, tuple(float(v) for v in tip))
         if pick is None:
             if self.stage == "idle":
                 return Wait("idle", "idle")

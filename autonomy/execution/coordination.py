@@ -3,7 +3,9 @@ receptacle token (the centralized planner's barrier is in ``autonomy.execution.a
 
 The allocator is greedy, as in the paper: the left arm is given the left-most fragment no arm
 holds, the right arm the right-most, one fragment per arm at a time, so that the arms work
-their own sides and cross as little as possible. Only one arm at a time may move to the
+their own sides and cross as little as possible. ``PlannedAllocator`` (ours) instead gives the
+fragment with which the split of all that is left ends soonest (an assignment of the fragments
+to the arms by their tip travel, searched whole). Only one arm at a time may move to the
 receptacle: it must hold the token, and an arm that waits for it has the wait recorded.
 Both are plain objects driven by the executor (no threads), with a lock so that a console
 callback may query them safely.
@@ -11,10 +13,12 @@ callback may query them safely.
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from autonomy.config import ExecutionConfig
 from autonomy.events import (
     EventSink,
     FragmentAllocated,
@@ -24,6 +28,7 @@ from autonomy.events import (
     TokenReleased,
 )
 from autonomy.kinematics import ARMS, ArmSide
+from autonomy.scene import Receptacle
 
 
 @dataclass(frozen=True)
@@ -49,6 +54,7 @@ class FragmentAllocator:
         self._failures: list[tuple[float, float]] = []
         self.same_m = same_m
         self.attempts_per_spot = attempts_per_spot
+        self._since: dict[ArmSide, float] = {}  # when each arm was given the fragment it holds [s]
         self._lock = threading.Lock()
 
     def _near(self, a: Candidate, x: float, y: float) -> bool:
@@ -76,11 +82,14 @@ class FragmentAllocator:
         with self._lock:
             return self._held.get(arm)
 
-    def request(self, arm: ArmSide, fragments: Sequence[Candidate], t: float) -> Candidate | None:
+    def request(
+        self, arm: ArmSide, fragments: Sequence[Candidate], t: float, at: Sequence[float] | None = None
+    ) -> Candidate | None:
         """The fragment for ``arm`` among the current detections (None when none is free).
 
         An arm that already holds a fragment keeps it (it is returned again); fragments held by
-        the other arm, and places given up, are not offered.
+        the other arm, and places given up, are not offered. ``at``: the arm's jaw tip now
+        (world [m]), for an allocator that weighs the travel.
         """
         if arm not in ARMS:
             raise ValueError(f"unknown arm {arm!r}: choose 'left' or 'right'")
@@ -90,11 +99,16 @@ class FragmentAllocator:
         free = self.free(arm, fragments)
         if not free:
             return None
-        pick = min(free, key=lambda c: c.x) if arm == "left" else max(free, key=lambda c: c.x)
+        pick = self._pick(arm, free, t, at)
         with self._lock:
             self._held[arm] = pick
+            self._since[arm] = t
         self._sink.emit(FragmentAllocated(t, arm, pick.index, pick.x, pick.y))
         return pick
+
+    def _pick(self, arm: ArmSide, free: list[Candidate], t: float, at: Sequence[float] | None) -> Candidate:
+        """The paper's rule: the left arm's left-most, the right arm's right-most."""
+        return min(free, key=lambda c: c.x) if arm == "left" else max(free, key=lambda c: c.x)
 
     def release(self, arm: ArmSide, t: float, removed: bool) -> None:
         """The arm is done with its fragment: removed, or given back (an attempt failed there)."""
@@ -105,6 +119,94 @@ class FragmentAllocator:
             if not removed:
                 self._failures.append((c.x, c.y))
         self._sink.emit(FragmentReleased(t, arm, c.index, removed))
+
+
+class PlannedAllocator(FragmentAllocator):
+    """Gives ``arm`` the fragment with which everything left is cleared soonest.
+
+    Each fragment's cost to an arm is its tip's travel [m]: from where it is (the first) or from
+    its drop point over the receptacle (every later one) to over the fragment, and on to its
+    drop point, plus the same descent and lift for all. Every split of the free fragments into a
+    left and a right share (never crossing: arms that reach past each other wait on each other)
+    is weighed, with the other arm's fragment under way counted as its travel not yet done (by
+    the time it has held it, at the pace its earlier fragments went), and ``arm`` takes the
+    fragment of its share that saves most by being first, of the split whose longer share is
+    the shortest (ties: the least travel in all, then the paper's rule).
+    """
+
+    def __init__(
+        self,
+        drops: dict[ArmSide, tuple[float, float, float]],
+        arms: Sequence[ArmSide] = ARMS,
+        sink: EventSink | None = None,
+        same_m: float = 0.006,
+        attempts_per_spot: int = 3,
+        fixed_m: float = 0.064,
+    ) -> None:
+        super().__init__(sink, same_m, attempts_per_spot)
+        self.drops = drops
+        self.arms = tuple(arms)
+        self.fixed_m = fixed_m  # the descent, lift and the jaws' time, as tip travel [m]: the same for every fragment
+        self._cost: dict[ArmSide, float] = {}  # the travel of the fragment each arm holds [m]
+        self._pace: list[float] = [0.0, 0.0]  # seconds and metres of fragments done
+
+    def cost(self, arm: ArmSide, c: Candidate, start: Sequence[float] | None = None) -> float:
+        """Tip travel for ``arm`` to take ``c`` and drop it [m], from ``start`` (default: its drop point)."""
+        d = self.drops[arm]
+        p = d if start is None else start
+        z = 0.0  # fragments lie on the surface; the heights' differences are alike for all
+        return math.dist(p, (c.x, c.y, z)) + math.dist((c.x, c.y, z), d) + self.fixed_m
+
+    def _remaining(self, other: ArmSide, t: float) -> float:
+        """The other arm's travel still to go on the fragment it holds [m]."""
+        c = self._held.get(other)
+        if c is None:
+            return 0.0
+        total = self._cost.get(other, self.cost(other, c))
+        seconds, metres = self._pace
+        if metres <= 0 or seconds <= 0:
+            return total / 2  # no pace known yet: half done, on average
+        return max(total - (t - self._since.get(other, t)) * metres / seconds, 0.0)
+
+    def _pick(self, arm: ArmSide, free: list[Candidate], t: float, at: Sequence[float] | None) -> Candidate:
+        others = [a for a in self.arms if a != arm]
+        with self._lock:
+            rem = {o: self._remaining(o, t) for o in others}
+        first = {c.index: self.cost(arm, c, at) for c in free}
+        later = {(a, c.index): self.cost(a, c) for a in (arm, *others) for c in free}
+        greedy = super()._pick(arm, free, t, at)
+
+        def share(block: list[Candidate]) -> tuple[float, Candidate]:
+            """This arm's time for a block, taking first the fragment that saves most from here."""
+            f = min(block, key=lambda c: (first[c.index] - later[(arm, c.index)], c is not greedy))
+            return first[f.index] + sum(later[(arm, c.index)] for c in block if c is not f), f
+
+        if not others:  # one arm: the order matters only for the first (from here)
+            return share(free)[1]
+        o = others[0]
+        row = sorted(free, key=lambda c: c.x)  # the arms' shares never cross: the left arm's all left of the right's
+        best: tuple[tuple[float, float, bool], Candidate] | None = None
+        for k in range(len(row) + 1):
+            mine_block, their_block = (row[:k], row[k:]) if arm == "left" else (row[k:], row[:k])
+            if not mine_block:
+                continue
+            mine, pick = share(mine_block)
+            theirs = rem[o] + sum(later[(o, c.index)] for c in their_block)
+            score = (round(max(mine, theirs), 9), round(mine + theirs, 9), pick is not greedy)
+            if best is None or score < best[0]:
+                best = (score, pick)
+        assert best is not None
+        with self._lock:
+            self._cost[arm] = first[best[1].index]
+        return best[1]
+
+    def release(self, arm: ArmSide, t: float, removed: bool) -> None:
+        with self._lock:
+            since, cost = self._since.get(arm), self._cost.pop(arm, None)
+        if removed and since is not None and cost is not None and t > since:
+            self._pace[0] += t - since
+            self._pace[1] += cost
+        super().release(arm, t, removed)
 
 
 class ReceptacleToken:
@@ -146,3 +248,16 @@ class ReceptacleToken:
                 raise ValueError(f"the {arm} arm does not hold the receptacle token (holder: {self._holder})")
             self._holder = None
         self._sink.emit(TokenReleased(t, arm))
+
+
+def allocator_for(
+    cfg: ExecutionConfig, receptacle: Receptacle, arms: Sequence[ArmSide], sink: EventSink | None = None
+) -> FragmentAllocator:
+    """The configured allocator: the paper's greedy one, or ``planned`` with each arm's drop point
+    (its side of the receptacle, as ``autonomy.execution.poses.drop_pose`` puts it)."""
+    if cfg.allocation == "greedy":
+        return FragmentAllocator(sink, attempts_per_spot=cfg.attempts_per_spot)
+    cx, cy = receptacle.centre
+    z = receptacle.wall_height + cfg.drop_above_walls_m
+    drops = {arm: (cx + (-cfg.drop_offset_m if arm == "left" else cfg.drop_offset_m), cy, z) for arm in ARMS}
+    return PlannedAllocator(drops, arms, sink, attempts_per_spot=cfg.attempts_per_spot)

@@ -34,11 +34,11 @@ from autonomy.events import (
 )
 from autonomy.execution.arm_task import ArmTaskMachine, Attempt
 from autonomy.execution.charges import ComputeCharges
-from autonomy.execution.coordination import FragmentAllocator, ReceptacleToken
+from autonomy.execution.coordination import ReceptacleToken, allocator_for
 from autonomy.execution.mpc import ExecutionSummary, MPCExecutor
 from autonomy.harness.labelling import FAILURE_MODES, Failure, TruthLabeller
 from autonomy.harness.live import LiveFeed, Pacer
-from autonomy.harness.lower_bound import motion_lower_bound
+from autonomy.harness.lower_bound import motion_lower_bound, planned_lower_bound
 from autonomy.harness.snapshots import LiveMessage
 from autonomy.kinematics import ARMS, ArmSide, reach_grasp
 from autonomy.perception.calibration import CalibrationError, StereoCalibration
@@ -288,7 +288,7 @@ def _brain(
         calibrated = replace(cfg.execution, estimator="calibrated")
         estimators = {arm: Shadowed(est, make_estimator(arm, calib, calibrated)) for arm, est in estimators.items()}
     perception = Perception(calib, cfg.perception, world.scene.receptacle)
-    allocator = FragmentAllocator(bus, attempts_per_spot=cfg.execution.attempts_per_spot)
+    allocator = allocator_for(cfg.execution, world.scene.receptacle, active, bus)
     token = ReceptacleToken(bus)
     machines = {
         arm: ArmTaskMachine(arm, calib.T_world_rcm[arm], world.scene.receptacle, allocator, token, cfg.execution, bus)
@@ -435,7 +435,9 @@ def run_trial(
     executor = _brain(world, calib, cfg, active, bus, supervisor)
     if supervisor is not None and hasattr(supervisor, "bind"):  # a changing supervision records its changes
         supervisor.bind(bus, world.clock)
-    bound = motion_lower_bound(world, active, cfg.execution)
+    # the bound of the allocation the profile uses: the paper's greedy one, or the best split
+    lower_bound = planned_lower_bound if cfg.execution.allocation == "planned" else motion_lower_bound
+    bound = lower_bound(world, active, cfg.execution)
     if stop is not None:  # polled by the servo at every tick: a stop halts the arms there
         group = world.arm_group()
         if hasattr(stop, "bind"):  # a channel that also holds the arms itself (a server's watchdog)

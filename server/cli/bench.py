@@ -19,6 +19,7 @@ BENCHMARKS = (
     "fidelity",
     "recording",
     "sweep",
+    "bound",
 )  # each bench/<name>.py has main(argv)
 
 
