@@ -1,13 +1,16 @@
 """API benchmark: status and events latency under 50 concurrent clients while a trial runs,
 and how much the trial slows under that load.
 
-    debride bench api [--clients N] [--seed S] [--json]
+    debride bench api [--clients N] [--period S] [--seed S] [--json]
 
 One run, side by side: the same trial (fixed compute charges, so the robot's work is the same)
 runs once with nobody asking and once while N clients poll ``GET /api/trials/{id}`` and
-``GET /api/trials/{id}/events?after=...`` as fast as answers come. Figures: p50 and p99 latency
-per endpoint, requests served, and the trial's wall time under load over its time alone.
-The server is a real ``debride serve`` in its own process, on a free port.
+``GET /api/trials/{id}/events?after=...``, each every ``--period`` seconds (0.5 s by default,
+as the console's page does; 0: as fast as answers come, a stress test whose latency is the
+number of clients over the server's throughput). Figures: p50 and p99 latency per endpoint,
+requests served, and the trial's wall time under load over its time alone. The server is a
+real ``debride serve`` in its own process, on a free port. Targets (issue: speed): status and
+events p99 at most 50 ms under 50 polling clients, the trial at most 1.2x slower.
 """
 
 from __future__ import annotations
@@ -143,9 +146,13 @@ def _run_trial(server: ServerProcess, seed: int) -> tuple[int, float]:
     return tid, time.time()
 
 
-def _client(server: ServerProcess, tid: int, stop: threading.Event, out: dict[str, list[float]]) -> None:
+def _client(
+    server: ServerProcess, tid: int, stop: threading.Event, out: dict[str, list[float]], period: float, phase: float
+) -> None:
     last = 0
+    stop.wait(phase)  # the clients' polls spread over the period, as pages opened at different times
     while not stop.is_set():
+        round_start = time.perf_counter()
         t0 = time.perf_counter()
         server.call("GET", f"/api/trials/{tid}", token="researcher")
         out["status"].append(time.perf_counter() - t0)
@@ -153,9 +160,11 @@ def _client(server: ServerProcess, tid: int, stop: threading.Event, out: dict[st
         _, page = server.call("GET", f"/api/trials/{tid}/events?after={last}&limit=200", token="researcher")
         out["events"].append(time.perf_counter() - t0)
         last = int(page.get("last_seq", last)) if isinstance(page, dict) else last
+        if period > 0:
+            stop.wait(max(period - (time.perf_counter() - round_start), 0.0))
 
 
-def run(seed: int = 0, clients: int = 50, calibration: Path | None = None) -> dict[str, object]:
+def run(seed: int = 0, clients: int = 50, calibration: Path | None = None, period: float = 0.5) -> dict[str, object]:
     with tempfile.TemporaryDirectory() as d:
         server = ServerProcess(Path(d), calibration).start()
         try:
@@ -170,7 +179,10 @@ def run(seed: int = 0, clients: int = 50, calibration: Path | None = None) -> di
             stop = threading.Event()
             lat: dict[str, list[float]] = {"status": [], "events": []}
             threads = [
-                threading.Thread(target=_client, args=(server, tid, stop, lat), daemon=True) for _ in range(clients)
+                threading.Thread(
+                    target=_client, args=(server, tid, stop, lat, period, period * k / clients), daemon=True
+                )
+                for k in range(clients)
             ]
             for th in threads:
                 th.start()
@@ -183,7 +195,12 @@ def run(seed: int = 0, clients: int = 50, calibration: Path | None = None) -> di
     t_alone = float(alone["metrics"]["wall_seconds"])  # type: ignore[index]
     t_loaded = float(loaded["metrics"]["wall_seconds"])  # type: ignore[index]
     same = alone["metrics"]["sim_seconds"] == loaded["metrics"]["sim_seconds"]  # type: ignore[index]
-    out: dict[str, object] = {"clients": clients, "trial_alone_s": t_alone, "trial_loaded_s": t_loaded}
+    out: dict[str, object] = {
+        "clients": clients,
+        "period_s": period,
+        "trial_alone_s": t_alone,
+        "trial_loaded_s": t_loaded,
+    }
     out["slowdown"] = t_loaded / t_alone
     out["same_trial"] = bool(same)
     for k, v in lat.items():
@@ -196,7 +213,9 @@ def run(seed: int = 0, clients: int = 50, calibration: Path | None = None) -> di
 
 def report(r: dict[str, object]) -> str:
     lines = [
-        f"API under load: {r['clients']} clients polling while a trial runs (on the same 2 cores as the server and the trial)"
+        f"API under load: {r['clients']} clients polling"
+        + (f" every {r['period_s']:g} s" if r["period_s"] else " as fast as answers come")
+        + " while a trial runs (on the same 2 cores as the server and the trial)"
     ]
     for k in ("status", "events"):
         lines.append(
@@ -206,18 +225,23 @@ def report(r: dict[str, object]) -> str:
         f"  trial wall time: alone {r['trial_alone_s']:.1f} s, under load {r['trial_loaded_s']:.1f} s"
         f" ({r['slowdown']:.2f}x); same trial both times: {'yes' if r['same_trial'] else 'NO'}"
     )
+    ok = max(r["status_p99_ms"], r["events_p99_ms"]) <= 50 and r["slowdown"] <= 1.2  # type: ignore[operator]
+    lines.append(f"targets: p99 <= 50 ms and the trial <= 1.2x slower: {'met' if ok else 'NOT met'}")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     p = parser("debride bench api", __doc__)
     p.add_argument("--clients", type=int, default=50, help="concurrent clients (default 50)")
+    p.add_argument("--period", type=float, default=0.5, help="seconds between a client's polls (default 0.5; 0: none)")
     p.add_argument("--calibration", help="calibration file (default out/calibration.json; made if missing)")
     a = p.parse_args(argv)
     if a.clients < 1:
         p.error("--clients must be at least 1")
+    if not 0 <= a.period <= 60:
+        p.error("--period must be 0 to 60 seconds")
     started = time.time()
-    r = run(a.seed, a.clients, Path(a.calibration) if a.calibration else None)
+    r = run(a.seed, a.clients, Path(a.calibration) if a.calibration else None, a.period)
     return finish(report(r), r, a.json, started)
 
 

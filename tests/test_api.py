@@ -198,6 +198,8 @@ def test_people_label_failures_and_note_a_trial(server):
     status, created = server.call("POST", "/api/trials", {"arms": 1, "fragments": 0, "seed": 2})
     tid = created["id"]  # type: ignore[index]
     server.wait_for(tid, ("done", "failed"))
+    before = server.call("GET", f"/api/trials/{tid}", token=RE)[1]  # read, and so kept by the read cache
+    assert (before["note"], before["notes"], before["labels"]) == (None, 0, [])  # type: ignore[index]
     status, label = server.call(
         "POST",
         f"/api/trials/{tid}/labels",
@@ -212,6 +214,9 @@ def test_people_label_failures_and_note_a_trial(server):
     assert server.call("POST", f"/api/trials/{tid}/notes", {"text": ""})[0] == 422
     _, notes = server.call("GET", f"/api/trials/{tid}/notes", token=RE)
     assert [n["text"] for n in notes["notes"]] == ["lighting changed at 2 s"]  # type: ignore[index]
+    # A write through the API is seen at once by the next read (the cache does not hide it).
+    after = server.call("GET", f"/api/trials/{tid}", token=RE)[1]
+    assert (after["note"], after["notes"], after["labels"]) == ("lighting changed at 2 s", 1, ["grasp_failure"])  # type: ignore[index]
     status, failures_csv = server.call("GET", f"/api/export/failures.csv?trials={tid}", token=RE)
     assert "seen on video" in str(failures_csv) and ",person,operator," in str(failures_csv)
 

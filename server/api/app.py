@@ -20,7 +20,9 @@ from fastapi.staticfiles import StaticFiles
 from server.api import auth, scene_door
 from server.api.auth import Tokens, load_or_create_tokens
 from server.api.guard import MAX_BODY, Guard
+from server.api.read_cache import ReadCache
 from server.api.routes import arms, console, exports, labels, supervision, trials
+from server.api.routes.common import annotated
 from server.api.scene_door import Door
 from server.api.schemas import Message
 from server.channel import WATCHDOG_S
@@ -55,6 +57,7 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         engine, factory = open_db(cfg.db)  # migrations applied at start-up
         app.state.factory = factory
+        app.state.reads = ReadCache(factory, annotated)  # what many pages poll, read once per 0.1 s
         app.state.worker = TrialWorker(
             factory, cfg.db, cfg.calibration, watchdog_s=cfg.watchdog_s, deadman_s=cfg.deadman_s
         )
@@ -93,6 +96,7 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
         role_of=lambda token: app.state.tokens.role_of(token),
         hosts=cfg.hosts,
         max_body=cfg.max_body,
+        on_write=lambda: getattr(app.state, "reads", None) and app.state.reads.clear(),
     )
     for router in ROUTERS:
         app.include_router(router)

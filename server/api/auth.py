@@ -73,7 +73,9 @@ _bearer = HTTPBearer(auto_error=False)
 def require(*roles: str) -> Callable[..., str]:
     """A dependency that lets through only requests whose bearer token has one of ``roles``."""
 
-    def check(request: Request, cred: HTTPAuthorizationCredentials | None = Depends(_bearer)) -> str:
+    # async: a token's check is a comparison, and a sync dependency would cost every request a
+    # hop through the thread pool
+    async def check(request: Request, cred: HTTPAuthorizationCredentials | None = Depends(_bearer)) -> str:
         if cred is None or cred.scheme.lower() != "bearer":
             raise HTTPException(401, "a bearer token is needed", headers={"WWW-Authenticate": "Bearer"})
         role = request.app.state.tokens.role_of(cred.credentials)

@@ -37,6 +37,9 @@ class _TooLarge(Exception):
     pass
 
 
+READ_METHODS = ("GET", "HEAD", "OPTIONS")
+
+
 class Guard:
     """``role_of(token)``: the role of a bearer token, or None. ``hosts``: the Host names this
     server answers to (None: any)."""
@@ -47,8 +50,10 @@ class Guard:
         role_of: Callable[[str], str | None],
         hosts: Iterable[str] | None = None,
         max_body: int = MAX_BODY,
+        on_write: Callable[[], None] | None = None,
     ) -> None:
         self.app, self.role_of, self.max_body = app, role_of, max_body
+        self.on_write = on_write  # told as a request that may write (not GET, HEAD or OPTIONS) answers
         self.hosts = None if hosts is None else {h.lower() for h in hosts}
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -102,6 +107,8 @@ class Guard:
                 return
             if message["type"] == "http.response.start":
                 started = True
+                if self.on_write is not None and scope["method"] not in READ_METHODS:
+                    self.on_write()  # before the answer leaves: the writer's next read sees its change
                 present = {k.lower() for k, _ in message.get("headers", [])}
                 message["headers"] = list(message.get("headers", [])) + [h for h in HEADERS if h[0] not in present]
             await send(message)

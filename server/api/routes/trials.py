@@ -11,12 +11,14 @@ from typing import Any, Literal
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import FileResponse, StreamingResponse
 from sqlalchemy import select
+from starlette.concurrency import run_in_threadpool
 
 from autonomy.harness.trial import TrialSpec
 from server.api.auth import OPERATE, READ
 from server.api.routes.common import After, TrialId, annotated, events_after, trial_or_404, trial_out, worker_of
 from server.api.schemas import (
     EventList,
+    EventOut,
     Message,
     SceneReplayBody,
     SceneReplayOut,
@@ -62,10 +64,15 @@ def list_trials(
 
 
 @router.get("/api/trials/{trial_id}", response_model=TrialOut, responses={404: {"model": Message}})
-def get_trial(trial_id: TrialId, request: Request, _role: str = Depends(READ)) -> TrialOut:
-    t = trial_or_404(request, trial_id)
-    with request.app.state.factory() as s:
-        return annotated(s, [t])[0]
+async def get_trial(trial_id: TrialId, request: Request, _role: str = Depends(READ)) -> TrialOut:
+    """The trial now (at most 0.1 s old: many pages poll it; ``server.api.read_cache``)."""
+    reads = request.app.state.reads
+    fresh, out = reads.peek_trial(trial_id)
+    if not fresh:
+        out = await run_in_threadpool(reads.trial, trial_id)
+    if out is None:
+        raise HTTPException(404, f"no trial {trial_id}")
+    return out  # type: ignore[no-any-return]
 
 
 @router.get(
@@ -153,15 +160,26 @@ def cancel_trial(trial_id: TrialId, request: Request, _role: str = Depends(OPERA
 
 
 @router.get("/api/trials/{trial_id}/events", response_model=EventList, responses={404: {"model": Message}})
-def trial_events(
+async def trial_events(
     trial_id: TrialId,
     request: Request,
     after: After = 0,
     limit: int = Query(1000, ge=1, le=10000),
     _role: str = Depends(READ),
 ) -> EventList:
-    trial_or_404(request, trial_id)
-    events = events_after(request, trial_id, after, limit)
+    """Events after ``after``, in order (pollers that keep up are answered from the newest
+    events kept in memory, read at most 0.1 s ago)."""
+    reads = request.app.state.reads
+    known, out = reads.peek_trial(trial_id)
+    events = reads.peek_events(trial_id, after, limit) if known and out is not None else None
+    if events is None:
+
+        def read() -> list[EventOut]:
+            if reads.trial(trial_id) is None:
+                raise HTTPException(404, f"no trial {trial_id}")
+            return reads.events(trial_id, after, limit, lambda a, n: events_after(request, trial_id, a, n))  # type: ignore[no-any-return]
+
+        events = await run_in_threadpool(read)
     return EventList(trial_id=trial_id, events=events, last_seq=events[-1].seq if events else after)
 
 
