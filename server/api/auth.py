@@ -11,7 +11,7 @@ import json
 import os
 import secrets
 import stat
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,7 +70,7 @@ def load_or_create_tokens(path: Path | str, say: Callable[[str], None] = print) 
 _bearer = HTTPBearer(auto_error=False)
 
 
-def require(*roles: str) -> Callable[..., str]:
+def require(*roles: str) -> Callable[..., Awaitable[str]]:
     """A dependency that lets through only requests whose bearer token has one of ``roles``."""
 
     # async: a token's check is a comparison, and a sync dependency would cost every request a
