@@ -347,7 +347,7 @@ class TrialRecorder:
     def _plans(self, s: Snapshot) -> dict[str, Any]:
         """Each arm's plan and step drawn, by arm, for those where either changed (by value: a
         snapshot may come pickled)."""
-        out = {}
+        out: dict[str, Any] = {}
         for arm, a in s.arms.items():
             last = self._sent_plans.get(arm)
             if last is None or not (_same(last[0], a.plan) and _same(last[1], a.step)):
