@@ -1,12 +1,13 @@
 """Perception benchmark over seeded scenes, scored against the sim's truth.
 
-    debride bench perception [--seed S] [--n N] [--json]
+    debride bench perception [--seed S] [--n N] [--held-out H] [--json]
 
 Per scene: fragments detected (recall, precision, touching pairs split, centroid error against
 the true top-face centroid), both grippers posed in view (position and orientation error), a
 pickup check with a fragment held and one with nothing held, and the time perception takes for
 fragments plus both grippers on one 1280x960 stereo pair (one core). Scenes cycle through the
-layouts: random (separated), packed (touching pairs) and edge.
+layouts: random (separated), packed (touching pairs) and edge. The tuning scenes come from
+``--seed``; ``--held-out`` more from seed 10,000, never tuned on, are scored and reported apart.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from autonomy.sim.world import SimWorld
 from bench.common import finish, parser, say
 
 LAYOUTS = ("random", "random", "random", "packed", "edge")
+HELD_OUT = 10_000  # the held-out scenes' seed
 MATCH_M = 0.005  # a detection within 5 mm of a true fragment counts as finding it
 TARGETS = {
     "recall_separated": 1.0,
@@ -254,12 +256,18 @@ def report(r: dict[str, object]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = parser("debride bench perception", __doc__)
     p.add_argument("--n", type=int, default=50, help="number of scenes (default 50)")
+    p.add_argument("--held-out", type=int, default=20, help="held-out scenes, seed 10,000 (default 20; 0: none)")
     a = p.parse_args(argv)
-    if a.n < 1:
-        p.error("--n must be at least 1")
+    if a.n < 1 or a.held_out < 0:
+        p.error("--n must be at least 1 and --held-out at least 0")
     t0 = time.time()
     res = run(a.seed, a.n)
-    return finish(report(res), res, a.json, t0)
+    text = report(res)
+    if a.held_out:
+        held = run(HELD_OUT, a.held_out)
+        text += "\n" + report(held).replace("perception benchmark:", "held-out:", 1)
+        res = {**res, "held_out": held}
+    return finish(text, res, a.json, t0)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,9 @@
 """Planning benchmark: a seeded suite of two-arm debridement motions, every plan checked independently.
 
-    debride bench planning [--seed S] [--n N] [--json]
+    debride bench planning [--seed S] [--n N] [--held-out H] [--json]
+
+The tuning suite comes from ``--seed``; ``--held-out`` problems more from seed 10,000, never
+tuned on, are planned, checked and reported apart.
 
 The suite cycles through four kinds of problem: both jaws descending onto adjacent fragments;
 the arms crossing over towards opposite halves of the receptacle; targets at the edge of the
@@ -58,6 +61,9 @@ def _grasp(
     arm: str, T_rcm: Array, x: float, y: float, z: float, rng: np.random.Generator
 ) -> tuple[Array, Array] | None:
     return reach_grasp(arm, T_rcm, x, y, rng.uniform(0.0, np.pi), z)  # type: ignore[arg-type]
+
+
+HELD_OUT = 10_000  # the held-out suite's seed
 
 
 def make_problem(kind: str, seed: int) -> tuple[list[ArmTask], list[Box]] | None:
@@ -392,12 +398,18 @@ def report(r: dict[str, object]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = parser("debride bench planning", __doc__)
     p.add_argument("--n", type=int, default=200, help="number of problems (default 200)")
+    p.add_argument("--held-out", type=int, default=100, help="held-out problems, seed 10,000 (default 100; 0: none)")
     a = p.parse_args(argv)
-    if a.n < 1:
-        p.error("--n must be at least 1")
+    if a.n < 1 or a.held_out < 0:
+        p.error("--n must be at least 1 and --held-out at least 0")
     t0 = time.time()
     res = run(a.seed, a.n)
-    return finish(report(res), res, a.json, t0)
+    text = report(res)
+    if a.held_out:
+        held = run(HELD_OUT, a.held_out)
+        text += "\n" + report(held).replace("planning benchmark:", "held-out:", 1)
+        res = {**res, "held_out": held}
+    return finish(text, res, a.json, t0)
 
 
 if __name__ == "__main__":
