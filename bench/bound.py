@@ -9,7 +9,8 @@ fragments between the arms with each arm's share in its best order (``planned_lo
 with any split: no allocation of these moves can end sooner), and the best split whose shares
 do not cross (the one ``execution.allocation=planned`` follows), for two arms and for the left
 arm alone; then, unless ``--no-trials``, one trial of the profile per seed with each arm count,
-its time over each bound. Targets (issue: speed): the two-arm bound of a planned allocation at
+its time over each bound, and where the two-arm trials' time over the greedy bound went (the
+looks, planning, each kind of wait, movement beyond each arm's bound). Targets (issue: speed): the two-arm bound of a planned allocation at
 least 10% below the greedy one on seeds 0-9, and two arms at least 1.9x faster than one.
 Tuning seeds from ``--seeds``, held-out seeds from 10,000, reported apart. With ``--json`` the
 last line holds ``greedy_bound_s`` and ``planned_bound_s`` (two-arm means over the tuning seeds).
@@ -43,7 +44,7 @@ def seed_range(text: str) -> list[int]:
 
 def _bounds(seed: int, prof: str, fragments: int) -> dict[str, float]:
     """The three bounds for one seed's scene, two arms and one [s]."""
-    from autonomy.harness.lower_bound import motion_lower_bound, planned_lower_bound
+    from autonomy.harness.lower_bound import motion_lower_bound_clocks, planned_lower_bound
     from autonomy.harness.trial import TrialSpec, park
     from autonomy.kinematics import ARMS
     from autonomy.sim.world import SimWorld
@@ -55,23 +56,48 @@ def _bounds(seed: int, prof: str, fragments: int) -> dict[str, float]:
         for arm in ARMS:
             if arm not in arms:
                 park(world, arm)
-        out[f"greedy_{n}"] = motion_lower_bound(world, arms, cfg.execution)
+        clocks = motion_lower_bound_clocks(world, arms, cfg.execution)
+        out[f"greedy_{n}"] = max(clocks.values())
+        out[f"clocks_{n}"] = clocks  # type: ignore[assignment]
         out[f"planned_{n}"] = planned_lower_bound(world, arms, cfg.execution, crossing=True)
         out[f"uncrossed_{n}"] = planned_lower_bound(world, arms, cfg.execution)
     return out
 
 
-def _trials(seed: int, prof: str, fragments: int, calib: Any) -> dict[str, float]:
-    """One trial of the profile with each arm count: its trial seconds, and the bound it used."""
+def _trials(seed: int, prof: str, fragments: int, calib: Any) -> dict[str, Any]:
+    """One trial of the profile with each arm count: its trial seconds, the bound it used, and
+    each arm's time by kind (waiting by what it waited for)."""
     from autonomy.harness.trial import TrialSpec, run_trial
 
-    out: dict[str, float] = {}
+    out: dict[str, Any] = {}
     for n in (2, 1):
         r = run_trial(TrialSpec(n, fragments, seed, prof, ("execution.compute_charge=fixed",)), calib)
         out[f"trial_{n}"] = r.sim_seconds
         out[f"removed_{n}"] = r.fragments_removed
-        out["allocation"] = r.config.execution.allocation  # type: ignore[assignment]
+        out[f"bound_used_{n}"] = r.motion_lower_bound_s
+        out[f"accounts_{n}"] = {
+            arm: {"perception": a.perception, "planning": a.planning, "movement": a.movement, "waits": dict(a.waits)}
+            for arm, a in r.summary.accounts.items()
+        }
+        out["allocation"] = r.config.execution.allocation
     return out
+
+
+def gap_parts(row: dict[str, Any], n: int) -> dict[str, float]:
+    """Where a trial's time over its greedy bound went [s], averaged over its arms: the looks,
+    the planning, each kind of wait, movement beyond each arm's own bound, less the bound's own
+    idle (the time an arm of the bound stands done before the other). Sums to trial - bound."""
+    accounts, clocks, bound = row[f"accounts_{n}"], row[f"clocks_{n}"], row[f"greedy_{n}"]
+    parts: dict[str, float] = {}
+    for arm, a in accounts.items():
+        for key, v in (("looks", a["perception"]), ("planning", a["planning"])):
+            parts[key] = parts.get(key, 0.0) + v / len(accounts)
+        for why, v in a["waits"].items():
+            parts[f"waiting: {why}"] = parts.get(f"waiting: {why}", 0.0) + v / len(accounts)
+        extra = a["movement"] - clocks.get(arm, 0.0)
+        parts["movement beyond the bound"] = parts.get("movement beyond the bound", 0.0) + extra / len(accounts)
+    parts["the bound's own idle"] = -(bound - sum(clocks.get(arm, 0.0) for arm in accounts) / len(accounts))
+    return parts
 
 
 def _summary(rows: list[dict[str, Any]], trials: bool) -> tuple[list[str], dict[str, Any]]:
@@ -105,6 +131,15 @@ def _summary(rows: list[dict[str, Any]], trials: bool) -> tuple[list[str], dict[
         fig["over_planned"] = fig["trial_s"] / fig["planned_bound_s"]
         fig["over_greedy_1"] = fig["trial_1_s"] / fig["greedy_bound_1_s"]
         fig["over_planned_1"] = fig["trial_1_s"] / fig["planned_bound_1_s"]
+        gaps = [gap_parts(r, 2) for r in rows]
+        keys = sorted({k for g in gaps for k in g}, key=lambda k: -abs(sum(g.get(k, 0.0) for g in gaps)))
+        fig["gap_parts_s"] = {k: statistics.mean(g.get(k, 0.0) for g in gaps) for k in keys}
+        over = fig["trial_s"] - fig["greedy_bound_s"]
+        lines.append(
+            f"    two arms' time over the greedy bound, {over:.2f} s ({over / fig['greedy_bound_s']:.3f} of it), by part"
+            " (mean of the arms): "
+            + ", ".join(f"{k} {v:+.2f}" for k, v in fig["gap_parts_s"].items() if abs(v) >= 0.005)
+        )
         lines.append(
             f"    trials ({rows[0]['allocation']} allocation): two arms {fig['trial_s']:.2f} s, over the greedy bound"
             f" {fig['over_greedy']:.3f}, over the planned {fig['over_planned']:.3f}; one arm"

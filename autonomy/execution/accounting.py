@@ -28,6 +28,7 @@ class ArmAccount:
     waiting: float = 0.0
     plans: int = 0
     steps: int = 0
+    waits: dict[str, float] = field(default_factory=dict)  # the waiting [s] by what it waited for
 
     def add(self, kind: TimeKind, seconds: float) -> None:
         setattr(self, kind, getattr(self, kind) + seconds)
@@ -74,34 +75,41 @@ def charge_cycle(
         attempt = machine.attempt
         until = min(slot.busy_until if slot.busy_until is not None else t.start, t.end)
         parts: dict[str, float]
+        waits: dict[str, float] = {}  # the waiting, by what it waited for
         if arm not in ready:
-            parts = {"movement": max(until - t.start, 0.0), "waiting": t.end - max(until, t.start)}
+            parts = {"movement": max(until - t.start, 0.0)}
+            waits = {"cycle end": t.end - max(until, t.start)}  # still, until the cycle ends
         elif arm in acted:
             parts = {
                 "perception": t.sensed - t.start,
                 "planning": t.planned - t.plan_start,
                 "movement": max(until - t.planned, 0.0),
-                "waiting": (t.plan_start - t.sensed) + (t.end - max(until, t.planned)),
             }
+            waits = {"planner": t.plan_start - t.sensed, "cycle end": t.end - max(until, t.planned)}
             acc.steps += 1
             if isinstance(it, Move) and arm in travel:
                 end = slot.busy_until if slot.busy_until is not None else t.planned
                 duration = max(end - t.planned, 0.0)
                 sink.emit(StepExecuted(t.end, arm, it.stage, travel[arm], duration, t.planned))
         elif isinstance(it, Wait) or it is None:
-            parts = {"waiting": t.end - t.start}
+            parts = {}
+            waits = {it.reason if isinstance(it, Wait) else "nothing to do": t.end - t.start}
         else:  # wanted to move but got no plan this cycle, or its step would have come near the moving arm
             parts = {
                 "perception": t.sensed - t.start,
                 "planning": t.planned - t.plan_start,
-                "waiting": t.end - t.planned,
             }
+            waits = {"other arm in the way" if slot.blocked else "no plan": t.end - t.planned}
             if slot.blocked and t.end > t.planned:
                 sink.emit(ArmWaited(t.end, arm, t.end - t.planned, "other arm in the way"))
+        parts["waiting"] = sum(waits.values())  # one sum, as the accounts always added it
         for kind, sec in parts.items():
             acc.add(kind, sec)
             if attempt is not None:
                 setattr(attempt, f"{kind}_s", getattr(attempt, f"{kind}_s") + sec)
+        for why, sec in waits.items():
+            if sec > 0:
+                acc.waits[why] = acc.waits.get(why, 0.0) + sec
     for slot in slots.values():
         slot.blocked = False
 

@@ -148,6 +148,7 @@ class MPCExecutor:
         under way or waits for a person; every task is done)."""
         t0 = self.clock.now()
         ready = {arm for arm, s in self.slots.items() if not s.driver.is_moving()}
+        moving_at_start = set(self.slots) - ready
         look = self.looker.look(self.slots, ready)
         t_sensed = self.clock.now()
         self._faults(look, t_sensed)
@@ -165,7 +166,7 @@ class MPCExecutor:
         travel = self._plan_and_step(moves, look, ready) if moves else {}
         t_planned = self.clock.now()
         acted |= set(travel)
-        self.schedule.wait(self.slots, self.clock, self.cfg, self._watch)
+        self.schedule.wait(self.slots, self.clock, self.cfg, self._watch, moving_at_start)
         held = any(s.held or s.fault_question is not None for s in self.slots.values())
         busy = any(s.driver.is_moving() for s in self.slots.values())
         if held and not acted and not busy:  # every arm that could act waits for a person

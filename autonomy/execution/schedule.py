@@ -11,7 +11,7 @@ waits. Only ``Overlap`` keeps the rest of a cut plan and plans the next moves ah
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 
 from autonomy.config import ExecutionConfig
 from autonomy.execution.accounting import PlannerBarrier
@@ -36,12 +36,18 @@ class Schedule:
         clock: Clock,
         cfg: ExecutionConfig,
         watch: Callable[[], None] | None = None,
+        came_still: Collection[ArmSide] = (),
     ) -> None:
         """Let time pass until every arm is still (or the first, with ``first_still``). Each
         action's timing says when; the drivers confirm it. ``watch``: called meanwhile after
         each ``cfg.watch_period_s`` (a frame that checks the moving arms, which takes its own
-        time too), while its frame can be in before the wait would end."""
+        time too), while its frame can be in before the wait would end. ``came_still``: arms
+        that were moving when the cycle began; with ``first_still``, one of them still by now
+        ends the wait at once (it has had no look this cycle, and would otherwise stand idle
+        through the other arm's whole step)."""
         t_start = clock.now()
+        if self.first_still and any(a in slots and not slots[a].driver.is_moving() for a in came_still):
+            return
         moving = [slot for slot in slots.values() if slot.driver.is_moving()]
         if not moving:
             return

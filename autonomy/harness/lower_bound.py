@@ -19,7 +19,14 @@ from autonomy.trajectory import time_parameterize
 
 
 def motion_lower_bound(world: SimWorld, arms: tuple[ArmSide, ...], cfg: ExecutionConfig) -> float:
-    """Seconds the arms would need with perfect knowledge and no stops but at the jaws [s].
+    """Seconds the arms would need with perfect knowledge and no stops but at the jaws [s]: the
+    longest of ``motion_lower_bound_clocks``."""
+    clocks = motion_lower_bound_clocks(world, arms, cfg)
+    return max(clocks.values()) if clocks else 0.0
+
+
+def motion_lower_bound_clocks(world: SimWorld, arms: tuple[ArmSide, ...], cfg: ExecutionConfig) -> dict[ArmSide, float]:
+    """Each arm's busy time [s] with perfect knowledge and no stops but at the jaws.
 
     Each arm moves straight in joint space through the same poses the task uses (over the
     fragment, down, lift, over the receptacle, and at the end home, where a trial ends) at the
@@ -62,7 +69,7 @@ def motion_lower_bound(world: SimWorld, arms: tuple[ArmSide, ...], cfg: Executio
         home = home_pose(arm, world.truth.T_world_rcm(arm), cfg, q_now[arm])
         if home is not None and not np.allclose(home[1], q_now[arm]):
             clocks[arm] += duration(arm, np.array([q_now[arm], home[1]]))
-    return max(clocks.values()) if clocks else 0.0
+    return clocks
 
 
 # ---- the planned allocation's bound ----------------------------------------------------------
