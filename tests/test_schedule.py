@@ -43,6 +43,21 @@ def test_lockstep_waits_for_both_arms_and_overlap_for_the_first(schedule, ends_a
     assert clock.now() == pytest.approx(ends_at)
 
 
+@pytest.mark.parametrize(("schedule", "ends_at"), [(Lockstep(PlannerBarrier()), 2.0), (Overlap(), 0.0)])
+def test_an_arm_still_since_the_cycle_began_ends_an_overlap_wait_at_once(schedule, ends_at):
+    """The left arm was moving as the cycle began (so it had no look) and is still by the wait:
+    Overlap ends the cycle at once so that it looks and plans, rather than standing idle
+    through the right arm's 2 s step; lockstep waits for both, as the paper's arms did."""
+    clock = FakeClock()
+    slots = two_slots(clock)
+    start(slots["right"], clock, 4)  # 2.0 s; the left arm is already still
+    schedule.wait(slots, clock, ExecutionConfig(), came_still={"left"})
+    assert clock.now() == pytest.approx(ends_at)
+    if isinstance(schedule, Overlap):  # an arm still since before the cycle (it had its look) does not
+        schedule.wait(slots, clock, ExecutionConfig(), came_still=set())
+        assert clock.now() == pytest.approx(2.0)
+
+
 def test_an_arm_that_runs_past_its_timing_is_waited_for_and_its_end_moved():
     clock = FakeClock()
     slots = two_slots(clock)

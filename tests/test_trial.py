@@ -58,7 +58,9 @@ def _replayable(events):
     return [repr(replace(e, compute_s=0.0) if isinstance(e, PlanComputed) else e) for e in events]
 
 
-_FAULTS = ("faults.frame_drop_rate=0.2", "faults.cable_slip_m=0.004", "faults.cable_slip_at_s=4")
+# A 6 mm slip: one the estimator must notice (a 4 mm one at 4 s is now taken up by the looks as the
+# arms go, with no doubt raised, since a still arm looks at once)
+_FAULTS = ("faults.frame_drop_rate=0.2", "faults.cable_slip_m=0.006", "faults.cable_slip_at_s=4")
 REPLAYED = {
     "fast-one-arm": TrialSpec(arms=1, fragments=2, seed=5, profile="fast"),
     "fast-two-arms-faults": TrialSpec(2, 3, 3, "fast", (*_FAULTS, "faults.fragment_push_rate=0.3")),
