@@ -94,3 +94,39 @@ def test_the_events_served_are_the_databases_for_any_after_and_limit(tmp_path):
         assert cache.reads == reads
     finally:
         rc.TAIL = old_tail
+
+
+def test_a_read_begun_before_a_write_is_not_kept_and_the_cache_stays_small(tmp_path):
+    """A poller's read that a write (its clear) overtakes is answered but not kept, so the
+    writer's next read is fresh; many trials asked for keep at most ``KEPT`` entries."""
+    import server.api.read_cache as rc
+
+    factory, tid = _store(tmp_path)
+    clock = Clock()
+    cache = None
+
+    def annotate_then_write(s, trials):
+        out = annotated(s, trials)
+        cache.clear()  # a note is posted while this read runs
+        return out
+
+    cache = ReadCache(factory, annotate_then_write, ttl_s=0.1, clock=clock)
+    assert cache.trial(tid).id == tid
+    assert cache.peek_trial(tid) == (False, None)  # not kept: the next read goes to the database
+    plain = ReadCache(factory, annotated, ttl_s=0.1, clock=clock)
+    for k in range(1, 500):
+        plain.trial(k)
+        clock.t += 0.001
+    assert len(plain._trials) <= rc.KEPT
+
+
+def test_a_first_read_of_a_long_history_is_one_query_and_a_poller_after_it_reads_nothing(tmp_path):
+    factory, tid = _store(tmp_path)
+    _add(factory, tid, range(1, 3001))
+    clock = Clock()
+    cache = ReadCache(factory, annotated, ttl_s=0.1, clock=clock)
+    read = _db(factory, tid)
+    got = cache.events(tid, 0, 10000, read)
+    assert [e.seq for e in got] == list(range(1, 3001)) and cache.reads == 1
+    assert [e.seq for e in cache.events(tid, 2990, 200, read)] == list(range(2991, 3001))
+    assert cache.reads == 1  # served from the tail kept by the first read

@@ -172,6 +172,7 @@ class PlannedAllocator(FragmentAllocator):
         others = [a for a in self.arms if a != arm]
         with self._lock:
             rem = {o: self._remaining(o, t) for o in others}
+            held = [self._held[o] for o in others if o in self._held]
         first = {c.index: self.cost(arm, c, at) for c in free}
         later = {(a, c.index): self.cost(a, c) for a in (arm, *others) for c in free}
         greedy = super()._pick(arm, free, t, at)
@@ -186,9 +187,14 @@ class PlannedAllocator(FragmentAllocator):
         o = others[0]
         row = sorted(free, key=lambda c: c.x)  # the arms' shares never cross: the left arm's all left of the right's
         best: tuple[tuple[float, float, bool], Candidate] | None = None
-        for k in range(len(row) + 1):
+        for k, side_of_held in [(k, True) for k in range(len(row) + 1)] + [(k, False) for k in range(len(row) + 1)]:
+            if not side_of_held and best is not None:
+                break  # a split on its own side of the other arm's fragment was found: no need to cross
             mine_block, their_block = (row[:k], row[k:]) if arm == "left" else (row[k:], row[:k])
             if not mine_block:
+                continue
+            # the fragment the other arm works on is in its share: this one stays on its own side of it
+            if side_of_held and any((c.x > h.x) == (arm == "left") for c in mine_block for h in held):
                 continue
             mine, pick = share(mine_block)
             theirs = rem[o] + sum(later[(o, c.index)] for c in their_block)

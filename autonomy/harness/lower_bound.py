@@ -12,7 +12,7 @@ import numpy as np
 from autonomy.config import ExecutionConfig
 from autonomy.execution.poses import drop_pose, grasp_poses, home_pose
 from autonomy.geometry import invert
-from autonomy.kinematics import GRASP_OPEN, ArmSide, ik_nearest, jacobian
+from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, ik_nearest, jacobian
 from autonomy.perception.fragments import narrow_axis
 from autonomy.sim.world import SimWorld
 from autonomy.trajectory import time_parameterize
@@ -166,11 +166,13 @@ def planned_lower_bound(
     frags, cost, home_s = _cycles(world, arms, cfg)
     if len(frags) > max_exact:
         return motion_lower_bound(world, arms, cfg)
+    reachable = {arm: {k for k in frags if (arm, -1, k) in cost} for arm in arms}
+    frags = [
+        k for k in frags if any(k in r for r in reachable.values())
+    ]  # as the greedy bound, skip what no arm reaches
     if len(arms) == 1:
         return _best_order(arms[0], tuple(frags), cost, home_s)
-    a, b = arms
-    reachable = {arm: {k for k in frags if (arm, -1, k) in cost} for arm in arms}
-    frags = [k for k in frags if k in reachable[a] | reachable[b]]  # as the greedy bound, skip what no arm reaches
+    a, b = sorted(arms, key=ARMS.index)  # the left arm's share is the left one
     best = np.inf
     memo: dict[tuple[ArmSide, tuple[int, ...]], float] = {}
 
@@ -192,4 +194,6 @@ def planned_lower_bound(
         if not set(sa) <= reachable[a] or not set(sb) <= reachable[b]:
             continue
         best = min(best, max(order(a, sa), order(b, sb)))
+    if not np.isfinite(best) and not crossing:  # no split without crossing lets each arm reach its share
+        return planned_lower_bound(world, arms, cfg, crossing=True, max_exact=max_exact)
     return float(best)

@@ -96,7 +96,7 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
         role_of=lambda token: app.state.tokens.role_of(token),
         hosts=cfg.hosts,
         max_body=cfg.max_body,
-        on_write=lambda: getattr(app.state, "reads", None) and app.state.reads.clear(),
+        on_write=lambda path: _wrote(app, path),
     )
     for router in ROUTERS:
         app.include_router(router)
@@ -106,6 +106,14 @@ def create_app(settings: Settings | None = None, tokens: Tokens | None = None) -
     if web.is_dir():  # the page: static files, no build step
         app.mount("/", StaticFiles(directory=web, html=True), name="web")
     return app
+
+
+def _wrote(app: FastAPI, path: str) -> None:
+    """A request that may have written answers: the read cache forgets what it kept, but for a
+    manual arm's heartbeat (``/alive``, every 150 ms while a person drives), which writes nothing."""
+    reads = getattr(app.state, "reads", None)
+    if reads is not None and not path.endswith("/alive"):
+        reads.clear()
 
 
 async def _invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:

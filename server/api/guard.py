@@ -50,7 +50,7 @@ class Guard:
         role_of: Callable[[str], str | None],
         hosts: Iterable[str] | None = None,
         max_body: int = MAX_BODY,
-        on_write: Callable[[], None] | None = None,
+        on_write: Callable[[str], None] | None = None,
     ) -> None:
         self.app, self.role_of, self.max_body = app, role_of, max_body
         self.on_write = on_write  # told as a request that may write (not GET, HEAD or OPTIONS) answers
@@ -108,7 +108,7 @@ class Guard:
             if message["type"] == "http.response.start":
                 started = True
                 if self.on_write is not None and scope["method"] not in READ_METHODS:
-                    self.on_write()  # before the answer leaves: the writer's next read sees its change
+                    self.on_write(scope["path"])  # before the answer leaves: the writer's next read sees its change
                 present = {k.lower() for k, _ in message.get("headers", [])}
                 message["headers"] = list(message.get("headers", [])) + [h for h in HEADERS if h[0] not in present]
             await send(message)

@@ -21,6 +21,7 @@ from server.models import Trial
 
 TTL_S = 0.1
 TAIL = 2000  # events kept per trial, the newest: a poller that keeps up is served from them
+KEPT = 64  # trials kept at most; past it, the entries gone stale are dropped
 
 
 class ReadCache:
@@ -38,6 +39,7 @@ class ReadCache:
         self._trials: dict[int, tuple[float, TrialOut | None]] = {}
         self._tails: dict[int, tuple[float, int, list[EventOut]]] = {}  # read at, seq before the first, events
         self.reads = 0  # database reads made (tests and the bench count them)
+        self._generation = 0  # bumped by every clear: a read begun before one is not kept
 
     def _fresh(self, kept: dict[int, tuple[float, Any]], key: int) -> tuple[bool, Any]:
         with self._lock:
@@ -55,14 +57,27 @@ class ReadCache:
         ok, out = self._fresh(self._trials, trial_id)
         if ok:
             return out  # type: ignore[no-any-return]
-        now = self.clock()
+        now, generation = self.clock(), self._generation
         with self.factory() as s:
             t = s.get(Trial, trial_id)
             out = None if t is None else self.annotate(s, [t])[0]
         self.reads += 1
-        with self._lock:
-            self._trials[trial_id] = (now, out)
+        self._keep(self._trials, trial_id, (now, out), generation)
         return out
+
+    def _keep(self, kept: dict[int, Any], key: int, value: Any, generation: int) -> None:
+        """Keep a read, unless the cache was cleared since it began (it may predate a write);
+        past ``KEPT`` trials, drop the stale ones first."""
+        with self._lock:
+            if generation != self._generation:
+                return
+            if len(kept) >= KEPT and key not in kept:
+                now = self.clock()
+                for k in [k for k, v in kept.items() if now - v[0] > self.ttl_s]:
+                    del kept[k]
+                if len(kept) >= KEPT:
+                    kept.pop(next(iter(kept)))  # the oldest kept
+            kept[key] = value
 
     def peek_events(self, trial_id: int, after: int, limit: int) -> list[EventOut] | None:
         """The events after ``after`` from memory, when the kept tail is fresh and reaches back
@@ -81,16 +96,17 @@ class ReadCache:
         kept = self.peek_events(trial_id, after, limit)
         if kept is not None:
             return kept
-        now = self.clock()
+        now, generation = self.clock(), self._generation
         with self._lock:
             tail = self._tails.get(trial_id)
         if tail is None or after < tail[1]:
-            if tail is not None and after < tail[1]:  # older than the tail: read, and keep the tail
-                self.reads += 1
-                return read(after, limit)
-            base, events = after, []
-        else:
-            base, events = tail[1], list(tail[2])
+            self.reads += 1
+            got = read(after, limit)
+            if tail is None and len(got) < limit:  # all there is after ``after``: the tail from here
+                base = after if len(got) <= TAIL else got[-TAIL - 1].seq
+                self._keep(self._tails, trial_id, (now, base, got[-TAIL:]), generation)
+            return got  # a client catching up (or behind the tail) reads the database, one query
+        base, events = tail[1], list(tail[2])
         last = events[-1].seq if events else base
         while True:  # read on until nothing more (a trial's events come in hundreds per second at most)
             more = read(last, 1000)
@@ -102,13 +118,13 @@ class ReadCache:
         if len(events) > TAIL:
             drop = len(events) - TAIL
             base, events = events[drop - 1].seq, events[drop:]
-        with self._lock:
-            self._tails[trial_id] = (now, base, events)
+        self._keep(self._tails, trial_id, (now, base, events), generation)
         return _after(events, after, limit) if after >= base else read(after, limit)
 
     def clear(self) -> None:
         """Forget everything (after any write through the API)."""
         with self._lock:
+            self._generation += 1
             self._trials.clear()
             self._tails.clear()
 
