@@ -6,6 +6,10 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Callable
+from typing import Any
+
+HELD_OUT = 10_000  # the seed of every bench's held-out range, never tuned on
 
 
 def parser(prog: str, doc: str | None) -> argparse.ArgumentParser:
@@ -29,3 +33,22 @@ def finish(report: str, result: dict[str, object], as_json: bool, started: float
     if as_json:
         print(json.dumps(result))
     return 0
+
+
+def with_held_out(
+    run: Callable[[int, int], dict[str, Any]],
+    report: Callable[[dict[str, Any]], str],
+    seed: int,
+    n: int,
+    held_out: int,
+    title: str,
+) -> tuple[str, dict[str, Any]]:
+    """``run(seed, n)`` on the tuning range and ``run(HELD_OUT, held_out)`` apart: both reports
+    (the held-out one's ``title`` line named so) and the figures, the held-out ones under ``held_out``."""
+    res = run(seed, n)
+    text = report(res)
+    if held_out:
+        held = run(HELD_OUT, held_out)
+        text += "\n" + report(held).replace(title, "held-out:", 1)
+        res = {**res, "held_out": held}
+    return text, res

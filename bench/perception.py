@@ -28,10 +28,9 @@ from autonomy.perception.pipeline import Perception
 from autonomy.scene import polygon_distance
 from autonomy.sim.oracle import drive_true, true_grasp_pose
 from autonomy.sim.world import SimWorld
-from bench.common import finish, parser, say
+from bench.common import finish, parser, say, with_held_out
 
 LAYOUTS = ("random", "random", "random", "packed", "edge")
-HELD_OUT = 10_000  # the held-out scenes' seed
 MATCH_M = 0.005  # a detection within 5 mm of a true fragment counts as finding it
 TARGETS = {
     "recall_separated": 1.0,
@@ -261,12 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.n < 1 or a.held_out < 0:
         p.error("--n must be at least 1 and --held-out at least 0")
     t0 = time.time()
-    res = run(a.seed, a.n)
-    text = report(res)
-    if a.held_out:
-        held = run(HELD_OUT, a.held_out)
-        text += "\n" + report(held).replace("perception benchmark:", "held-out:", 1)
-        res = {**res, "held_out": held}
+    text, res = with_held_out(run, report, a.seed, a.n, a.held_out, "perception benchmark:")
     return finish(text, res, a.json, t0)
 
 

@@ -37,7 +37,7 @@ from autonomy.planning.task import ArmTask
 from autonomy.scene import Scene, nominal_mount
 from autonomy.sim.contact import _fcl_capsule
 from autonomy.sim.scene_gen import generate_scene
-from bench.common import finish, parser, say
+from bench.common import finish, parser, say, with_held_out
 
 KINDS = ("adjacent", "crossing", "edge", "surface")
 CAMERA = np.array([0.0, 0.0, 0.29])
@@ -61,9 +61,6 @@ def _grasp(
     arm: str, T_rcm: Array, x: float, y: float, z: float, rng: np.random.Generator
 ) -> tuple[Array, Array] | None:
     return reach_grasp(arm, T_rcm, x, y, rng.uniform(0.0, np.pi), z)  # type: ignore[arg-type]
-
-
-HELD_OUT = 10_000  # the held-out suite's seed
 
 
 def make_problem(kind: str, seed: int) -> tuple[list[ArmTask], list[Box]] | None:
@@ -403,12 +400,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.n < 1 or a.held_out < 0:
         p.error("--n must be at least 1 and --held-out at least 0")
     t0 = time.time()
-    res = run(a.seed, a.n)
-    text = report(res)
-    if a.held_out:
-        held = run(HELD_OUT, a.held_out)
-        text += "\n" + report(held).replace("planning benchmark:", "held-out:", 1)
-        res = {**res, "held_out": held}
+    text, res = with_held_out(run, report, a.seed, a.n, a.held_out, "planning benchmark:")
     return finish(text, res, a.json, t0)
 
 

@@ -18,6 +18,19 @@ from autonomy.sim.world import SimWorld
 from autonomy.trajectory import time_parameterize
 
 
+def _duration(world: SimWorld, arm: ArmSide, path: np.ndarray) -> float:
+    """Seconds for ``arm`` to follow a joint path (N, 6) at the servo's limits, as the sim times it."""
+    sv = world.config.servo
+
+    def gain(q: np.ndarray, d: np.ndarray) -> float:
+        return float(np.linalg.norm(jacobian(q, arm)[:3] @ d))
+
+    traj = time_parameterize(
+        path, np.asarray(sv.velocity_max), np.asarray(sv.accel_max), sv.tip_speed_mps, gain, sv.corner_blend_s
+    )
+    return float(traj.duration)
+
+
 def motion_lower_bound(world: SimWorld, arms: tuple[ArmSide, ...], cfg: ExecutionConfig) -> float:
     """Seconds the arms would need with perfect knowledge and no stops but at the jaws [s]: the
     longest of ``motion_lower_bound_clocks``."""
@@ -42,13 +55,7 @@ def motion_lower_bound_clocks(world: SimWorld, arms: tuple[ArmSide, ...], cfg: E
     jaw_s = GRASP_OPEN / sv.grasp_speed_rps
 
     def duration(arm: ArmSide, path: np.ndarray) -> float:
-        def gain(q: np.ndarray, d: np.ndarray) -> float:
-            return float(np.linalg.norm(jacobian(q, arm)[:3] @ d))
-
-        traj = time_parameterize(
-            path, np.asarray(sv.velocity_max), np.asarray(sv.accel_max), sv.tip_speed_mps, gain, sv.corner_blend_s
-        )
-        return float(traj.duration)
+        return _duration(world, arm, path)
 
     while left:
         arm = min(arms, key=lambda a: clocks[a])
@@ -86,13 +93,7 @@ def _cycles(
     jaw_s = GRASP_OPEN / sv.grasp_speed_rps
 
     def duration(arm: ArmSide, path: np.ndarray) -> float:
-        def gain(q: np.ndarray, d: np.ndarray) -> float:
-            return float(np.linalg.norm(jacobian(q, arm)[:3] @ d))
-
-        traj = time_parameterize(
-            path, np.asarray(sv.velocity_max), np.asarray(sv.accel_max), sv.tip_speed_mps, gain, sv.corner_blend_s
-        )
-        return float(traj.duration)
+        return _duration(world, arm, path)
 
     cost: dict[tuple[ArmSide, int, int], float] = {}
     home_s: dict[tuple[ArmSide, int], float] = {}
