@@ -23,9 +23,8 @@ import statistics
 import time
 from typing import Any
 
-from bench.common import finish, parser, say
+from bench.common import HELD_OUT, finish, parser, say
 
-HELD_OUT = 10_000
 MIN_CUT = 0.10  # the planned two-arm bound at least this much below the greedy one
 MIN_SPEEDUP = 1.9
 

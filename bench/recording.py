@@ -18,9 +18,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.common import finish, parser, say
+from bench.common import HELD_OUT, finish, parser, say
 
-HELD_OUT = 10_000
 MAX_SLOWDOWN = 1.05
 MAX_MB = 20.0
 
