@@ -43,7 +43,7 @@ def seed_range(text: str) -> list[int]:
 
 def _bounds(seed: int, prof: str, fragments: int) -> dict[str, float]:
     """The three bounds for one seed's scene, two arms and one [s]."""
-    from autonomy.harness.lower_bound import motion_lower_bound_clocks, planned_lower_bound
+    from autonomy.harness.lower_bound import motion_lower_bound_clocks, planned_lower_bounds
     from autonomy.harness.trial import TrialSpec, park
     from autonomy.kinematics import ARMS
     from autonomy.sim.world import SimWorld
@@ -58,8 +58,7 @@ def _bounds(seed: int, prof: str, fragments: int) -> dict[str, float]:
         clocks = motion_lower_bound_clocks(world, arms, cfg.execution)
         out[f"greedy_{n}"] = max(clocks.values())
         out[f"clocks_{n}"] = clocks  # type: ignore[assignment]
-        out[f"planned_{n}"] = planned_lower_bound(world, arms, cfg.execution, crossing=True)
-        out[f"uncrossed_{n}"] = planned_lower_bound(world, arms, cfg.execution)
+        out[f"planned_{n}"], out[f"uncrossed_{n}"] = planned_lower_bounds(world, arms, cfg.execution)
     return out
 
 

@@ -164,17 +164,27 @@ def planned_lower_bound(
     arm's share in its best order (the same moves and limits as ``motion_lower_bound``; the
     token ignored alike). Above ``max_exact`` fragments, the greedy bound (the search grows as
     2^n n^2)."""
+    return planned_lower_bounds(world, arms, cfg, max_exact, (crossing,))[0]
+
+
+def planned_lower_bounds(
+    world: SimWorld,
+    arms: tuple[ArmSide, ...],
+    cfg: ExecutionConfig,
+    max_exact: int = 12,
+    crossings: tuple[bool, ...] = (True, False),
+) -> tuple[float, ...]:
+    """``planned_lower_bound`` for each of ``crossings`` [s], from one table of cycle times."""
     frags, cost, home_s = _cycles(world, arms, cfg)
     if len(frags) > max_exact:
-        return motion_lower_bound(world, arms, cfg)
+        return (motion_lower_bound(world, arms, cfg),) * len(crossings)
     reachable = {arm: {k for k in frags if (arm, -1, k) in cost} for arm in arms}
     frags = [
         k for k in frags if any(k in r for r in reachable.values())
     ]  # as the greedy bound, skip what no arm reaches
     if len(arms) == 1:
-        return _best_order(arms[0], tuple(frags), cost, home_s)
+        return (_best_order(arms[0], tuple(frags), cost, home_s),) * len(crossings)
     a, b = sorted(arms, key=ARMS.index)  # the left arm's share is the left one
-    best = np.inf
     memo: dict[tuple[ArmSide, tuple[int, ...]], float] = {}
 
     def order(arm: ArmSide, sub: tuple[int, ...]) -> float:
@@ -184,17 +194,21 @@ def planned_lower_bound(
 
     xs = [fs.fragment.x for fs in world.truth.fragments() if fs.status == "surface"]
     row = sorted(frags, key=lambda k: xs[k])
-    splits = (
-        itertools.product((0, 1), repeat=len(frags))
-        if crossing
-        else ([0 if row.index(k) < n else 1 for k in frags] for n in range(len(frags) + 1))
-    )
-    for mine in splits:
-        sa = tuple(k for k, m in zip(frags, mine) if m == 0)
-        sb = tuple(k for k, m in zip(frags, mine) if m == 1)
-        if not set(sa) <= reachable[a] or not set(sb) <= reachable[b]:
-            continue
-        best = min(best, max(order(a, sa), order(b, sb)))
-    if not np.isfinite(best) and not crossing:  # no split without crossing lets each arm reach its share
-        return planned_lower_bound(world, arms, cfg, crossing=True, max_exact=max_exact)
-    return float(best)
+
+    def best_split(crossing: bool) -> float:
+        splits = (
+            itertools.product((0, 1), repeat=len(frags))
+            if crossing
+            else ([0 if row.index(k) < n else 1 for k in frags] for n in range(len(frags) + 1))
+        )
+        best = np.inf
+        for mine in splits:
+            sa = tuple(k for k, m in zip(frags, mine) if m == 0)
+            sb = tuple(k for k, m in zip(frags, mine) if m == 1)
+            if set(sa) <= reachable[a] and set(sb) <= reachable[b]:
+                best = min(best, max(order(a, sa), order(b, sb)))
+        if not np.isfinite(best) and not crossing:  # no split without crossing lets each arm reach its share
+            return best_split(True)
+        return float(best)
+
+    return tuple(best_split(c) for c in crossings)

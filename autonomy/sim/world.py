@@ -399,7 +399,7 @@ class SimWorld:
             q_true = self.true_joints(arm)
             # Once per tick, the gripper's pose and the capsules; an arm standing still (joints,
             # jaws and mount as at the last tick) keeps the very same ones, worked out once.
-            key = (q_true.tobytes(), float(st.grasp), self.mounts[arm].tobytes())
+            key = self._pose_key(arm, q_true)
             posed = self._posed.get(arm)
             if posed is None or posed[0] != key:
                 Fs = frames(q_true, arm)
@@ -412,12 +412,15 @@ class SimWorld:
     def true_capsules(self, arm: ArmSide) -> list[Capsule]:
         """The arm's capsules as they truly are now (world frame [m]): the servo tick's own, when
         the arm has not changed since (the same values as computing them again)."""
-        st = self._arms[arm]
         q_true = self.true_joints(arm)
         posed = self._posed.get(arm)
-        if posed is not None and posed[0] == (q_true.tobytes(), float(st.grasp), self.mounts[arm].tobytes()):
+        if posed is not None and posed[0] == self._pose_key(arm, q_true):
             return posed[2]  # type: ignore[no-any-return]
-        return capsules(self.mounts[arm], q_true, arm, st.grasp)
+        return capsules(self.mounts[arm], q_true, arm, self._arms[arm].grasp)
+
+    def _pose_key(self, arm: ArmSide, q_true: Array) -> tuple[bytes, float, bytes]:
+        """What an arm's pose and capsules depend on: its true joints, jaws and mount."""
+        return (q_true.tobytes(), float(self._arms[arm].grasp), self.mounts[arm].tobytes())
 
     def true_joints(self, arm: ArmSide) -> Array:
         """The arm's true joints: what its cables make of its motors, and any fault of a joint."""
