@@ -6,8 +6,9 @@ and CPU times and the recordings' sizes.
     debride bench recording [--trials N] [--held-out H] [--repeats R] [--arms A] [--fragments F] [--profile P] [--seed S] [--json]
 
 Targets (issue: every trial recorded): at most 5% slower with the recording (wall time, all seeds
-of a range together; the CPU time of the process, every thread, is printed beside it, as the
-wall clock of a shared machine moves by about as much); a six-fragment trial's file under 20 MB. Tuning seeds from ``--seed``, held-out seeds from 10,000, reported apart.
+of a range together, each seed's least run each way, as ``timeit`` takes the least: the load of a
+shared machine only ever adds time, by up to 10% a run here; the sums and the CPU time of the
+process are printed beside it); a six-fragment trial's file under 20 MB. Tuning seeds from ``--seed``, held-out seeds from 10,000, reported apart.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ def _pair(spec: Any, calib: Any, folder: Path, recorded_first: bool, repeats: in
         "plain_cpu_s": 0.0,
         "recorded_cpu_s": 0.0,
         "own_s": 0.0,  # the recorder's own time inside the recorded trials (timed around its calls)
+        "plain_min_s": float("inf"),  # the least wall of one run each way: the load of a shared machine only adds
+        "recorded_min_s": float("inf"),
     }
     order = [recorded_first, not recorded_first]
     for k in range(repeats):
@@ -51,6 +54,8 @@ def _pair(spec: Any, calib: Any, folder: Path, recorded_first: bool, repeats: in
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             out["recorded_s" if recorded else "plain_s"] += wall
             out["recorded_cpu_s" if recorded else "plain_cpu_s"] += cpu
+            key = "recorded_min_s" if recorded else "plain_min_s"
+            out[key] = min(out[key], wall)
             if recorded:
                 out["own_s"] += result.recording_wall_s
                 out["mb"] = path.stat().st_size / 1e6
@@ -65,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--arms", type=int, choices=(1, 2), default=2)
     p.add_argument("--fragments", type=int, default=6)
     p.add_argument("--profile", choices=("paper", "fast"), default="fast")
-    p.add_argument("--repeats", type=int, default=2, help="runs of each seed, each way, in mirrored order (default 2)")
+    p.add_argument("--repeats", type=int, default=3, help="runs of each seed, each way, in mirrored order (default 3)")
     a = p.parse_args(argv)
     if a.trials < 1 or a.held_out < 0 or a.repeats < 1:
         p.error("--trials and --repeats must be at least 1 and --held-out at least 0")
@@ -96,13 +101,15 @@ def main(argv: list[str] | None = None) -> int:
         if not sel:
             continue
         ratio = sum(r["recorded_s"] for r in sel) / sum(r["plain_s"] for r in sel)
+        least = sum(r["recorded_min_s"] for r in sel) / sum(r["plain_min_s"] for r in sel)
         per = statistics.median(r["recorded_s"] / r["plain_s"] for r in sel)
         mb = max(r["mb"] for r in sel)
         rate = statistics.mean(r["mb"] / r["sim_s"] for r in sel)
         cpu = sum(r["recorded_cpu_s"] for r in sel) / sum(r["plain_cpu_s"] for r in sel)
         own = sum(r["own_s"] for r in sel) / sum(r["recorded_s"] for r in sel)
         figures[range_] = {
-            "slowdown": ratio,
+            "slowdown": least,
+            "mean_slowdown": ratio,
             "median_slowdown": per,
             "cpu_ratio": cpu,
             "own_share": own,
@@ -111,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
         }
         lines.append(
             f"  {range_:8s} {len(sel)} seeds: wall {sum(r['plain_s'] for r in sel):.1f} s plain, "
-            f"{sum(r['recorded_s'] for r in sel):.1f} s recorded: {ratio:.3f}x (median {per:.3f}x; CPU {cpu:.3f}x); "
+            f"{sum(r['recorded_s'] for r in sel):.1f} s recorded: {least:.3f}x by each way's least run ({ratio:.3f}x by"
+            f" the sums, median {per:.3f}x; CPU {cpu:.3f}x); "
             f"file at most {mb:.2f} MB ({rate * 1000:.0f} kB per trial second); the recorder's own calls"
             f" {own * 100:.1f}% of the recorded trials' wall"
         )
