@@ -129,6 +129,9 @@ class AdjustmentEstimator:
         return AL @ T_desired @ invert(Tc0) @ AR @ TK0
 
 
+PREDICTIONS_KEPT = 8  # encoder readings whose model prediction an estimator keeps
+
+
 def _normalise(q: Array, limits: JointLimits) -> Array:
     lo, hi = limits.lo(), limits.hi()
     span = hi - lo
@@ -274,6 +277,23 @@ class CalibratedEstimator:
         self._play: Array | None = None
         self._last_q: Array | None = None
         self._last_t: float | None = None
+        # The model's prediction and the last pose, by the joints they came from: the safety monitor
+        # asks again and again at the same joints whether a belief moved, each a kernel sum and a
+        # forward kinematics. The very values computed before, so nothing changes by a bit.
+        self._predicted: dict[bytes, Array] = {}
+        self._posed: tuple[bytes, bytes, Array] | None = None
+
+    def _predict(self, q: Array) -> Array:
+        """The model's systematic error at encoder joints q (6,), kept for the last few q."""
+        if q.ndim != 1:
+            return self.model.predict(q)
+        key = q.tobytes()
+        out = self._predicted.get(key)
+        if out is None:
+            if len(self._predicted) >= PREDICTIONS_KEPT:
+                self._predicted.pop(next(iter(self._predicted)))
+            out = self._predicted[key] = self.model.predict(q)
+        return out
 
     def track(self, q_encoder: Array) -> None:
         """Feed each encoder reading (at the servo rate, or at least at every direction change)."""
@@ -289,7 +309,7 @@ class CalibratedEstimator:
             if self._play is None
             else np.clip(self._play, q - self.model.backlash_rad, q + self.model.backlash_rad) - q
         )
-        return q + self.model.predict(q) + play + self.offset
+        return q + self._predict(q) + play + self.offset
 
     def observe(self, T_detected: Array, q_encoder: Array, t: float) -> None:
         """A detection: update the offset filter with the joint residual it implies."""
@@ -308,7 +328,11 @@ class CalibratedEstimator:
 
     def estimate(self, q_encoder: Array) -> Array:
         """T_world_gripper estimated from the encoders."""
-        return self.T_world_rcm @ fk(self._joint_estimate(np.asarray(q_encoder, dtype=float)), self.model.arm)
+        q = self._joint_estimate(np.asarray(q_encoder, dtype=float))
+        key, mount = q.tobytes(), self.T_world_rcm.tobytes()
+        if self._posed is None or self._posed[:2] != (key, mount):
+            self._posed = (key, mount, self.T_world_rcm @ fk(q, self.model.arm))
+        return self._posed[2].copy()
 
     def joint_estimate(self, q_encoder: Array) -> Array:
         """The true joints estimated from an encoder reading (what the planner plans from)."""

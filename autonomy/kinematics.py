@@ -123,18 +123,22 @@ class Capsule:
     radius: float
 
 
-def _link(alpha: float, a: float, theta: float, d: float) -> Array:
-    """Modified DH link transform T_{i-1,i} = RotX(alpha) TransX(a) RotZ(theta) TransZ(d)."""
-    ca, sa = np.cos(alpha), np.sin(alpha)
-    ct, st = np.cos(theta), np.sin(theta)
-    return np.array(
-        [
-            [ct, -st, 0.0, a],
-            [st * ca, ct * ca, -sa, -sa * d],
-            [st * sa, ct * sa, ca, ca * d],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    )
+def _link_constants(alpha: Array) -> tuple[Array, Array, Array]:
+    """An arm's six link transforms with what the joints leave unchanged filled in (6, 4, 4), and
+    (cos, sin) and (-sin, cos) of each alpha_{i-1} (6, 2): what ``frames`` fills in around them."""
+    ca = np.array([np.cos(a) for a in alpha])
+    sa = np.array([np.sin(a) for a in alpha])
+    links = np.zeros((6, 4, 4))
+    links[:, 0, 3] = _A
+    links[:, 1, 2] = -sa
+    links[:, 2, 2] = ca
+    links[:, 3, 3] = 1.0
+    return links, np.stack((ca, sa), axis=1), np.stack((-sa, ca), axis=1)
+
+
+_LINKS = {arm: _link_constants(alpha) for arm, alpha in _ALPHA.items()}
+_D = np.array([0.0, 0.0, 0.0, D4, 0.0, 0.0])  # d_i, but d3 (the insertion)
+_EYE = np.eye(4)
 
 
 def dh_thetas(q: Array, arm: ArmSide) -> Array:
@@ -143,15 +147,28 @@ def dh_thetas(q: Array, arm: ArmSide) -> Array:
 
 
 def frames(q: Array, arm: ArmSide) -> list[Array]:
-    """T_rcm_i for i = 1..6 (frame 0 is the RCM frame of the arm's base)."""
+    """T_rcm_i for i = 1..6 (frame 0 is the RCM frame of the arm's base).
+
+    Each link is T_{i-1,i} = RotX(alpha_{i-1}) TransX(a_{i-1}) RotZ(theta_i) TransZ(d_i) (modified
+    DH), all six filled in at once; the products are taken one by one from the identity, so that
+    every value is the same to the last bit as multiplying the links out one at a time (this runs
+    tens of thousands of times a trial, and trials replay exactly)."""
     th = dh_thetas(q, arm)
-    alpha = _ALPHA[arm]
-    thetas = [th[0], th[1], _THETA3[arm], th[3], th[4], th[5]]
-    ds = [0.0, 0.0, th[2], D4, 0.0, 0.0]
+    d = _D.copy()
+    d[2] = th[2]
+    th[2] = _THETA3[arm]
+    ct, st = np.cos(th), np.sin(th)
+    template, cs, ms = _LINKS[arm]
+    links = template.copy()
+    links[:, 0, 0] = ct
+    links[:, 0, 1] = -st
+    links[:, 1:3, 0] = st[:, None] * cs
+    links[:, 1:3, 1] = ct[:, None] * cs
+    links[:, 1:3, 3] = d[:, None] * ms
     out = []
-    T = np.eye(4)
+    T = _EYE
     for i in range(6):
-        T = T @ _link(alpha[i], _A[i], thetas[i], ds[i])
+        T = T @ links[i]
         out.append(T)
     return out
 

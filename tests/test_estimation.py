@@ -229,6 +229,36 @@ def test_filter_absorbs_a_new_trial_offset_and_its_uncertainty_covers_its_error(
     assert np.mean(inside) >= 0.85
 
 
+def test_an_estimate_asked_again_is_what_the_estimator_believes_now(learned):
+    """The estimator keeps its last pose and its model's predictions by the joints they came
+    from: asked again, it answers what the formula gives from its state now (q + model(q) +
+    play + offset), after a detection moved its offset, after the play moved, and after a
+    caller changed an answer it was given."""
+    model, T_rcm, _, _ = learned
+    est = CalibratedEstimator(model, T_rcm)
+    q = reach_grasp(ARM, T_rcm, -0.02, 0.02, 0.5, 0.02)[1]
+    b = model.backlash_rad
+
+    def expected(q):
+        play = np.clip(est._play, q - b, q + b) - q
+        return T_rcm @ fk(q + model.predict(q) + play + est.offset, ARM)
+
+    est.track(q)
+    first = est.estimate(q)
+    assert np.array_equal(first, expected(q))
+    first[:3, 3] += 1.0  # the caller's copy: the estimator's answer stays its own
+    before = est.estimate(q)
+    assert np.array_equal(before, expected(q))
+    est.observe(T_rcm @ fk(q + np.array([0.01, -0.01, 0.001, 0.0, 0.0, 0.0]), ARM), q, 0.0)
+    moved = est.estimate(q)  # the detection moved the offset, and so the belief
+    assert np.array_equal(moved, expected(q)) and not np.array_equal(moved, before)
+    est.track(q + 2 * b + 0.01)  # the play taken up the other way
+    assert np.array_equal(est.estimate(q), expected(q)) and not np.array_equal(est.estimate(q), moved)
+    for k in range(20):  # more joints than it keeps predictions for: each still its own
+        qk = q + 0.001 * k
+        assert np.array_equal(est.estimate(qk), expected(qk))
+
+
 @pytest.mark.slow
 def test_calibrate_learns_models_through_the_cameras_and_they_survive_the_file(tmp_path):
     """End to end on the sim: observe each arm through the cameras, fit, save, load, estimate."""

@@ -135,3 +135,27 @@ def test_capsules_follow_the_links():
     jaw_gap = np.linalg.norm(caps["left.jaw1"].b - caps["left.jaw2"].b)
     assert jaw_gap == pytest.approx(2 * 0.010 * np.sin(0.25), rel=1e-9)
     assert np.allclose(invert(T) @ T, np.eye(4))
+
+
+@pytest.mark.parametrize("arm", ARMS)
+def test_the_frames_are_the_dh_links_multiplied_out_one_at_a_time(arm):
+    """``frames`` fills in all six links at once; every frame must be the product of the modified
+    DH links RotX(alpha) TransX(a) RotZ(theta) TransZ(d), taken one at a time, to the last bit
+    (trials replay exactly), signs of zeros included."""
+    from autonomy.kinematics import _A, _ALPHA, _JOINT_TO_THETA, _THETA3, D4
+
+    def link(alpha, a, theta, d):
+        ca, sa, ct, st = np.cos(alpha), np.sin(alpha), np.cos(theta), np.sin(theta)
+        return np.array(
+            [[ct, -st, 0.0, a], [st * ca, ct * ca, -sa, -sa * d], [st * sa, ct * sa, ca, ca * d], [0, 0, 0, 1.0]]
+        )
+
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        q = random_q(rng)
+        th = q + _JOINT_TO_THETA[arm]
+        thetas, ds = [th[0], th[1], _THETA3[arm], th[3], th[4], th[5]], [0.0, 0.0, th[2], D4, 0.0, 0.0]
+        T = np.eye(4)
+        for i, F in enumerate(frames(q, arm)):
+            T = T @ link(_ALPHA[arm][i], _A[i], thetas[i], ds[i])
+            assert np.array_equal(F, T) and np.array_equal(np.signbit(F), np.signbit(T))
