@@ -379,6 +379,9 @@ class PlanningConfig:
     max_step_rad: float = 0.3
     max_step_insertion_m: float = 0.02
     camera_cone_deg: float = 80.0
+    # A plan that fails within the cone is tried once more within this wider one (marks past
+    # edge-on mid-motion, never at the ends); 0: no second try.
+    camera_fallback_deg: float = 120.0
     position_tol_m: float = 0.0002
     rotation_tol_deg: float = 0.5
     sample_spacing_m: float = 0.002  # sub-samples between waypoints: at most this far apart (any point)
@@ -393,6 +396,11 @@ class PlanningConfig:
     budget_ms: float = 0.0  # a plan's compute time budget [ms]: a plan not done in it has failed; 0: none
 
     def __post_init__(self) -> None:
+        if not (self.camera_fallback_deg == 0.0 or self.camera_cone_deg <= self.camera_fallback_deg < 180.0):
+            raise ValueError(
+                "planning.camera_fallback_deg must be 0 (no second try) or from camera_cone_deg"
+                f" ({self.camera_cone_deg:g}) up to below 180, got {self.camera_fallback_deg:g}"
+            )
         if not 0.0 <= self.budget_ms < np.inf:
             raise ValueError(f"planning.budget_ms must be finite and >= 0 (0: no budget), got {self.budget_ms}")
 

@@ -339,3 +339,29 @@ def test_a_plan_does_not_depend_on_the_plans_made_before_it():
         assert a.status == b.status
         for arm in a.paths:  # the same to rounding (a refactorisation may differ in the last bit)
             np.testing.assert_allclose(a.paths[arm], b.paths[arm], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(("kind", "seed"), [("edge", 1000000168), ("surface", 182)])
+def test_a_plan_the_camera_cone_forbids_is_made_within_the_wider_fallback_cone(kind, seed):
+    """Two suite problems (one held-out) with no plan that keeps the jaw marks within the 80 deg
+    cone: without a fallback they fail on the marks; with it (120 deg) the plan holds every other
+    constraint under the independent fcl check, says which cone it kept, and the marks face the
+    cameras at its ends as much as at the start and goal themselves."""
+    tasks, boxes = make_problem(kind, seed)
+    cfg = PlanningConfig()
+    strict = plan(tasks, boxes, PlanningConfig(camera_fallback_deg=0.0), CAMERA)
+    assert strict.status == "failed" and "marks" in strict.reason and strict.camera_cone_deg == 80.0
+    wide = plan(tasks, boxes, cfg, CAMERA)
+    assert wide.ok and wide.camera_cone_deg == 120.0 and wide.iterations > strict.iterations
+    assert independent_check(tasks, wide.paths, boxes, cfg) == []
+
+    def facing(T):
+        v = CAMERA - T[:3, 3]
+        return float(T[:3, 2] @ v / np.linalg.norm(v))
+
+    for task in tasks:  # at rest at its goal, an arm's marks face the cameras as its target pose does
+        goal = task.geometry.T_world_rcm @ fk(wide.paths[task.geometry.arm][-1], task.geometry.arm)
+        assert np.allclose(goal[:3, 3], task.target[:3, 3], atol=1.5 * cfg.position_tol_m)
+        assert facing(goal) == pytest.approx(facing(task.target), abs=0.01)
+    with pytest.raises(ValueError, match="camera_fallback_deg"):
+        PlanningConfig(camera_fallback_deg=60.0)

@@ -47,6 +47,7 @@ class Plan:
     min_clearance_m: float = float("nan")
     mode: Mode = "centralized"
     inside: tuple[ArmSide, str, float] | None = None  # unreachable: the arm whose goal is inside what, how deep [m]
+    camera_cone_deg: float = float("nan")  # the camera-facing cone the plan keeps (the fallback's, if it took that)
 
     @property
     def ok(self) -> bool:
@@ -77,7 +78,36 @@ def plan(
     mode: Mode = "centralized",
     limits: JointLimits | None = None,
 ) -> Plan:
-    """Plan the tasks (one or two arms; at most one of them given as a fixed path)."""
+    """Plan the tasks (one or two arms; at most one of them given as a fixed path).
+
+    A plan the optimiser cannot make within the camera-facing cone is tried once more with the
+    wider ``camera_fallback_deg``: the jaw marks may then turn past edge-on mid-motion (a watch
+    loses sight of them there), never at the ends, where the arm is seen at rest. Every other
+    constraint is the same; a failure of both is reported as the first one's."""
+    t0 = time.perf_counter()
+    first = _plan_within(tasks, obstacles, cfg, camera_position, mode, limits)
+    first.camera_cone_deg = cfg.camera_cone_deg
+    wider = cfg.camera_fallback_deg
+    if first.status != "failed" or wider <= cfg.camera_cone_deg:
+        first.compute_s = time.perf_counter() - t0
+        return first
+    second = _plan_within(tasks, obstacles, replace(cfg, camera_cone_deg=wider), camera_position, mode, limits)
+    second.camera_cone_deg = wider
+    out = second if second.ok else first
+    out.iterations, out.qp_solves = first.iterations + second.iterations, first.qp_solves + second.qp_solves
+    out.compute_s = time.perf_counter() - t0
+    return out
+
+
+def _plan_within(
+    tasks: list[ArmTask],
+    obstacles: list[Box],
+    cfg: PlanningConfig,
+    camera_position: Array,
+    mode: Mode,
+    limits: JointLimits | None,
+) -> Plan:
+    """One attempt at ``plan`` within ``cfg.camera_cone_deg``."""
     t0 = time.perf_counter()
     limits = limits or JointLimits()
     if not 1 <= len(tasks) <= 2:
