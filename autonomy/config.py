@@ -148,7 +148,11 @@ class SceneConfig:
     case) or ``edge`` (some fragments at the border of the fragment area).
     """
 
-    fragments: int = 6
+    fragments: int = 6  # diseased fragments: the ones to remove
+    healthy: int = 0  # healthy tissue fragments besides them, to leave where they are
+    # Healthy tissue's top: the same red, paler. Its HSV saturation (0-255) is drawn per fragment
+    # (mean, spread); the diseased tissue's is 208. The tails come near, so a classifier errs at times.
+    healthy_saturation: tuple[float, float] = (150.0, 12.0)
     layout: str = "random"
     fragment_area_m: tuple[float, float, float, float] = (-0.06, 0.06, 0.005, 0.06)
     size_range_m: tuple[float, float] = (0.008, 0.020)
@@ -213,6 +217,10 @@ class PerceptionConfig:
         ("blue", 102, 125),
     )
     min_saturation: int = 100
+    # Tissue: diseased above this HSV saturation (0-255) of a fragment's top, healthy below,
+    # with a logistic confidence of this width (``autonomy.perception.tissue``).
+    tissue_saturation_split: float = 185.0
+    tissue_saturation_width: float = 4.0
     min_value: int = 60
     downscale: int = 2
     min_fragment_area_px: int = 120  # full-resolution pixels

@@ -21,7 +21,10 @@ from autonomy.kinematics import ArmSide
 
 @dataclass(frozen=True)
 class Fragment:
-    """A foam fragment: outline (N, 2) in its own frame [m], height [m], pose on the surface."""
+    """A foam fragment: outline (N, 2) in its own frame [m], height [m], pose on the surface.
+
+    ``tissue``: ``diseased`` (to remove) or ``healthy`` (to leave); ``saturation``: how saturated
+    its top's red is as made (HSV, 0-255; None: the diseased tissue's own), for the renderer."""
 
     id: int
     outline: Array
@@ -29,6 +32,8 @@ class Fragment:
     x: float
     y: float
     yaw: float
+    tissue: str = "diseased"
+    saturation: float | None = None
 
     @property
     def T_world_fragment(self) -> Array:

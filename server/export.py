@@ -27,6 +27,7 @@ from autonomy.harness.report import (
     FAILURE_COLUMNS,
     FRAGMENT_COLUMNS,
     SHARES,
+    TISSUE_COLUMNS,
     TRIAL_COLUMNS,
     trial_id,
 )
@@ -116,6 +117,8 @@ def trial_rows(session: Session, which: TrialFilter) -> list[dict[str, Any]]:
             row[f"share_{k}"] = m.get("breakdown", {}).get(k)
         for k in FAILURE_MODES:
             row[k] = m.get("failures", {}).get(k)
+        for k in TISSUE_COLUMNS:
+            row[k] = m.get("tissue", {}).get(k)
         for k in FAULT_LABELS:
             row[k] = m.get("fault_labels", {}).get(k)
         out.append(row)

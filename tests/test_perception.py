@@ -250,3 +250,25 @@ def test_closed_jaws_give_no_pose_but_their_marks_place_the_gripper(calibration,
     placed = placed_by_marks(g, believed)
     assert np.linalg.norm(placed[:3, 3] - truth[:3, 3]) < 0.002
     assert np.allclose(placed[:3, :3], believed[:3, :3])  # the orientation is the belief's
+
+
+def test_each_fragment_is_told_diseased_or_healthy_by_its_colour_as_the_truth_has_it(calibration):
+    """Scenes of six diseased and three healthy fragments (seeded saturations): each detection's
+    class is its true fragment's, the confidence lies in [0.5, 1], and a healthy fragment whose
+    red comes nearer the diseased one's is judged with less confidence."""
+    cfg = SimConfig()
+    cfg = replace(cfg, scene=replace(cfg.scene, healthy=3))
+    judged = []
+    for seed in (5, 6, 7):
+        world = SimWorld(cfg, seed=seed)
+        park_arms(world)
+        frags = [fs.fragment for fs in world.truth.fragments()]
+        for d in detect(world, calibration).fragments:
+            f = min(frags, key=lambda f: np.hypot(f.x - d.centroid[0], f.y - d.centroid[1]))
+            assert np.hypot(f.x - d.centroid[0], f.y - d.centroid[1]) < 0.004
+            assert d.tissue == f.tissue and 0.5 <= d.tissue_confidence <= 1.0
+            if f.tissue == "healthy":
+                judged.append((f.saturation, d.tissue_confidence))
+    assert len(judged) == 9
+    by_colour = sorted(judged)
+    assert by_colour[-1][1] < by_colour[0][1]  # the deepest healthy red: the least sure

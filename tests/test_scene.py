@@ -57,3 +57,18 @@ def test_bad_layouts_are_refused_clearly():
         generate_scene(replace(SceneConfig(), layout="heap"), 0)
     with pytest.raises(ValueError, match="fewer"):
         generate_scene(replace(SceneConfig(), fragments=200), 0)
+
+
+def test_healthy_tissue_joins_the_diseased_fragments_and_leaves_a_scene_without_it_as_it_was():
+    base = generate_scene(SceneConfig(), 4)
+    mixed = generate_scene(SceneConfig(healthy=3), 4)
+    assert all(f.tissue == "diseased" and f.saturation is None for f in base.fragments)
+    healthy = [f for f in mixed.fragments if f.tissue == "healthy"]
+    assert len(mixed.fragments) == 9 and len(healthy) == 3
+    mean, spread = SceneConfig().healthy_saturation
+    assert all(abs(f.saturation - mean) < 4 * spread for f in healthy)
+    # The same draws place them as a nine-fragment scene of diseased tissue would be placed.
+    nine = generate_scene(SceneConfig(fragments=9), 4)
+    assert [(f.x, f.y, f.yaw) for f in nine.fragments] == [(f.x, f.y, f.yaw) for f in mixed.fragments]
+    with pytest.raises(ValueError, match="healthy must be >= 0"):
+        generate_scene(SceneConfig(healthy=-1), 4)

@@ -302,3 +302,26 @@ def test_the_planned_bound_is_the_best_split_and_order_and_a_planned_trial_repor
     m = run_trial(spec, calibrated_rig).metrics()
     assert m["motion_lower_bound_s"] == pytest.approx(uncrossed, abs=1e-4)
     assert m["fragments_removed"] == 4 and m["collisions"] == 0
+
+
+@pytest.mark.slow
+def test_a_trial_among_healthy_tissue_takes_only_the_diseased_fragments(calibrated_rig):
+    """Three healthy fragments among four diseased ones: the arms take the four (counted as the
+    trial's fragments) and leave the three where they lay; a healthy fragment moved by hand
+    counts as taken, the worst outcome."""
+    from autonomy.harness.trial import tissue_outcomes
+    from autonomy.sim.world import SimWorld
+
+    spec = TrialSpec(2, 4, 3, "fast", ("sim.scene.healthy=3",))
+    r = run_trial(spec, calibrated_rig, config=fixed(spec))
+    m = r.metrics()
+    assert m["fragments_total"] == m["fragments_removed"] == 4 and m["stop_reason"] == "clear"
+    assert m["tissue"] == {"healthy_total": 3, "healthy_removed": 0, "diseased_left": 0} and m["collisions"] == 0
+    allocated = [e for e in r.events if isinstance(e, FragmentAllocated)]
+    healthy = [f for f in SimWorld(spec.config().sim, seed=3).scene.fragments if f.tissue == "healthy"]
+    assert all(min(np.hypot(e.x - f.x, e.y - f.y) for f in healthy) > 0.004 for e in allocated)
+    world = SimWorld(spec.config().sim, seed=3)
+    fs = next(fs for fs in world.truth.fragments() if fs.fragment.tissue == "healthy")
+    fs.T_world_fragment = fs.T_world_fragment.copy()
+    fs.T_world_fragment[0, 3] += 0.002
+    assert tissue_outcomes(world) == {"healthy_total": 3, "healthy_removed": 1, "diseased_left": 4}

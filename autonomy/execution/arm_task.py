@@ -236,7 +236,11 @@ class ArmTaskMachine:
         raise AssertionError(self.stage)
 
     def _fetch(self, b: Beliefs) -> Intent | None:
-        cands = [Candidate(i, float(d.centroid[0]), float(d.centroid[1])) for i, d in enumerate(b.fragments)]
+        cands = [  # healthy tissue stays where it is: only the diseased fragments are fetched
+            Candidate(i, float(d.centroid[0]), float(d.centroid[1]))
+            for i, d in enumerate(b.fragments)
+            if d.tissue == "diseased"
+        ]
         tip = (self.T_world_rcm @ fk(b.q, self.arm))[:3, 3]
         pick = self.allocator.request(self.arm, cands, b.t, tuple(float(v) for v in tip))
         if pick is None:

@@ -64,8 +64,8 @@ class TruthLabeller:
         truth = self.world.truth
         if isinstance(event, DetectionsReviewed):
             jaws = [truth.T_world_gripper(a)[:2, 3] for a in ARMS]
-            for fs in truth.fragments():
-                if fs.status != "surface" or fs.fragment.id in self._missed:
+            for fs in truth.fragments():  # the fragments to remove: healthy tissue left unseen is no miss
+                if fs.status != "surface" or fs.fragment.id in self._missed or fs.fragment.tissue != "diseased":
                     continue
                 c = fs.T_world_fragment[:2, 3]
                 if any(np.linalg.norm(c - j) < OCCLUDED_M for j in jaws) or self._hidden(fs):

@@ -51,7 +51,9 @@ def motion_lower_bound_clocks(world: SimWorld, arms: tuple[ArmSide, ...], cfg: E
     rec = world.scene.receptacle
     clocks = {arm: 0.0 for arm in arms}
     q_now = {arm: world.truth.joints(arm) for arm in arms}
-    left = [fs.fragment for fs in world.truth.fragments() if fs.status == "surface"]
+    left = [
+        fs.fragment for fs in world.truth.fragments() if fs.status == "surface" and fs.fragment.tissue == "diseased"
+    ]
     jaw_s = GRASP_OPEN / sv.grasp_speed_rps
 
     def duration(arm: ArmSide, path: np.ndarray) -> float:
@@ -89,7 +91,9 @@ def _cycles(
     from each fragment's drop back home [s], on the true scene, as ``motion_lower_bound`` moves."""
     sv = world.config.servo
     rec = world.scene.receptacle
-    frags = [fs.fragment for fs in world.truth.fragments() if fs.status == "surface"]
+    frags = [
+        fs.fragment for fs in world.truth.fragments() if fs.status == "surface" and fs.fragment.tissue == "diseased"
+    ]
     jaw_s = GRASP_OPEN / sv.grasp_speed_rps
 
     def duration(arm: ArmSide, path: np.ndarray) -> float:
@@ -192,7 +196,9 @@ def planned_lower_bounds(
             memo[(arm, sub)] = _best_order(arm, sub, cost, home_s)
         return memo[(arm, sub)]
 
-    xs = [fs.fragment.x for fs in world.truth.fragments() if fs.status == "surface"]
+    xs = [
+        fs.fragment.x for fs in world.truth.fragments() if fs.status == "surface" and fs.fragment.tissue == "diseased"
+    ]
     row = sorted(frags, key=lambda k: xs[k])
 
     def best_split(crossing: bool) -> float:

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from autonomy.harness.labelling import FAILURE_MODES
-from autonomy.harness.trial import FAULT_LABELS, TrialResult
+from autonomy.harness.trial import FAULT_LABELS, TISSUE_LABELS, TrialResult
 
 # Kehoe et al. 2014, Table I: local teleoperation (5 trials), autonomous one arm and two arms (10 each).
 PAPER_TABLE1: dict[str, dict[str, Any]] = {
@@ -230,6 +230,7 @@ def _mm(v: float | None) -> float | None:
 
 
 # ---- CSV ----------------------------------------------------------------------------------------
+TISSUE_COLUMNS = ("healthy_total", *TISSUE_LABELS)
 TRIAL_COLUMNS = (
     "trial_id",
     "trial_label",
@@ -245,6 +246,7 @@ TRIAL_COLUMNS = (
     "compute_share",
     "replans_per_fragment",
     *FAILURE_MODES,
+    *TISSUE_COLUMNS,  # ours, beside the paper's nine: what became of healthy and diseased tissue
     *FAULT_LABELS,  # ours, apart from the paper's nine: what the brain met of faults
     "collisions",
     "grasp_touches",
@@ -277,6 +279,8 @@ def trial_row(m: dict[str, Any], tid: int | str | None = None) -> dict[str, Any]
         row[f"share_{k}"] = m["breakdown"][k]
     for k in FAILURE_MODES:
         row[k] = m["failures"][k]
+    for k in TISSUE_COLUMNS:
+        row[k] = m.get("tissue", {}).get(k)
     for k in FAULT_LABELS:
         row[k] = m.get("fault_labels", {}).get(k)
     return row

@@ -52,7 +52,16 @@ RECORD_RATE_HZ = 5.0  # a recorded trial's belief and truth are taken this often
 LIVE_RATE_HZ = 40.0  # a paced or watched trial is looked at this often (wall): above the console's 30 Hz
 # target, since ticks that come in a burst (after a planner call, say) are dropped but one
 
-__all__ = ["FAILURE_MODES", "Failure", "TrialResult", "TrialSpec", "make_estimator", "park", "run_trial"]
+__all__ = [
+    "FAILURE_MODES",
+    "TISSUE_LABELS",
+    "Failure",
+    "TrialResult",
+    "TrialSpec",
+    "make_estimator",
+    "park",
+    "run_trial",
+]
 
 
 class Recorder(Protocol):
@@ -108,6 +117,7 @@ class TrialResult:
     watchdog_holds: int = 0  # times the robot's watchdog held the arms (a server that went quiet)
     attempt_fragments: list[int] = field(default_factory=list)  # each attempt's true fragment id (-1: none)
     recording_wall_s: float = 0.0  # wall seconds the recorder's feed and events took inside the trial
+    tissue: dict[str, int] = field(default_factory=dict)  # ``TISSUE_LABELS`` and ``healthy_total``, from the truth
 
     def attempt_rows(self) -> list[dict[str, Any]]:
         """Each attempt as a plain row with ``fragment_id``, the true fragment it went for (the
@@ -193,6 +203,7 @@ class TrialResult:
             "compute_share": round(self.compute_share(), 5),
             "replans_per_fragment": round(plans / max(self.fragments_removed, 1), 3) if n else 0.0,
             "failures": counts,
+            "tissue": {k: int(self.tissue.get(k, 0)) for k in ("healthy_total", *TISSUE_LABELS)},
             "fault_labels": self.fault_labels(),
             "collisions": self.collisions,
             "grasp_touches": len(self.grasp_touches()),
@@ -377,6 +388,7 @@ def _result(
     """What the trial measured, read off the brain's accounts and the sim's truth at its end."""
     failures = labeller.finish()
     truth = world.truth
+    tissue = tissue_outcomes(world)
     contacts = _contact_rows(truth.contacts(), cfg.execution.grasp_touch_tol_m)
     attempts = sorted((a for m in executor.machines.values() for a in m.attempts), key=lambda a: a.t_start)
     return TrialResult(
@@ -384,7 +396,7 @@ def _result(
         cfg,
         summary,
         summary.t_end - t_start,
-        int(sum(fs.status == "receptacle" for fs in truth.fragments())),
+        int(sum(fs.status == "receptacle" and fs.fragment.tissue == "diseased" for fs in truth.fragments())),
         failures,
         sum(c["classification"] != "grasp_touch" for c in contacts),
         contacts,
@@ -396,7 +408,30 @@ def _result(
         dict(truth.min_clearance()),
         int(getattr(stop, "trips", 0)),  # a robot process's channel counts its watchdog's holds
         [labeller.fragment_of(a.arm, a.t_start) for a in attempts],
+        tissue=tissue,
     )
+
+
+TISSUE_LABELS = ("healthy_removed", "diseased_left")  # beside the paper's nine: the tissue's outcomes
+MOVED_M = 0.001  # a healthy fragment this far from where it lay was taken, even if it fell back
+
+
+def tissue_outcomes(world: SimWorld) -> dict[str, int]:
+    """From the sim's truth at the trial's end: healthy fragments taken (in the receptacle, in the
+    jaws, or moved from where they lay: the worst outcome), diseased ones not in the receptacle
+    (on the surface, still held, or dropped on the way)."""
+    start = {f.id: f for f in world.scene.fragments}
+    out = {"healthy_total": 0, "healthy_removed": 0, "diseased_left": 0}
+    for fs in world.truth.fragments():
+        f = fs.fragment
+        if f.tissue == "healthy":
+            out["healthy_total"] += 1
+            xy = np.asarray(fs.T_world_fragment)[:2, 3]
+            moved = float(np.hypot(xy[0] - start[f.id].x, xy[1] - start[f.id].y)) > MOVED_M
+            out["healthy_removed"] += int(fs.status != "surface" or moved)
+        elif fs.status != "receptacle":
+            out["diseased_left"] += 1
+    return out
 
 
 def run_trial(

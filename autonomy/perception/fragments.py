@@ -19,6 +19,7 @@ from autonomy.config import PerceptionConfig
 from autonomy.geometry import Array
 from autonomy.perception.calibration import StereoCalibration
 from autonomy.perception.colour import ColourImage
+from autonomy.perception.tissue import p_diseased, region_saturation, tissue_of
 from autonomy.scene import Receptacle, polygon_area
 
 
@@ -35,6 +36,17 @@ class FragmentDetection:
     pixel_right: Array
     occluded: bool = False  # partly hidden (by a jaw): centroid is the paper's reference point
     split: bool = False  # separated from a lump of touching fragments
+    p_diseased: float = 1.0  # how likely it is diseased tissue, from its colour (``perception.tissue``)
+
+    @property
+    def tissue(self) -> str:
+        """``diseased`` or ``healthy``, as its colour says."""
+        return tissue_of(self.p_diseased)
+
+    @property
+    def tissue_confidence(self) -> float:
+        """How sure the class is: the probability of the class named, 0.5-1."""
+        return max(self.p_diseased, 1.0 - self.p_diseased)
 
 
 @dataclass(frozen=True)
@@ -49,6 +61,7 @@ class Region:
     touches_tool: bool
     split: bool
     contour: Array  # full-resolution outline pixels (N, 2)
+    saturation: float = 255.0  # the median HSV saturation of its interior (0-255)
 
 
 def _solidity(contour: Array) -> float:
@@ -138,7 +151,8 @@ def fragment_regions(img: ColourImage, cfg: PerceptionConfig) -> list[Region]:
                 cnt = max(contours, key=cv2.contourArea).reshape(-1, 2).astype(float)
             contour = (cnt + [px, py] + 0.5) * s - 0.5
             bottom = np.array([(x + bx + 0.5) * s - 0.5, (y + bottom_row + 1.0) * s - 0.5])
-            out.append(Region(sub, (px, py, pw, ph), centroid, weight, bottom, touches, len(parts) > 1, contour))
+            sat = region_saturation(hsv, sub, px, py)
+            out.append(Region(sub, (px, py, pw, ph), centroid, weight, bottom, touches, len(parts) > 1, contour, sat))
     return out
 
 
@@ -227,7 +241,8 @@ def detect_fragments(
         outline = calib.rays_to_plane(rl[i].contour, float(p[2]))[:, :2]
         angle, size = narrow_axis(outline) if len(outline) >= 3 else (0.0, (0.0, 0.0))
         grasp = np.array([p[0], p[1], p[2] / 2])
-        out.append(FragmentDetection(p, grasp, angle, outline, size, a, b, occ, rl[i].split or rr[j].split))
+        pd = p_diseased(0.5 * (rl[i].saturation + rr[j].saturation), cfg)  # both views' colour
+        out.append(FragmentDetection(p, grasp, angle, outline, size, a, b, occ, rl[i].split or rr[j].split, pd))
     return _merge_cut_pieces(out)
 
 
@@ -255,8 +270,18 @@ def _merge_cut_pieces(
                 wa, wb = polygon_area(da.outline), polygon_area(db.outline)
                 c = (wa * da.centroid + wb * db.centroid) / max(wa + wb, 1e-12)
                 angle, size = narrow_axis(hull)
+                pd = (wa * da.p_diseased + wb * db.p_diseased) / max(wa + wb, 1e-12)
                 out[a] = FragmentDetection(
-                    c, np.array([c[0], c[1], c[2] / 2]), angle, hull, size, da.pixel_left, da.pixel_right, True, True
+                    c,
+                    np.array([c[0], c[1], c[2] / 2]),
+                    angle,
+                    hull,
+                    size,
+                    da.pixel_left,
+                    da.pixel_right,
+                    True,
+                    True,
+                    pd,
                 )
                 del out[b]
                 merged = True

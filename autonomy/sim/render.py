@@ -100,11 +100,26 @@ def make_rig(cfg: CameraConfig, seed: int) -> StereoRig:
 
 @dataclass(frozen=True)
 class FragmentView:
-    """A fragment to draw: outline (N, 2, counter-clockwise) and height in its frame, and its pose."""
+    """A fragment to draw: outline (N, 2, counter-clockwise) and height in its frame, its pose,
+    and the colours of its top and sides."""
 
     outline: Array
     height: float
     T_world_fragment: Array
+    top: BGR = FRAGMENT_TOP
+    side: BGR = FRAGMENT_SIDE
+
+
+def tissue_colours(saturation: float | None) -> tuple[BGR, BGR]:
+    """A fragment's top and side colours: the diseased tissue's (None), or the same red and
+    brightness at another HSV ``saturation`` (0-255)."""
+    if saturation is None:
+        return FRAGMENT_TOP, FRAGMENT_SIDE
+    out = []
+    for *_, r in (FRAGMENT_TOP, FRAGMENT_SIDE):
+        low = r * (1.0 - saturation / 255.0)  # blue and green alike, a grey level apart as in the diseased red
+        out.append((int(round(low + 2)), int(round(low)), r))
+    return out[0], out[1]
 
 
 @dataclass(frozen=True)
@@ -471,13 +486,13 @@ def _fragment_faces(frag: FragmentView, face) -> None:  # type: ignore[no-untype
     n = len(frag.outline)
     bottom = np.column_stack([frag.outline, np.zeros(n)]) @ R.T + t
     top = np.column_stack([frag.outline, np.full(n, frag.height)]) @ R.T + t
-    face(top, FRAGMENT_TOP, R[:, 2], max_len=0.003, precise=True)
-    face(bottom[::-1], FRAGMENT_SIDE, -R[:, 2], max_len=0.003)
+    face(top, frag.top, R[:, 2], max_len=0.003, precise=True)
+    face(bottom[::-1], frag.side, -R[:, 2], max_len=0.003)
     for i in range(n):
         j = (i + 1) % n
         e = frag.outline[j] - frag.outline[i]
         normal = R @ np.array([e[1], -e[0], 0.0])
-        face(np.array([bottom[i], bottom[j], top[j], top[i]]), FRAGMENT_SIDE, normal, max_len=0.0)
+        face(np.array([bottom[i], bottom[j], top[j], top[i]]), frag.side, normal, max_len=0.0)
 
 
 def _box_faces(centre: Array, size: Array, colour_top: BGR, colour_side: BGR, face) -> None:  # type: ignore[no-untyped-def]

@@ -6,6 +6,8 @@ fragments are, and how the arms were really mounted (a few mm and degrees off th
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from autonomy.config import RigConfig, SceneConfig
@@ -90,25 +92,24 @@ def _fits(cfg: SceneConfig, outline_world: Array, placed: list[Array], touching:
 
 def generate_scene(cfg: SceneConfig, seed: int) -> Scene:
     """Seeded layout of ``cfg.fragments`` fragments without overlap (or touching, when packed)."""
-    if cfg.fragments < 0:
-        raise ValueError("fragments must be >= 0")
+    if cfg.fragments < 0 or cfg.healthy < 0:
+        raise ValueError(f"fragments and healthy must be >= 0, got {cfg.fragments} and {cfg.healthy}")
     if cfg.layout not in LAYOUTS:
         raise ValueError(f"unknown layout {cfg.layout!r}: choose random, packed or edge")
     rng = np.random.default_rng([seed, 1])
     x0, x1, y0, y1 = cfg.fragment_area_m
     footprint = (0.5 * sum(cfg.size_range_m) + cfg.min_gap_m) ** 2
     capacity = int(0.6 * (x1 - x0) * (y1 - y0) / footprint)
-    if cfg.fragments > capacity:
-        raise ValueError(
-            f"{cfg.fragments} fragments do not fit the fragment area (about {capacity} at most); use fewer"
-        )
+    total = cfg.fragments + cfg.healthy
+    if total > capacity:
+        raise ValueError(f"{total} fragments do not fit the fragment area (about {capacity} at most); use fewer")
     placed: list[Fragment] = []
     worlds: list[Array] = []
     attempts = 0
-    while len(placed) < cfg.fragments:
+    while len(placed) < total:
         attempts += 1
-        if attempts > 3000 * max(cfg.fragments, 1):
-            raise ValueError(f"could not place {cfg.fragments} fragments in the fragment area; use fewer")
+        if attempts > 3000 * max(total, 1):
+            raise ValueError(f"could not place {total} fragments in the fragment area; use fewer")
         size = rng.uniform(*cfg.size_range_m)
         outline = _outline(rng, size)
         height = rng.uniform(*cfg.height_range_m)
@@ -126,4 +127,21 @@ def generate_scene(cfg: SceneConfig, seed: int) -> Scene:
             continue
         placed.append(frag)
         worlds.append(wo)
-    return Scene(seed, tuple(placed), nominal_receptacle(cfg), cfg.fragment_area_m, cfg.worksurface_m)
+    return Scene(seed, _tissues(placed, cfg, seed), nominal_receptacle(cfg), cfg.fragment_area_m, cfg.worksurface_m)
+
+
+def _tissues(placed: list[Fragment], cfg: SceneConfig, seed: int) -> tuple[Fragment, ...]:
+    """``cfg.healthy`` of the fragments, chosen at random, made healthy tissue, each with its own
+    paler red (a stream of its own: a scene without healthy tissue is as it always was)."""
+    if not cfg.healthy:
+        return tuple(placed)
+    rng = np.random.default_rng([seed, 71])
+    chosen = set(rng.choice(len(placed), cfg.healthy, replace=False).tolist())
+    mean, spread = cfg.healthy_saturation
+    out = []
+    for f in placed:
+        if f.id in chosen:
+            sat = float(np.clip(rng.normal(mean, spread), 0.0, 255.0))
+            f = replace(f, tissue="healthy", saturation=sat)
+        out.append(f)
+    return tuple(out)

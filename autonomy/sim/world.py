@@ -32,7 +32,7 @@ from autonomy.sim.cables import CableErrorModel
 from autonomy.sim.contact import ContactChecker
 from autonomy.sim.faults import SimFaults
 from autonomy.sim.grasp import fragment_samples, grip_quality
-from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, RenderView, make_rig
+from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, RenderView, make_rig, tissue_colours
 from autonomy.sim.scene_gen import generate_scene, true_mounts
 from autonomy.trajectory import JointTrajectory, corner_speed, time_parameterize, unit_direction
 
@@ -573,7 +573,10 @@ class SimWorld:
     # ---- rendering ------------------------------------------------------------------------
     def render_view(self) -> RenderView:
         frags = tuple(
-            FragmentView(fs.fragment.outline, fs.fragment.height, fs.T_world_fragment) for fs in self.fragments.values()
+            FragmentView(
+                fs.fragment.outline, fs.fragment.height, fs.T_world_fragment, *tissue_colours(fs.fragment.saturation)
+            )
+            for fs in self.fragments.values()
         )
         arms = []
         for arm in ARMS:
