@@ -6,7 +6,9 @@ Per scene: fragments detected (recall, precision, touching pairs split, centroid
 the true top-face centroid), both grippers posed in view (position and orientation error), a
 pickup check with a fragment held and one with nothing held, and the time perception takes for
 fragments plus both grippers on one 1280x960 stereo pair (one core). Scenes cycle through the
-layouts: random (separated), packed (touching pairs) and edge. The tuning scenes come from
+layouts: random (separated), packed (touching pairs) and edge. Apart, as many scenes of six
+diseased and three healthy fragments score the tissue classifier: precision and recall per
+class against the truth. The tuning scenes come from
 ``--seed``; ``--held-out`` more from seed 10,000, never tuned on, are scored and reported apart.
 """
 
@@ -25,6 +27,7 @@ from autonomy.harness.rig_calibration import calibrate_sim_rig, park_arms
 from autonomy.kinematics import ARMS
 from autonomy.perception.markers import pickup_check
 from autonomy.perception.pipeline import Perception
+from autonomy.perception.tissue import TISSUES
 from autonomy.scene import polygon_distance
 from autonomy.sim.oracle import drive_true, true_grasp_pose
 from autonomy.sim.world import SimWorld
@@ -186,6 +189,7 @@ def run(seed: int = 0, n: int = 50) -> dict[str, object]:
         b = sum(x[den] for x in stats[key])
         return float(a / b) if b else 1.0
 
+    tissue = _tissue_scores(base, calib, seed, n)
     errs = np.array(stats["errors"]) if stats["errors"] else np.zeros(1)
     pairs_total = sum(p for p, _ in stats["pairs"])
     pickup = stats["pickup"]
@@ -209,7 +213,47 @@ def run(seed: int = 0, n: int = 50) -> dict[str, object]:
         "ms_per_pair": float(np.median(stats["ms"])),
         "ms_per_pair_p95": float(np.percentile(stats["ms"], 95)),
         "stage_ms": {k: float(np.median([st[k] for st in stats["stages"]])) for k in stats["stages"][0]},
+        "tissue": tissue,
     }
+
+
+HEALTHY = 3  # healthy fragments among the six diseased ones of each tissue scene
+
+
+def _tissue_scores(base: SimConfig, calib: object, seed: int, n: int) -> dict[str, object]:
+    """The tissue classifier on ``n`` scenes of six diseased and ``HEALTHY`` healthy fragments (the
+    layouts in turn, arms parked): each detection matched to the nearest true fragment (within
+    4 mm), its class against the truth. Precision and recall per class (recall over every true
+    fragment, a miss counting against it), and the confidence of the wrong ones."""
+    counts = {(t, p): 0 for t in TISSUES for p in (*TISSUES, "missed")}
+    wrong: list[float] = []
+    for k in range(n):
+        scene = replace(base.scene, layout=LAYOUTS[k % len(LAYOUTS)], healthy=HEALTHY)
+        world = SimWorld(replace(base, scene=scene), seed=seed * 1000 + k)
+        park_arms(world)
+        dets = Perception(calib, PerceptionConfig(), world.scene.receptacle).detect(world.camera.capture()).fragments  # type: ignore[arg-type]
+        frags = [fs.fragment for fs in world.truth.fragments()]
+        seen = set()
+        for d in dets:
+            f = min(frags, key=lambda f: float(np.hypot(f.x - d.centroid[0], f.y - d.centroid[1])))
+            if np.hypot(f.x - d.centroid[0], f.y - d.centroid[1]) > 0.004 or f.id in seen:
+                continue
+            seen.add(f.id)
+            counts[(f.tissue, d.tissue)] += 1
+            if d.tissue != f.tissue:
+                wrong.append(d.tissue_confidence)
+        for f in frags:
+            if f.id not in seen:
+                counts[(f.tissue, "missed")] += 1
+    out: dict[str, object] = {"scenes": n, "wrong_confidence": wrong}
+    for c in TISSUES:
+        said = sum(counts[(t, c)] for t in TISSUES)
+        true = sum(counts[(c, p)] for p in (*TISSUES, "missed"))
+        out[f"{c}_precision"] = counts[(c, c)] / said if said else 1.0
+        out[f"{c}_recall"] = counts[(c, c)] / true if true else 1.0
+        out[f"{c}_fragments"] = true
+    out["confusion"] = {f"{t}->{p}": v for (t, p), v in counts.items()}
+    return out
 
 
 def report(r: dict[str, object]) -> str:
@@ -248,6 +292,14 @@ def report(r: dict[str, object]) -> str:
         lines.append(f"  {name:<48} {value:>18}{target}")
     if r["gripper_not_seen"]:
         lines.append(f"  grippers not seen, by reason: {r['gripper_not_seen']}")
+    t = r["tissue"]
+    assert isinstance(t, dict)
+    lines.append(
+        f"  tissue, {t['scenes']} scenes of 6 diseased and {HEALTHY} healthy fragments: precision / recall,"
+        f" diseased {t['diseased_precision']:.3f} / {t['diseased_recall']:.3f} ({t['diseased_fragments']}),"
+        f" healthy {t['healthy_precision']:.3f} / {t['healthy_recall']:.3f} ({t['healthy_fragments']});"
+        f" wrong ones' confidence {[round(c, 2) for c in t['wrong_confidence']]}"
+    )
     lines.append("  (the paper spent about 1 s of perception per replanning cycle)")
     return "\n".join(lines)
 
