@@ -292,6 +292,9 @@ class ExecutionConfig:
     neighbour_touch_m: float = 0.001  # a grasp's jaws may end this deep in a neighbouring fragment's box
     under_jaws_m: float = 0.012  # detections this close (x-y) to low jaws are not trusted (half hidden)
     under_jaws_z_m: float = 0.03  # jaws lower than this hide what lies under them from one camera
+    # A fragment is fetched only when perception finds it at least this likely diseased: a doubtful
+    # one is left (taking healthy tissue is the worst outcome; a person can still be asked).
+    tissue_min_p: float = 0.9
     receptacle_margin_m: float = 0.004  # detections over the receptacle grown by this are already removed
     hold_back_m: float = 0.01  # an arm waiting for the token keeps its tip this far outside the receptacle
     reuse_tol_m: float = 0.001  # a path planned before runs when the arm is this near its start
@@ -326,6 +329,8 @@ class ExecutionConfig:
     watch_drift_mps: float = 0.05  # the fastest a faulty arm's error can grow: the tip's top speed [m/s]
 
     def __post_init__(self) -> None:
+        if not 0.5 <= self.tissue_min_p <= 1.0:
+            raise ValueError(f"execution.tissue_min_p must be from 0.5 to 1, got {self.tissue_min_p}")
         if not self.watch_period_s >= 0:
             raise ValueError(f"execution.watch_period_s must be 0 (off) or positive, got {self.watch_period_s}")
         for name in (

@@ -238,3 +238,25 @@ def test_the_grasp_pose_is_straight_below_the_pose_over_the_fragment_turned_the_
             assert np.abs(q_down[3:] - q_above[3:]).max() < 0.5  # the wrist turns little on the way down
             checked += 1
     assert checked >= 40
+
+
+def test_only_a_surely_diseased_fragment_is_fetched_and_doubtful_tissue_is_left():
+    """Three fragments: healthy (p 0.02), doubtful (0.6, below ``tissue_min_p``) and diseased
+    (0.97). The arm goes for the diseased one though the others lie nearer; with only the
+    healthy and doubtful ones left, it goes home."""
+    from dataclasses import replace
+
+    healthy, doubtful, diseased = (
+        replace(det(-0.02, 0.03), p_diseased=0.02),
+        replace(det(-0.03, 0.03), p_diseased=0.6),
+        replace(det(0.03, 0.03), p_diseased=0.97),
+    )
+    assert (healthy.tissue, doubtful.tissue, diseased.tissue) == ("healthy", "diseased", "diseased")
+    assert doubtful.tissue_confidence == pytest.approx(0.6) and healthy.tissue_confidence == pytest.approx(0.98)
+    sink = ListSink()
+    m = machine(sink=sink)
+    it = m.intent(far(0.0, [healthy, doubtful, diseased]))
+    assert isinstance(it, Move) and it.stage == "approach" and m.attempt.x == pytest.approx(0.03)
+    m2 = machine()
+    it = m2.intent(far(0.0, [healthy, doubtful]))
+    assert m2.attempt is None and m2.stage in ("home", "idle")

@@ -236,10 +236,10 @@ class ArmTaskMachine:
         raise AssertionError(self.stage)
 
     def _fetch(self, b: Beliefs) -> Intent | None:
-        cands = [  # healthy tissue stays where it is: only the diseased fragments are fetched
+        cands = [  # healthy tissue, and what may be, stays where it is: only the surely diseased is fetched
             Candidate(i, float(d.centroid[0]), float(d.centroid[1]))
             for i, d in enumerate(b.fragments)
-            if d.tissue == "diseased"
+            if d.p_diseased >= self.cfg.tissue_min_p
         ]
         tip = (self.T_world_rcm @ fk(b.q, self.arm))[:3, 3]
         pick = self.allocator.request(self.arm, cands, b.t, tuple(float(v) for v in tip))
