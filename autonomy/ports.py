@@ -230,23 +230,32 @@ class DetectionReview:
     t: float
     outlines: tuple[Array, ...] = ()
     images: tuple[Array, Array] | None = None
+    p_diseased: tuple[float, ...] = ()  # each one's probability of being diseased tissue (its class and confidence)
 
 
 @dataclass(frozen=True)
 class DetectionDecision:
     """``approve`` the detections as they are; ``reject`` them all (look again); ``edit``:
     ``drop`` lists detection indices that are not fragments, ``add`` world (x, y) points of
-    fragments the cameras missed [m]."""
+    fragments the cameras missed [m] (diseased tissue, to remove), ``diseased`` and ``healthy``
+    indices whose tissue a person names (over what the colour said)."""
 
     action: DetectionAction
     by: str = "auto"
     drop: tuple[int, ...] = ()
     add: tuple[tuple[float, float], ...] = ()
     note: str = ""
+    diseased: tuple[int, ...] = ()
+    healthy: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.action not in get_args(DetectionAction):
             raise ValueError(f"a detection decision is 'approve', 'reject' or 'edit', not {self.action!r}")
+        both = sorted(set(self.diseased) & set(self.healthy))
+        if both:
+            raise ValueError(f"detections {both} are named both diseased and healthy")
+        if self.action != "edit" and (self.drop or self.add or self.diseased or self.healthy):
+            raise ValueError("drop, add, diseased and healthy go with action 'edit'")
 
 
 @dataclass(frozen=True)

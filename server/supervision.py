@@ -226,13 +226,16 @@ class TrialSideSupervisor:
         content: dict[str, Any] = {
             "positions": [list(p) for p in review.positions],
             "outlines": [np.round(np.asarray(o), 5).tolist() for o in review.outlines],
+            # each detection's tissue as its colour says: the probability it is diseased
+            "p_diseased": [round(float(p), 4) for p in review.p_diseased],
         }
         pid = self._put("detections", review.arm, review.t, content | self._picture(review))
 
         def read(msg: dict[str, Any]) -> DetectionDecision:
             drop = tuple(int(i) for i in msg.get("drop", ()))
             add = tuple((float(x), float(y)) for x, y in msg.get("add", ()))
-            return DetectionDecision(msg["action"], msg["by"], drop, add, msg.get("note", ""))
+            named = {k: tuple(int(i) for i in msg.get(k, ())) for k in ("diseased", "healthy")}
+            return DetectionDecision(msg["action"], msg["by"], drop, add, msg.get("note", ""), **named)
 
         return _RemoteQuestion(self, pid, read)
 
@@ -392,6 +395,7 @@ class ServerSideSupervisor:
         msg: dict[str, Any] = {"id": pending_id, "action": decision.action, "by": decision.by, "note": decision.note}
         if isinstance(decision, DetectionDecision):
             msg["drop"], msg["add"] = list(decision.drop), [list(p) for p in decision.add]
+            msg["diseased"], msg["healthy"] = list(decision.diseased), list(decision.healthy)
         self.answer.put(msg)
         return item
 

@@ -345,6 +345,13 @@ def test_a_surgeon_edits_the_detections_and_plans_cannot_be_edited(server):
             assert server.call("POST", f"/api/trials/{tid}/decisions", bad)[0] == 422
             mixed = {"pending_id": pid, "action": "approve", "drop": [0]}
             assert server.call("POST", f"/api/trials/{tid}/decisions", mixed)[0] == 422
+            tissue = item["content"]["p_diseased"]  # the colour's word on each: all diseased in this scene
+            assert len(tissue) == n and all(0.9 <= p <= 1.0 for p in tissue)
+            both = {"pending_id": pid, "action": "edit", "diseased": [0], "healthy": [0]}
+            status, said = server.call("POST", f"/api/trials/{tid}/decisions", both)
+            assert status == 422 and "both diseased and healthy" in said["detail"]  # type: ignore[index]
+            beyond = {"pending_id": pid, "action": "edit", "healthy": [n]}
+            assert server.call("POST", f"/api/trials/{tid}/decisions", beyond)[0] == 422
             body = {"pending_id": pid, "action": "edit", "drop": [n - 1], "add": []}
             assert server.call("POST", f"/api/trials/{tid}/decisions", body)[0] == 200
             edited = True

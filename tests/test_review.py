@@ -49,6 +49,28 @@ def test_an_answer_given_at_once_is_applied_with_its_edits():
     assert ev.action == "edit" and ev.by == "surgeon" and len(ev.positions) == 2
 
 
+def test_a_person_names_the_tissue_of_a_detection_over_what_its_colour_said():
+    """Detection 0 named healthy, 1 diseased: the arms are given them with the person's word as
+    certain; the question showed the colour's probabilities; naming one both ways is refused."""
+    from dataclasses import replace
+
+    class Surgeon(AutoSupervisor):
+        shown = None
+
+        def review_detections(self, review):
+            Surgeon.shown = review.p_diseased
+            return DetectionDecision("edit", "surgeon", healthy=(0,), diseased=(1,))
+
+    shown = tuple(replace(d, p_diseased=p) for d, p in zip(look_of([(-0.03, 0.03), (0.01, 0.02)]).surface, (0.97, 0.3)))
+    got = Review(Surgeon(), ListSink(), ExecutionConfig()).detections(slot_for(), shown, 1.0)
+    assert Surgeon.shown == (0.97, 0.3)
+    assert [d.p_diseased for d in got] == [0.0, 1.0] and [d.tissue for d in got] == ["healthy", "diseased"]
+    with pytest.raises(ValueError, match=r"\[0\] are named both"):
+        DetectionDecision("edit", "surgeon", healthy=(0,), diseased=(0,))
+    with pytest.raises(ValueError, match="go with action 'edit'"):
+        DetectionDecision("approve", "surgeon", healthy=(0,))
+
+
 def test_an_edit_that_drops_an_unknown_detection_is_refused():
     class Sloppy(AutoSupervisor):
         def review_detections(self, review):

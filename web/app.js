@@ -235,19 +235,29 @@ function drawArm(map, arm, a) {
   }
 }
 
+// A detection's tissue as its colour says: the class and how sure, from the probability it is diseased.
+function tissueOf(item, i) {
+  const p = (item.content.p_diseased || [])[i];
+  if (p === undefined) return { healthy: false, text: "" };
+  const healthy = p < 0.5;
+  return { healthy, text: `${healthy ? "healthy" : "diseased"} ${Math.round(100 * (healthy ? 1 - p : p))}%` };
+}
+
 function drawDetectionQuestion(map, item) {
   const outlines = item.content.outlines || [];
   item.content.positions.forEach((p, i) => {
     const dropped = state.drop.has(i);
+    const tissue = tissueOf(item, i);
+    const fill = dropped ? "#fff" : tissue.healthy ? "#f4a6b4" : "#e33";
     const o = outlines[i];
-    if (o && o.length > 2) map.append(svg("polygon", { points: poly(o), fill: dropped ? "#fff" : "#e33", stroke: "#900", opacity: 0.7, "pointer-events": "none" }));
+    if (o && o.length > 2) map.append(svg("polygon", { points: poly(o), fill, stroke: "#900", opacity: 0.7, "pointer-events": "none" }));
     const [px, py] = toPx(p[0], p[1]);
-    const c = svg("circle", { cx: px, cy: py, r: 9, class: "detection", "data-index": i,
-      fill: dropped ? "#fff" : "#e33", stroke: "#900", "stroke-width": 2, opacity: dropped ? 0.6 : 0.9 });
+    const c = svg("circle", { cx: px, cy: py, r: 9, class: "detection", "data-index": i, "data-tissue": tissue.text,
+      fill, stroke: "#900", "stroke-width": 2, opacity: dropped ? 0.6 : 0.9 });
     c.addEventListener("click", (ev) => { ev.stopPropagation(); toggleDrop(i); });
     map.append(c);
     if (dropped) map.append(svg("path", { d: `M${px - 7} ${py - 7}L${px + 7} ${py + 7}M${px + 7} ${py - 7}L${px - 7} ${py + 7}`, stroke: "#900", "stroke-width": 2, "pointer-events": "none", class: "dropped" }));
-    map.append(svg("text", { x: px + 11, y: py + 4, "font-size": 11, "pointer-events": "none" }, String(i)));
+    map.append(svg("text", { x: px + 11, y: py + 4, "font-size": 11, "pointer-events": "none" }, tissue.text ? `${i} ${tissue.text}` : String(i)));
   });
   state.add.forEach(([x, y], k) => {
     const [px, py] = toPx(x, y);
@@ -305,7 +315,8 @@ async function drawCameras() {
     if (item.kind === "detections") pg.addEventListener("click", () => toggleDrop(o.index));
     left.append(pg);
     const top = o.px.reduce((a, p) => (p[1] < a[1] ? p : a), o.px[0]);
-    left.append(svg("text", { x: top[0], y: top[1] - 5, "font-size": 16, fill: "#ff0", stroke: "#000", "stroke-width": 0.6, "font-weight": 700 }, `${o.index}${dropped ? " (rejected)" : ""}`));
+    const tissue = item.kind === "detections" ? tissueOf(item, o.index).text : "";
+    left.append(svg("text", { x: top[0], y: top[1] - 5, "font-size": 16, fill: "#ff0", stroke: "#000", "stroke-width": 0.6, "font-weight": 700 }, `${o.index}${tissue ? " " + tissue : ""}${dropped ? " (rejected)" : ""}`));
   }
   $("#cam-right").src = urls.right;
 }

@@ -15,7 +15,7 @@ never put to them again as questions.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -80,7 +80,8 @@ class Review:
         """The detections the arm may choose from, as the supervisor decides; None (and the arm
         held) while the question waits. ``images``: the stereo pair they were seen in."""
         outlines = tuple(np.asarray(d.outline) for d in fragments)
-        review = DetectionReview(slot.name, _positions(fragments), t, outlines, images)
+        tissue = tuple(float(d.p_diseased) for d in fragments)
+        review = DetectionReview(slot.name, _positions(fragments), t, outlines, images, tissue)
         question = self.supervisor.ask_detections(review)
         decision = question.decision()
         if decision is None:
@@ -98,10 +99,16 @@ class Review:
         if decision.action == "reject":
             out = ()
         elif decision.action == "edit":
-            bad = [i for i in decision.drop if not 0 <= i < len(fragments)]
+            named = (*decision.drop, *decision.diseased, *decision.healthy)
+            bad = sorted({i for i in named if not 0 <= i < len(fragments)})
             if bad:
-                raise ValueError(f"detection edit drops unknown indices {bad} of {len(fragments)} detections")
-            out = tuple(d for i, d in enumerate(fragments) if i not in set(decision.drop))
+                raise ValueError(f"detection edit names unknown indices {bad} of {len(fragments)} detections")
+            sure = {i: 1.0 for i in decision.diseased} | {i: 0.0 for i in decision.healthy}  # a person's word
+            out = tuple(
+                replace(d, p_diseased=sure[i]) if i in sure else d
+                for i, d in enumerate(fragments)
+                if i not in set(decision.drop)
+            )
             added = tuple(added_fragment(x, y) for x, y in decision.add)
         current = out
         if now is not None:  # each approved detection as it is seen now, if it still is

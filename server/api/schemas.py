@@ -188,6 +188,12 @@ class Decision(Body):
     add: list[tuple[Annotated[float, Field(ge=-1, le=1)], Annotated[float, Field(ge=-1, le=1)]]] = Field(
         default_factory=list, max_length=100, description="edit: world (x, y) of missed fragments [m]"
     )
+    diseased: list[Annotated[int, Field(ge=0, le=10_000)]] = Field(
+        default_factory=list, max_length=1000, description="edit: indices of detections that are diseased tissue"
+    )
+    healthy: list[Annotated[int, Field(ge=0, le=10_000)]] = Field(
+        default_factory=list, max_length=1000, description="edit: indices of detections that are healthy tissue"
+    )
     note: str = Field("", max_length=500)
 
 

@@ -124,20 +124,26 @@ def decide(trial_id: TrialId, body: Decision, request: Request, role: str = Depe
     by = f"{role} (api)"
     decision: Any
     if kind in ("plan", "fault"):
-        if body.action == "edit" or body.drop or body.add:
+        if body.action == "edit" or body.drop or body.add or body.diseased or body.healthy:
             raise HTTPException(422, f"a {kind} is approved or rejected, not edited")
         decision = (PlanDecision if kind == "plan" else FaultDecision)(body.action, by, body.note)
     else:
-        if body.action != "edit" and (body.drop or body.add):
-            raise HTTPException(422, "drop and add go with action 'edit'")
+        if body.action != "edit" and (body.drop or body.add or body.diseased or body.healthy):
+            raise HTTPException(422, "drop, add, diseased and healthy go with action 'edit'")
         item = next((p for p in sup.pending() if p.id == body.pending_id), None)
         if item is None:
             raise HTTPException(409, f"pending item {body.pending_id} was answered or withdrawn meanwhile")
         n = len(item.content["positions"])
-        bad = [i for i in body.drop if not 0 <= i < n]
-        if bad:
-            raise HTTPException(422, f"drop: no detections {bad} among {n}")
-        decision = DetectionDecision(body.action, by, tuple(body.drop), tuple(body.add), body.note)
+        for name in ("drop", "diseased", "healthy"):
+            bad = [i for i in getattr(body, name) if not 0 <= i < n]
+            if bad:
+                raise HTTPException(422, f"{name}: no detections {bad} among {n}")
+        both = sorted(set(body.diseased) & set(body.healthy))
+        if both:
+            raise HTTPException(422, f"detections {both} are named both diseased and healthy")
+        decision = DetectionDecision(
+            body.action, by, tuple(body.drop), tuple(body.add), body.note, tuple(body.diseased), tuple(body.healthy)
+        )
     try:
         sup.decide(body.pending_id, decision)
     except KeyError:
