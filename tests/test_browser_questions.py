@@ -53,7 +53,12 @@ def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):  # no
     page.wait_for_selector("#map path.added")
     page.locator("#map g.added-mark").click()
     assert page.locator("#map path.added").count() == 0
-    _key(page, "a")  # approve, by key: nothing was edited in the end
+    # Each detection shows its tissue as its colour says; a right click names it the other way.
+    dot = page.locator("#map circle.detection[data-index='0']")
+    assert dot.get_attribute("data-tissue").startswith("diseased")
+    dot.click(button="right")
+    page.wait_for_selector("#map circle.detection[data-index='0'][data-tissue='named healthy']")
+    _key(page, "a")  # confirm, by key: an edit, naming detection 0 healthy
     reviewed = None
     for _ in range(100):
         got = _events(server, tid, "DetectionsReviewed")
@@ -61,8 +66,8 @@ def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):  # no
             reviewed = got[0]
             break
         time.sleep(0.1)
-    assert reviewed is not None and reviewed["action"] == "approve" and reviewed["by"] == "operator (api)"
-    assert reviewed["positions"] == item["content"]["positions"]
+    assert reviewed is not None and reviewed["action"] == "edit" and reviewed["by"] == "operator (api)"
+    assert reviewed["positions"] == item["content"]["positions"]  # nothing dropped, nothing added
 
     # A plan: its jaw path on the map, a side view with the margin, and in the 3D scene.
     page.wait_for_selector("#pending .item[data-kind=plan]", timeout=60000)

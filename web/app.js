@@ -13,6 +13,7 @@ const state = {
   sel: null,            // the id of the question shown (Tab moves on)
   shownKey: null,       // what the question panel was last drawn for
   drop: new Set(),      // detections the person rejected (indices)
+  named: new Map(),     // detections whose tissue the person named (index -> "diseased" or "healthy")
   add: [],              // detections the person added ([x, y])
   modes: { left: "auto", right: "auto" },
   manualArm: null,      // the arm map clicks drive
@@ -214,7 +215,7 @@ function drawMap() {
     }
   }
   $("#map-hint").textContent = item && item.kind === "detections"
-    ? "Click a detection to reject it (again to undo); click the surface to add a missed one (click it to remove it); then confirm."
+    ? "Click a detection to reject it (again to undo); right-click it to name its tissue the other way (again to undo); click the surface to add a missed one (click it to remove it); then confirm."
     : state.manualArm ? `Click inside the dashed rectangle to send the ${state.manualArm} arm's jaws there.`
       : "The worksurface seen from above, as the robot believes it.";
 }
@@ -237,10 +238,20 @@ function drawArm(map, arm, a) {
 
 // A detection's tissue as its colour says: the class and how sure, from the probability it is diseased.
 function tissueOf(item, i) {
+  const named = state.named.get(i);
+  if (named) return { healthy: named === "healthy", text: `named ${named}` };
   const p = (item.content.p_diseased || [])[i];
   if (p === undefined) return { healthy: false, text: "" };
   const healthy = p < 0.5;
   return { healthy, text: `${healthy ? "healthy" : "diseased"} ${Math.round(100 * (healthy ? 1 - p : p))}%` };
+}
+
+// A right click names a detection's tissue the other way from what is shown; a second one leaves it to its colour.
+function toggleTissue(item, i) {
+  if (state.named.has(i)) state.named.delete(i);
+  else state.named.set(i, tissueOf(item, i).healthy ? "diseased" : "healthy");
+  drawMap();
+  drawCameras();
 }
 
 function drawDetectionQuestion(map, item) {
@@ -255,6 +266,7 @@ function drawDetectionQuestion(map, item) {
     const c = svg("circle", { cx: px, cy: py, r: 9, class: "detection", "data-index": i, "data-tissue": tissue.text,
       fill, stroke: "#900", "stroke-width": 2, opacity: dropped ? 0.6 : 0.9 });
     c.addEventListener("click", (ev) => { ev.stopPropagation(); toggleDrop(i); });
+    c.addEventListener("contextmenu", (ev) => { ev.preventDefault(); ev.stopPropagation(); toggleTissue(item, i); });
     map.append(c);
     if (dropped) map.append(svg("path", { d: `M${px - 7} ${py - 7}L${px + 7} ${py + 7}M${px + 7} ${py - 7}L${px - 7} ${py + 7}`, stroke: "#900", "stroke-width": 2, "pointer-events": "none", class: "dropped" }));
     map.append(svg("text", { x: px + 11, y: py + 4, "font-size": 11, "pointer-events": "none" }, tissue.text ? `${i} ${tissue.text}` : String(i)));
@@ -394,6 +406,7 @@ function showPending(items) {
   if (!items.some((i) => i.id === state.sel)) {  // the one shown was answered or withdrawn: the oldest next
     state.sel = items.length ? items[0].id : null;
     state.drop = new Set();
+    state.named = new Map();
     state.add = [];
   }
   document.title = items.length ? `(${items.length}) waiting · debride console` : "debride console";
@@ -449,6 +462,7 @@ function updateWaits() {
 function select(id) {
   state.sel = id;
   state.drop = new Set();
+  state.named = new Map();
   state.add = [];
   state.shownKey = null;
   showPending(state.items);
@@ -463,8 +477,9 @@ function button(text, id, key, fn) {
 }
 
 function decideDetections(item) {
-  const edited = state.drop.size || state.add.length;
-  const body = edited ? { action: "edit", drop: [...state.drop], add: state.add } : { action: "approve" };
+  const edited = state.drop.size || state.add.length || state.named.size;
+  const named = (tissue) => [...state.named].filter(([, t]) => t === tissue).map(([i]) => i);
+  const body = edited ? { action: "edit", drop: [...state.drop], add: state.add, diseased: named("diseased"), healthy: named("healthy") } : { action: "approve" };
   return decide(item, body);
 }
 
