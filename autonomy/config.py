@@ -164,6 +164,14 @@ class SceneConfig:
     receptacle_wall_thickness_m: float = 0.003
     worksurface_m: tuple[float, float, float, float] = (-0.15, 0.15, -0.12, 0.12)
 
+    def __post_init__(self) -> None:
+        mean, spread = self.healthy_saturation
+        if not (0.0 <= mean <= 255.0 and 0.0 <= spread < np.inf):
+            raise ValueError(
+                "sim.scene.healthy_saturation is (mean, spread) of an HSV saturation: a mean in 0-255"
+                f" and a spread >= 0, got ({mean:g}, {spread:g})"
+            )
+
 
 @dataclass(frozen=True)
 class GraspConfig:
@@ -221,6 +229,14 @@ class PerceptionConfig:
     # with a logistic confidence of this width (``autonomy.perception.tissue``).
     tissue_saturation_split: float = 185.0
     tissue_saturation_width: float = 4.0
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.tissue_saturation_split <= 255.0 and 0.0 < self.tissue_saturation_width < np.inf):
+            raise ValueError(
+                "perception.tissue_saturation_split must be in 0-255 and tissue_saturation_width positive,"
+                f" got {self.tissue_saturation_split:g} and {self.tissue_saturation_width:g}"
+            )
+
     min_value: int = 60
     downscale: int = 2
     min_fragment_area_px: int = 120  # full-resolution pixels
@@ -393,7 +409,7 @@ class PlanningConfig:
     max_step_insertion_m: float = 0.02
     camera_cone_deg: float = 80.0
     # A plan that fails within the cone is tried once more within this wider one (marks past
-    # edge-on mid-motion, never at the ends); 0: no second try.
+    # edge-on mid-motion, never at the ends); 0, or not wider than the cone: no second try.
     camera_fallback_deg: float = 120.0
     position_tol_m: float = 0.0002
     rotation_tol_deg: float = 0.5
@@ -409,10 +425,9 @@ class PlanningConfig:
     budget_ms: float = 0.0  # a plan's compute time budget [ms]: a plan not done in it has failed; 0: none
 
     def __post_init__(self) -> None:
-        if not (self.camera_fallback_deg == 0.0 or self.camera_cone_deg <= self.camera_fallback_deg < 180.0):
+        if not 0.0 <= self.camera_fallback_deg < 180.0:  # at or below the cone itself: no second try
             raise ValueError(
-                "planning.camera_fallback_deg must be 0 (no second try) or from camera_cone_deg"
-                f" ({self.camera_cone_deg:g}) up to below 180, got {self.camera_fallback_deg:g}"
+                f"planning.camera_fallback_deg must be from 0 (no second try) up to below 180, got {self.camera_fallback_deg:g}"
             )
         if not 0.0 <= self.budget_ms < np.inf:
             raise ValueError(f"planning.budget_ms must be finite and >= 0 (0: no budget), got {self.budget_ms}")

@@ -231,6 +231,7 @@ class DetectionReview:
     outlines: tuple[Array, ...] = ()
     images: tuple[Array, Array] | None = None
     p_diseased: tuple[float, ...] = ()  # each one's probability of being diseased tissue (its class and confidence)
+    fetch_p: float = 0.9  # the probability of disease from which an arm fetches a fragment (below: left)
 
 
 @dataclass(frozen=True)

@@ -228,6 +228,7 @@ class TrialSideSupervisor:
             "outlines": [np.round(np.asarray(o), 5).tolist() for o in review.outlines],
             # each detection's tissue as its colour says: the probability it is diseased
             "p_diseased": [round(float(p), 4) for p in review.p_diseased],
+            "fetch_p": review.fetch_p,  # from this probability of disease an arm fetches; below, it leaves it
         }
         pid = self._put("detections", review.arm, review.t, content | self._picture(review))
 

@@ -83,7 +83,7 @@ def trial_process(
             with factory() as s2:
                 row = s2.get(Trial, tid)
                 if row is not None and row.status == "running":
-                    row.progress = removed[0] / max(spec.fragments, 1)
+                    row.progress = min(removed[0] / max(spec.fragments, 1), 1.0)  # belief: a healthy one taken counts
                     s2.commit()
 
     config = spec.config()

@@ -28,6 +28,11 @@ def test_overrides_set_nested_fields_with_types_checked():
         ("sim.scene.fragments=2.5", "integer"),
         ("sim.cables.hysteresis_rad=[1,2]", "list of 6"),
         ("max_step_m", "section.field=value"),
+        ("perception.tissue_saturation_width=0", "tissue_saturation_width positive"),
+        ("perception.tissue_saturation_split=300", "must be in 0-255"),
+        ("sim.scene.healthy_saturation=[150,-1]", "a spread >= 0"),
+        ("execution.tissue_min_p=0.3", "tissue_min_p must be from 0.5 to 1"),
+        ("planning.camera_fallback_deg=180", "up to below 180"),
     ],
 )
 def test_bad_overrides_say_what_is_wrong(item, message):

@@ -363,5 +363,7 @@ def test_a_plan_the_camera_cone_forbids_is_made_within_the_wider_fallback_cone(k
         goal = task.geometry.T_world_rcm @ fk(wide.paths[task.geometry.arm][-1], task.geometry.arm)
         assert np.allclose(goal[:3, 3], task.target[:3, 3], atol=1.5 * cfg.position_tol_m)
         assert facing(goal) == pytest.approx(facing(task.target), abs=0.01)
+    narrower = plan(tasks, boxes, PlanningConfig(camera_fallback_deg=60.0), CAMERA)  # not wider: no second try
+    assert narrower.status == "failed" and narrower.iterations == strict.iterations
     with pytest.raises(ValueError, match="camera_fallback_deg"):
-        PlanningConfig(camera_fallback_deg=60.0)
+        PlanningConfig(camera_fallback_deg=200.0)

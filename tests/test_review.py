@@ -65,6 +65,15 @@ def test_a_person_names_the_tissue_of_a_detection_over_what_its_colour_said():
     got = Review(Surgeon(), ListSink(), ExecutionConfig()).detections(slot_for(), shown, 1.0)
     assert Surgeon.shown == (0.97, 0.3)
     assert [d.p_diseased for d in got] == [0.0, 1.0] and [d.tissue for d in got] == ["healthy", "diseased"]
+    # Answered later, the detections as seen now carry the person's word, not the colour's again.
+    sup, slot = FakeSupervisor(), slot_for()
+    review = Review(sup, ListSink(), ExecutionConfig())
+    assert review.detections(slot, shown, 1.0) is None
+    sup.asked[0].answer(DetectionDecision("edit", "surgeon", drop=(0,), healthy=(1,)))
+    later = look_of([(-0.03, 0.03), (0.01, 0.0201)], t=9.0)
+    later = replace(later, surface=tuple(replace(d, p_diseased=0.95) for d in later.surface))
+    _, got = review.answered(slot, later, 9.0)
+    assert positions(got) == [(0.01, 0.0201)] and [d.p_diseased for d in got] == [0.0]
     with pytest.raises(ValueError, match=r"\[0\] are named both"):
         DetectionDecision("edit", "surgeon", healthy=(0,), diseased=(0,))
     with pytest.raises(ValueError, match="go with action 'edit'"):

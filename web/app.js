@@ -215,7 +215,7 @@ function drawMap() {
     }
   }
   $("#map-hint").textContent = item && item.kind === "detections"
-    ? "Click a detection to reject it (again to undo); right-click it to name its tissue the other way (again to undo); click the surface to add a missed one (click it to remove it); then confirm."
+    ? "Click a detection to reject it (again to undo); right-click it to name its tissue (diseased: taken; healthy; a third time: as its colour says); click the surface to add a missed one (click it to remove it); then confirm."
     : state.manualArm ? `Click inside the dashed rectangle to send the ${state.manualArm} arm's jaws there.`
       : "The worksurface seen from above, as the robot believes it.";
 }
@@ -236,20 +236,29 @@ function drawArm(map, arm, a) {
   }
 }
 
-// A detection's tissue as its colour says: the class and how sure, from the probability it is diseased.
+// A detection's tissue: as a person named it, else as its colour says (the class and how sure):
+// diseased from the probability an arm fetches at, healthy below one half, doubtful between (left).
 function tissueOf(item, i) {
   const named = state.named.get(i);
-  if (named) return { healthy: named === "healthy", text: `named ${named}` };
+  if (named) return { healthy: named === "healthy", taken: named === "diseased", text: `named ${named}` };
   const p = (item.content.p_diseased || [])[i];
-  if (p === undefined) return { healthy: false, text: "" };
-  const healthy = p < 0.5;
-  return { healthy, text: `${healthy ? "healthy" : "diseased"} ${Math.round(100 * (healthy ? 1 - p : p))}%` };
+  if (p === undefined) return { healthy: false, taken: true, text: "" };
+  const fetch = item.content.fetch_p ?? 0.9;
+  if (p >= fetch) return { healthy: false, taken: true, text: `diseased ${Math.round(100 * p)}%` };
+  if (p < 0.5) return { healthy: true, taken: false, text: `healthy ${Math.round(100 * (1 - p))}%` };
+  return { healthy: false, taken: false, text: `doubtful (diseased ${Math.round(100 * p)}%, left)` };
 }
 
-// A right click names a detection's tissue the other way from what is shown; a second one leaves it to its colour.
+// Right clicks name a detection's tissue: first the other way from what its colour has the arms
+// do, then the opposite, then back to its colour.
 function toggleTissue(item, i) {
-  if (state.named.has(i)) state.named.delete(i);
-  else state.named.set(i, tissueOf(item, i).healthy ? "diseased" : "healthy");
+  const p = (item.content.p_diseased || [])[i];
+  const byColour = p === undefined || p >= (item.content.fetch_p ?? 0.9);  // fetched as its colour says
+  const first = byColour ? "healthy" : "diseased";
+  const named = state.named.get(i);
+  if (named === undefined) state.named.set(i, first);
+  else if (named === first) state.named.set(i, first === "healthy" ? "diseased" : "healthy");
+  else state.named.delete(i);
   drawMap();
   drawCameras();
 }
@@ -259,7 +268,7 @@ function drawDetectionQuestion(map, item) {
   item.content.positions.forEach((p, i) => {
     const dropped = state.drop.has(i);
     const tissue = tissueOf(item, i);
-    const fill = dropped ? "#fff" : tissue.healthy ? "#f4a6b4" : "#e33";
+    const fill = dropped ? "#fff" : tissue.healthy ? "#f4a6b4" : tissue.taken ? "#e33" : "#f0a030";  // doubtful: amber
     const o = outlines[i];
     if (o && o.length > 2) map.append(svg("polygon", { points: poly(o), fill, stroke: "#900", opacity: 0.7, "pointer-events": "none" }));
     const [px, py] = toPx(p[0], p[1]);

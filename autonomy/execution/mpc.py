@@ -250,8 +250,9 @@ class MPCExecutor:
 
     def _done(self, intents: dict[ArmSide, Intent], travel: dict, look: Look, busy: bool) -> bool:
         """A person driving every arm (the human baseline) is done when the arms are still (a
-        manual arm at its target asks no step), nothing is left on the surface and no jaws hold
-        anything; otherwise autonomy is done when every task is."""
+        manual arm at its target asks no step), nothing diseased is seen left on the surface
+        (healthy tissue stays) and no jaws hold anything; otherwise autonomy is done when every
+        task is."""
         manual = [arm for arm, s in self.slots.items() if s.mode == "manual"]
         if busy:
             return False
@@ -260,7 +261,7 @@ class MPCExecutor:
                 bool(self.machines)
                 and set(self.machines) <= set(manual)
                 and not travel
-                and not look.surface
+                and not any(d.p_diseased >= self.cfg.tissue_min_p for d in look.surface)
                 and all(self.slots[a].jaws_open for a in manual)
             )
         return all(m.finished for m in self.machines.values()) and not any(

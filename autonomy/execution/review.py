@@ -81,7 +81,7 @@ class Review:
         held) while the question waits. ``images``: the stereo pair they were seen in."""
         outlines = tuple(np.asarray(d.outline) for d in fragments)
         tissue = tuple(float(d.p_diseased) for d in fragments)
-        review = DetectionReview(slot.name, _positions(fragments), t, outlines, images, tissue)
+        review = DetectionReview(slot.name, _positions(fragments), t, outlines, images, tissue, self.cfg.tissue_min_p)
         question = self.supervisor.ask_detections(review)
         decision = question.decision()
         if decision is None:
@@ -93,9 +93,11 @@ class Review:
         self, arm: ArmSide, fragments: Fragments, decision: DetectionDecision, t: float, now: Look | None
     ) -> Fragments:
         """The detections after a decision; with ``now`` (a later look), those approved but no
-        longer seen are left out (the other arm may have taken one meanwhile)."""
+        longer seen are left out (the other arm may have taken one meanwhile), and the tissue a
+        person named goes with each one as it is seen now."""
         out: Fragments = fragments
         added: Fragments = ()
+        sure: dict[int, float] = {}  # by index among those shown: the tissue a person named
         if decision.action == "reject":
             out = ()
         elif decision.action == "edit":
@@ -104,16 +106,15 @@ class Review:
             if bad:
                 raise ValueError(f"detection edit names unknown indices {bad} of {len(fragments)} detections")
             sure = {i: 1.0 for i in decision.diseased} | {i: 0.0 for i in decision.healthy}  # a person's word
-            out = tuple(
-                replace(d, p_diseased=sure[i]) if i in sure else d
-                for i, d in enumerate(fragments)
-                if i not in set(decision.drop)
-            )
+            kept = [i for i in range(len(fragments)) if i not in set(decision.drop)]
+            out = tuple(replace(fragments[i], p_diseased=sure[i]) if i in sure else fragments[i] for i in kept)
+            sure = {k: sure[i] for k, i in enumerate(kept) if i in sure}  # by index among those kept
             added = tuple(added_fragment(x, y) for x, y in decision.add)
         current = out
         if now is not None:  # each approved detection as it is seen now, if it still is
-            pairs = [(d, m) for d in out if (m := self._seen_now(d, now)) is not None]
-            out, current = tuple(d for d, _ in pairs), tuple(m for _, m in pairs)
+            pairs = [(k, d, m) for k, d in enumerate(out) if (m := self._seen_now(d, now)) is not None]
+            out = tuple(d for _, d, _ in pairs)
+            current = tuple(replace(m, p_diseased=sure[k]) if k in sure else m for k, _, m in pairs)
         # The record says what the person approved; the arms go where the fragments are now.
         self.sink.emit(DetectionsReviewed(t, arm, _positions(out + added), decision.action, decision.by))
         return current + added

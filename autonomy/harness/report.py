@@ -87,6 +87,12 @@ def aggregate(trials: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "compute": 100.0 * sum(m["compute_share"] * m["sim_seconds"] for m in trials) / seconds if seconds else 0.0,
         "replans_per_fragment": plans / max(removed, 1),
         "failures": {k: 100.0 * sum(m["failures"][k] for m in trials) / max(total, 1) for k in FAILURE_MODES},
+        "healthy": sum(m.get("tissue", {}).get("healthy_total", 0) for m in trials),
+        # ours, beside the nine: healthy tissue taken, as a share of it; diseased left, of the fragments
+        "healthy_removed": 100.0
+        * sum(m.get("tissue", {}).get("healthy_removed", 0) for m in trials)
+        / max(sum(m.get("tissue", {}).get("healthy_total", 0) for m in trials), 1),
+        "diseased_left": 100.0 * sum(m.get("tissue", {}).get("diseased_left", 0) for m in trials) / max(total, 1),
         "collisions": sum(m["collisions"] for m in trials),
         "grasp_touches": sum(m.get("grasp_touches", 0) for m in trials),  # not collisions (stored before: 0)
         "grasp_touch_max_depth_m": max((m.get("grasp_touch_max_depth_m", 0.0) for m in trials), default=0.0),
@@ -199,6 +205,9 @@ def format_table1(groups: dict[str, dict[str, Any]]) -> str:
             _f(PAPER_TABLE1["two arms"]["failures"].get(mode, 0.0)),
         ]
         row(label, [_f(groups[c]["failures"][mode]) for c in cols], theirs)
+    if any(groups[c].get("healthy") for c in cols):  # scenes with healthy tissue (ours, beside the nine)
+        row("Healthy tissue taken (% of it)", [_f(groups[c]["healthy_removed"]) for c in cols], ["-", "-", "-"])
+        row("Diseased tissue left (%)", [_f(groups[c]["diseased_left"]) for c in cols], ["-", "-", "-"])
     row("Collisions", [str(groups[c]["collisions"]) for c in cols], ["-", "0", "0"])
     row(
         "  grasps' touches of the surface (deepest mm)",

@@ -63,6 +63,12 @@ def cmd_trial(args: argparse.Namespace) -> int:
         f" (trial / bound {m['lower_bound_ratio'] or float('nan'):.2f}); collisions {m['collisions']};"
         f" min true clearance {1e3 * (m['min_clearance_m'] or float('nan')):.2f} mm"
     )
+    tissue = m["tissue"]
+    if tissue["healthy_total"]:
+        print(
+            f"  healthy tissue: {tissue['healthy_removed']} of {tissue['healthy_total']} taken (the worst outcome);"
+            f" diseased left {tissue['diseased_left']}"
+        )
     failed = {k: v for k, v in m["failures"].items() if v}
     print("  failure modes: " + (", ".join(f"{k} {v}" for k, v in failed.items()) if failed else "none"))
     for f in result.failures:
