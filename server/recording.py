@@ -304,6 +304,7 @@ class TrialRecorder:
         if look:
             truth["fragments"] = [
                 {"outline": _rounded(f.outline), "z": float(f.xyz[2])}
+                | ({"tissue": f.tissue} if f.tissue != "diseased" else {})
                 for f in s.fragments_true
                 if f.status == "surface"
             ]
@@ -358,7 +359,12 @@ class TrialRecorder:
     def _fragments(self, s: Snapshot) -> list[Any]:
         """The true fragments on the surface and the last look's detections."""
         frags = [
-            ([(float(x), float(y), f.xyz[2]) for x, y in np.asarray(f.outline)], "loop", 0.0007, (0.8, 0.2, 0.2, 1.0))
+            (
+                [(float(x), float(y), f.xyz[2]) for x, y in np.asarray(f.outline)],
+                "loop",
+                0.0007,
+                (0.8, 0.2, 0.2, 1.0) if f.tissue == "diseased" else (0.45, 0.8, 0.55, 1.0),  # healthy: green
+            )
             for f in s.fragments_true
             if f.status == "surface"
         ]

@@ -140,7 +140,9 @@ class Recording:
                 None if now["step"] is None else np.asarray(now["step"]),
             )
         fragments = tuple(
-            FragmentSnapshot(k, (0.0, 0.0, float(f["z"])), "surface", np.asarray(f["outline"]))
+            FragmentSnapshot(
+                k, (0.0, 0.0, float(f["z"])), "surface", np.asarray(f["outline"]), f.get("tissue", "diseased")
+            )
             for k, f in enumerate(truth.get("fragments") or ())
         )
         detections = tuple(

@@ -75,6 +75,7 @@ PLAN = {"left": (120, 200, 150), "right": (230, 200, 120)}
 STEP = (230, 40, 40)
 WAITING = (200, 40, 200)  # a plan waiting for a person's approval: a colour of its own
 TRUE_FRAGMENT = (240, 150, 150)
+TRUE_HEALTHY = (120, 200, 140)  # healthy tissue: green, so that it never reads as something to take
 CLOUD = (30, 30, 220)
 
 
@@ -271,6 +272,9 @@ class ConsoleScene:
         self._nodes["fragments_true"] = sc.add_line_segments(
             "/truth/fragments", zero[:1], TRUE_FRAGMENT, thickness=0.0015
         )
+        self._nodes["fragments_healthy"] = sc.add_line_segments(  # healthy tissue, to leave: drawn apart
+            "/truth/healthy", zero[:1], TRUE_HEALTHY, thickness=0.0015
+        )
         self._nodes["cloud"] = sc.add_point_cloud(
             "/belief/cloud", np.zeros((1, 3), np.float32), CLOUD, point_size=0.0012
         )
@@ -300,11 +304,15 @@ class ConsoleScene:
                 _set_points(self._nodes[f"plan_{arm}"], _polyline(plan), PLAN[arm])
             step = entry.step if entry.step is not None else np.zeros((1, 3))
             _set_points(self._nodes[f"step_{arm}"], _polyline(step), STEP)
-        outlines = [np.column_stack([f.outline, np.full(len(f.outline), 0.0005)]) for f in snap.fragments_true
-                    if f.status == "surface"]  # fmt: skip
-        # None left on the surface: one point, drawn as nothing (the last ones must not stay drawn)
-        segs = np.vstack([_polyline(np.vstack([o, o[:1]])) for o in outlines]) if outlines else np.zeros((1, 2, 3))
-        _set_points(self._nodes["fragments_true"], segs.astype(np.float32), TRUE_FRAGMENT)
+        for tissue, node, colour in (
+            ("diseased", "fragments_true", TRUE_FRAGMENT),
+            ("healthy", "fragments_healthy", TRUE_HEALTHY),
+        ):
+            outlines = [np.column_stack([f.outline, np.full(len(f.outline), 0.0005)]) for f in snap.fragments_true
+                        if f.status == "surface" and getattr(f, "tissue", "diseased") == tissue]  # fmt: skip
+            # None left on the surface: one point, drawn as nothing (the last ones must not stay drawn)
+            segs = np.vstack([_polyline(np.vstack([o, o[:1]])) for o in outlines]) if outlines else np.zeros((1, 2, 3))
+            _set_points(self._nodes[node], segs.astype(np.float32), colour)
         if snap.detections is not None:
             self._show_detections(snap.detections)
         if snap.cloud is not None and len(snap.cloud):

@@ -269,3 +269,47 @@ def test_a_past_trial_is_drawn_at_a_scrubbed_time_where_its_recording_had_it(sce
     assert s.replaying is None and not s.replay(7, static, recording.snapshot_at(1.0), recording.duration_s)
     s.update(8, TrialEnded("done"))
     assert s.replay(7, static, recording.snapshot_at(1.0), recording.duration_s)
+
+
+def test_healthy_tissue_is_drawn_apart_live_and_in_a_replay(scene, calibrated_rig, tmp_path):
+    """A trial among healthy tissue: the 3D scene draws the healthy fragments on a node of their
+    own (as many outline segments as their outlines have edges) and the diseased ones on theirs;
+    the recording keeps each one's tissue, so a replay draws them the same."""
+    from autonomy.harness.snapshots import Snapshot
+    from autonomy.harness.trial import TrialSpec, run_trial
+    from server.recording import TrialRecorder
+    from server.replay import Recording
+
+    s, _ = scene
+    first: list[Snapshot] = []
+
+    class Keeping(TrialRecorder):
+        def live(self, msg) -> None:  # noqa: ANN001
+            if isinstance(msg, Snapshot) and not first:
+                first.append(msg)
+            super().live(msg)
+
+    rec = Keeping(tmp_path / "h.mcap")
+    run_trial(
+        TrialSpec(2, 1, 4, "fast", ("sim.scene.healthy=2", "execution.compute_charge=fixed")),
+        calibrated_rig,
+        recorder=rec,
+    )
+    rec.close()
+    snap = first[0]
+    edges = {t: sum(len(f.outline) for f in snap.fragments_true if f.tissue == t) for t in ("diseased", "healthy")}
+    assert edges["healthy"] > 0 and edges["diseased"] > 0
+    from autonomy.harness.snapshots import TrialEnded
+
+    recording = Recording(tmp_path / "h.mcap")
+    s.update(1, recording.static_scene())  # a trial's scene first, then its snapshot
+    s.update(1, snap)
+    assert len(s._nodes["fragments_healthy"].points) == edges["healthy"]
+    assert len(s._nodes["fragments_true"].points) == edges["diseased"]
+    again = recording.snapshot_at(snap.t)
+    assert sorted(f.tissue for f in again.fragments_true) == sorted(
+        f.tissue for f in snap.fragments_true if f.status == "surface"
+    )
+    s.update(1, TrialEnded("done"))  # a replay waits for the live trial to end
+    assert s.replay(9, recording.static_scene(), again, recording.duration_s)
+    assert len(s._nodes["fragments_healthy"].points) == edges["healthy"]

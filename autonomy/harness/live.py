@@ -169,7 +169,7 @@ class LiveFeed:
         kept = self._fragments.get(fs.fragment.id)
         if kept is None or kept[0] != key:
             xyz = tuple(float(v) for v in T[:3, 3])
-            kept = (key, FragmentSnapshot(fs.fragment.id, xyz, fs.status, _outline(fs)))  # type: ignore[arg-type]
+            kept = (key, FragmentSnapshot(fs.fragment.id, xyz, fs.status, _outline(fs), fs.fragment.tissue))  # type: ignore[arg-type]
             self._fragments[fs.fragment.id] = kept
         return kept[1]
 

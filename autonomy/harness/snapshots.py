@@ -38,12 +38,14 @@ class ArmSnapshot:
 
 @dataclass(frozen=True)
 class FragmentSnapshot:
-    """A true fragment: its id, centre (x, y, z) [m], status and outline (N, 2) in world x-y [m]."""
+    """A true fragment: its id, centre (x, y, z) [m], status, outline (N, 2) in world x-y [m] and
+    tissue (``diseased`` or ``healthy``)."""
 
     id: int
     xyz: tuple[float, float, float]
     status: str
     outline: Array
+    tissue: str = "diseased"
 
 
 @dataclass(frozen=True)
