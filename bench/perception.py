@@ -102,19 +102,27 @@ def _score_fragments(world: SimWorld, dets: list) -> dict[str, object]:  # type:
     }
 
 
-def _pickup_cases(world: SimWorld, perception: Perception, cfg: PerceptionConfig) -> list[tuple[bool, bool]]:
-    """(truly holding, check says holding) for a centred grasp and for a grasp beside the fragment."""
+def _pickup_cases(
+    world: SimWorld,
+    perception: Perception,
+    cfg: PerceptionConfig,
+    close_z: float = 0.0015,
+    offsets: tuple[float, ...] = (0.0, 0.02),
+) -> list[tuple[bool, bool]]:
+    """(truly holding, check says holding) for a centred grasp and for a grasp beside the fragment;
+    ``close_z``: the jaw tip's height where they close [m] (too high: a grasp that closed over the
+    fragment, which stays below the lifted jaws)."""
     frag = world.scene.fragments[0]
     angle = _narrow_angle(frag.outline_world())
     out = []
-    for offset in (0.0, 0.02):
+    for offset in offsets:
         for arm in ARMS:
             if arm == "left" and frag.x > 0.03 or arm == "right" and frag.x < -0.03:
                 continue
             try:
                 x, y = frag.x, frag.y + offset
                 drive_true(world, arm, true_grasp_pose(world, arm, x, y, angle, 0.02), settle=2)
-                drive_true(world, arm, true_grasp_pose(world, arm, x, y, angle, 0.0015), settle=2)
+                drive_true(world, arm, true_grasp_pose(world, arm, x, y, angle, close_z), settle=2)
                 world.arms[arm].set_grasp(True)
                 world.clock.wait_until_still()
                 T = world.truth.T_world_gripper(arm)
@@ -151,7 +159,7 @@ def run(seed: int = 0, n: int = 50) -> dict[str, object]:
     cfg = PerceptionConfig()
     rng = np.random.default_rng([seed, 61])
     stats: dict[str, list] = {
-        k: [] for k in ("sep", "all", "errors", "pairs", "gpos", "gdeg", "pickup", "ms", "stages")
+        k: [] for k in ("sep", "all", "errors", "pairs", "gpos", "gdeg", "pickup", "pickup_over", "ms", "stages")
     }  # type: ignore[type-arg]
     reasons: dict[str, int] = {}
     for k in range(n):
@@ -181,6 +189,7 @@ def run(seed: int = 0, n: int = 50) -> dict[str, object]:
             else:
                 reasons[g.reason] = reasons.get(g.reason, 0) + 1
         stats["pickup"].extend(_pickup_cases(world, perception, cfg))
+        stats["pickup_over"].extend(_pickup_cases(world, perception, cfg, close_z=0.012, offsets=(0.0,)))
         if (k + 1) % 10 == 0 or k + 1 == n:
             say(f"scene {k + 1}/{n}")
 
@@ -210,6 +219,11 @@ def run(seed: int = 0, n: int = 50) -> dict[str, object]:
         "gripper_not_seen": reasons,
         "pickup_check_accuracy": float(np.mean([a == b for a, b in pickup])) if pickup else float("nan"),
         "pickup_cases": len(pickup),
+        # jaws closed 12 mm over the fragment and lifted, the fragment still below them: should say empty
+        "pickup_over_accuracy": (
+            float(np.mean([a == b for a, b in stats["pickup_over"]])) if stats["pickup_over"] else float("nan")
+        ),
+        "pickup_over_cases": len(stats["pickup_over"]),
         "ms_per_pair": float(np.median(stats["ms"])),
         "ms_per_pair_p95": float(np.percentile(stats["ms"], 95)),
         "stage_ms": {k: float(np.median([st[k] for st in stats["stages"]])) for k in stats["stages"][0]},
@@ -274,6 +288,11 @@ def report(r: dict[str, object]) -> str:
         (f"gripper position RMS [mm] (seen {r['grippers_seen']:.0%})", f"{r['gripper_pos_mm']:.3f}", "gripper_pos_mm"),
         ("gripper orientation RMS [deg]", f"{r['gripper_deg']:.3f}", "gripper_deg"),
         (f"pickup check accuracy ({r['pickup_cases']} cases)", f"{r['pickup_check_accuracy']:.3f}", None),
+        (
+            f"  closed over a fragment left below ({r['pickup_over_cases']} cases)",
+            f"{r['pickup_over_accuracy']:.3f}",
+            None,
+        ),
         (
             "ms per stereo pair, median / p95 (one core)",
             f"{r['ms_per_pair']:.2f} / {r['ms_per_pair_p95']:.2f}",
