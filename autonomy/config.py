@@ -287,6 +287,9 @@ class ExecutionConfig:
     lift_m: float = 0.02
     drop_above_walls_m: float = 0.015  # finger tips above the receptacle's walls when releasing
     drop_offset_m: float = 0.025  # each arm drops this far to its own side of the receptacle's centre
+    # Each arm its own side's receptacle token (ours); the paper's one token: an arm over the
+    # receptacle at a time.
+    token_per_side: bool = False
     home_tip_m: tuple[float, float, float] = (-0.045, 0.035, 0.05)  # left arm; the right is mirrored in x
     overlap: bool = False
     margin_sigmas: float = 0.0  # keep the arms apart by this many more combined predicted tip errors (the paper: none)

@@ -59,6 +59,19 @@ def test_the_token_is_exclusive_and_waits_are_accounted():
         token.release("left", 15.0)
 
 
+def test_a_token_per_side_lets_both_arms_over_the_receptacle_and_each_gives_back_its_own():
+    sink = ListSink()
+    token = ReceptacleToken(sink, per_side=True)
+    assert token.try_acquire("left", 10.0) and token.try_acquire("right", 11.0)
+    assert token.holds("left") and token.holds("right") and token.holder is None
+    assert token.waited_s == {"left": 0.0, "right": 0.0}
+    token.release("left", 12.0)
+    assert not token.holds("left") and token.holds("right")
+    with pytest.raises(ValueError, match="does not hold its side"):
+        token.release("left", 13.0)
+    assert [(e.arm, e.t) for e in sink.of(TokenAcquired)] == [("left", 10.0), ("right", 11.0)]
+
+
 def test_fragments_are_told_apart_by_place_across_looks():
     alloc = FragmentAllocator()
     assert alloc.request("left", [Candidate(0, -0.03, 0.02), Candidate(1, 0.03, 0.02)], 0.0).index == 0

@@ -328,7 +328,7 @@ class ArmTaskMachine:
         a faulty arm does not move), the fragment and the token go back, and the task is over."""
         if self.attempt is not None:
             self._end(False, self.stage, f"arm fault: {why}", t)
-        if self.token.holder == self.arm:
+        if self.token.holds(self.arm):
             self.token.release(self.arm, t)
         self._backing = self.stuck = None  # the fault's question is asked instead
         self._enter("idle", t)
@@ -413,5 +413,5 @@ class ArmTaskMachine:
     def _return_token_when_clear(self, b: Beliefs) -> None:
         """The token goes back once the fragment is dropped: from then on the arm leaving the
         receptacle and the arm coming to it are planned together, which keeps them apart."""
-        if self.token.holder == self.arm and self.stage not in ("token", "carry", "release"):
+        if self.token.holds(self.arm) and self.stage not in ("token", "carry", "release"):
             self.token.release(self.arm, b.t)

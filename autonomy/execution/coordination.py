@@ -216,10 +216,16 @@ class PlannedAllocator(FragmentAllocator):
 
 
 class ReceptacleToken:
-    """Exclusive right to move to the receptacle; waits are measured in trial time [s]."""
+    """Exclusive right to move to the receptacle; waits are measured in trial time [s].
 
-    def __init__(self, sink: EventSink | None = None) -> None:
+    ``per_side``: each arm has a token of its own, for its own side of the receptacle (the arms
+    drop ``drop_offset_m`` to either side of its centre): neither waits for the other there, and
+    the planner, the schedule and the safety monitor keep them apart as anywhere else."""
+
+    def __init__(self, sink: EventSink | None = None, per_side: bool = False) -> None:
         self._sink = sink or NullSink()
+        self.per_side = per_side
+        self._sides: set[ArmSide] = set()  # per side: the arms holding their own side's token
         self._holder: ArmSide | None = None
         self._waiting_since: dict[ArmSide, float] = {}
         self.waited_s: dict[ArmSide, float] = {arm: 0.0 for arm in ARMS}
@@ -227,13 +233,26 @@ class ReceptacleToken:
 
     @property
     def holder(self) -> ArmSide | None:
+        """The arm holding the one token (None: free, or a token per side)."""
         with self._lock:
             return self._holder
+
+    def holds(self, arm: ArmSide) -> bool:
+        """Whether ``arm`` holds the token (its side's, per side)."""
+        with self._lock:
+            return arm in self._sides if self.per_side else self._holder == arm
 
     def try_acquire(self, arm: ArmSide, t: float) -> bool:
         """Take the token if it is free (or already ours); otherwise start or continue waiting."""
         if arm not in ARMS:
             raise ValueError(f"unknown arm {arm!r}: choose 'left' or 'right'")
+        if self.per_side:
+            with self._lock:
+                if arm in self._sides:
+                    return True
+                self._sides.add(arm)
+            self._sink.emit(TokenAcquired(t, arm, 0.0))
+            return True
         with self._lock:
             if self._holder == arm:
                 return True
@@ -250,9 +269,14 @@ class ReceptacleToken:
     def release(self, arm: ArmSide, t: float) -> None:
         """Give the token back (only its holder may)."""
         with self._lock:
-            if self._holder != arm:
+            if self.per_side:
+                if arm not in self._sides:
+                    raise ValueError(f"the {arm} arm does not hold its side's receptacle token")
+                self._sides.remove(arm)
+            elif self._holder != arm:
                 raise ValueError(f"the {arm} arm does not hold the receptacle token (holder: {self._holder})")
-            self._holder = None
+            else:
+                self._holder = None
         self._sink.emit(TokenReleased(t, arm))
 
 

@@ -282,7 +282,7 @@ class MPCExecutor:
                 if move is not None:
                     intents[arm] = move
         reviewed = False
-        for arm, machine in sorted(self.machines.items(), key=lambda kv: kv[1].token.holder != kv[0]):
+        for arm, machine in sorted(self.machines.items(), key=lambda kv: not kv[1].token.holds(kv[0])):
             slot = self.slots[arm]
             if arm in manual or arm not in ready or slot.fault is not None:  # a faulty arm waits for a person
                 continue

@@ -300,7 +300,7 @@ def _brain(
         estimators = {arm: Shadowed(est, make_estimator(arm, calib, calibrated)) for arm, est in estimators.items()}
     perception = Perception(calib, cfg.perception, world.scene.receptacle)
     allocator = allocator_for(cfg.execution, world.scene.receptacle, active, bus)
-    token = ReceptacleToken(bus)
+    token = ReceptacleToken(bus, per_side=cfg.execution.token_per_side)
     machines = {
         arm: ArmTaskMachine(arm, calib.T_world_rcm[arm], world.scene.receptacle, allocator, token, cfg.execution, bus)
         for arm in active
