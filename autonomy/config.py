@@ -547,6 +547,7 @@ def profile(name: str) -> Config:
             margin_sigmas=2.0,
             overlap=True,
             watch_period_s=0.2,
+            token_per_side=True,
         )
         return replace(base, profile="fast", execution=fast)
     raise ValueError(f"unknown profile {name!r}: choose 'paper' or 'fast'")

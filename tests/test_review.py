@@ -160,3 +160,44 @@ def test_modes_passed_between_two_looks_are_each_recorded_and_the_newest_is_acte
         ("right", "manual"),
     ]
     assert manual["right"].target is not None and slots["right"].mode == "manual" and slots["right"].kept == {}
+
+
+def test_a_fragment_in_low_jaws_is_judged_from_halfway_along_them_not_from_the_gripper():
+    """A look does not offer a detection that lies under an arm's low jaws, judged from halfway
+    along them, where a held fragment is: one just inside ``under_jaws_m`` of that point, on the
+    jaws' far side, is not offered though it lies beyond ``under_jaws_m`` of the gripper's origin
+    (on held-out seed 10002 a fragment being lifted was given to the other arm so); one farther
+    along is."""
+    from types import SimpleNamespace
+
+    from fakes import FakeCamera
+
+    from autonomy.execution.look import Looker
+    from autonomy.kinematics import JAW_LENGTH
+    from autonomy.perception.markers import GripperDetection
+    from autonomy.sim.scene_gen import generate_scene
+
+    cfg, clock = ExecutionConfig(), FakeClock()
+    q = reach_grasp("left", T_RCM, -0.03, 0.03, 0.0, 0.01)[1]  # jaw tips 1 cm over the surface
+    slot = ArmSlot("left", FakeArm("left", T_RCM, q, clock), FakeEstimator("left", T_RCM), None, True)
+    T = slot.est.estimate(slot.driver.joints())
+    assert T[2, 3] < cfg.under_jaws_z_m  # the jaws are low
+    origin, mid = T[:2, 3], (T[:3, 3] + T[:3, 0] * 0.5 * JAW_LENGTH)[:2]
+    u = (mid - origin) / np.linalg.norm(mid - origin)
+    assert np.linalg.norm(mid - origin) > 0.0015
+    inside = mid + u * (cfg.under_jaws_m - 0.001)  # 11 mm past the midpoint, over 12 mm from the origin
+    beyond = mid + u * (cfg.under_jaws_m + 0.004)
+    assert np.linalg.norm(inside - origin) > cfg.under_jaws_m
+    frags = tuple(added_fragment(float(x), float(y)) for x, y in (inside, beyond))
+    det = Detections(0.0, frags, {"left": GripperDetection("left", None, reason="not looked for")})
+    perception = SimpleNamespace(detect=lambda frame: replace_t(det, frame.t))
+    rec = generate_scene(SimConfig().scene, 0).receptacle
+    looker = Looker(FakeCamera(clock), perception, clock, rec, cfg, ListSink())
+    look = looker.look({"left": slot}, set())
+    assert positions(look.choices()) == [tuple(np.round(beyond, 6))]
+
+
+def replace_t(det, t):
+    from dataclasses import replace
+
+    return replace(det, t=t, timings={"total": 0.001})

@@ -21,7 +21,7 @@ from autonomy.execution.charges import ComputeCharges
 from autonomy.execution.slots import ArmSlot
 from autonomy.execution.vigilance import frame_stale
 from autonomy.geometry import Array
-from autonomy.kinematics import GRASP_OPEN, ArmSide
+from autonomy.kinematics import GRASP_OPEN, JAW_LENGTH, ArmSide
 from autonomy.perception.fragments import FragmentDetection
 from autonomy.perception.markers import GripperDetection, placed_by_marks
 from autonomy.perception.pipeline import Detections, Perception
@@ -134,7 +134,8 @@ class Looker:
         self.sink.emit(Looked(now, t_cam, compute, len(det.fragments), tuple(seen)))
         low = {}
         for arm, slot in slots.items():
-            p = slot.est.estimate(slot.driver.joints())[:3, 3]
+            T = slot.est.estimate(slot.driver.joints())
+            p = T[:3, 3] + T[:3, 0] * (0.5 * JAW_LENGTH)  # halfway along the jaws, where a held fragment is
             if p[2] < self.cfg.under_jaws_z_m:
                 low[arm] = p[:2]
         self.last = Look(
