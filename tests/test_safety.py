@@ -84,6 +84,7 @@ def test_the_monitor_stops_the_arms_meeting_when_the_planner_ignores_the_other_a
         "planning.avoid_arms=false",
         "planning.avoid_walls=false",
         "execution.compute_charge=fixed",
+        "execution.token_per_side=false",  # one token: the scene where blind arms met (each side its own, they do not)
     )
     off = run_trial(TrialSpec(2, 4, 1, "fast", (*blind, "safety.monitor=false")), calib).metrics()
     on = run_trial(TrialSpec(2, 4, 1, "fast", blind), calib)
@@ -92,6 +93,9 @@ def test_the_monitor_stops_the_arms_meeting_when_the_planner_ignores_the_other_a
     assert m["contacts_by_kind"]["arm_arm"] == 0 and m["contacts_by_kind"]["receptacle"] == 0
     trips = [e for e in on.events if type(e).__name__ == "SafetyTripped"]
     assert m["monitor_trips"] == len(trips) > 0 and all(e.clearance_m < SafetyConfig().margin_m for e in trips)
+    # fast's own token per side, the planner as blind: with the monitor, no contact either
+    sides = run_trial(TrialSpec(2, 4, 1, "fast", blind[:-1]), calib).metrics()
+    assert sides["contacts_by_kind"]["arm_arm"] == 0 and sides["contacts_by_kind"]["receptacle"] == 0
 
 
 @pytest.mark.slow
