@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from autonomy.harness.labelling import FAILURE_MODES
-from autonomy.harness.trial import FAULT_LABELS, TISSUE_LABELS, TrialResult
+from autonomy.harness.trial import FAULT_LABELS, TISSUE_COUNTS, TrialResult
 
 # Kehoe et al. 2014, Table I: local teleoperation (5 trials), autonomous one arm and two arms (10 each).
 PAPER_TABLE1: dict[str, dict[str, Any]] = {
@@ -239,7 +239,7 @@ def _mm(v: float | None) -> float | None:
 
 
 # ---- CSV ----------------------------------------------------------------------------------------
-TISSUE_COLUMNS = ("healthy_total", *TISSUE_LABELS)
+TISSUE_COLUMNS = TISSUE_COUNTS
 TRIAL_COLUMNS = (
     "trial_id",
     "trial_label",

@@ -54,6 +54,7 @@ LIVE_RATE_HZ = 40.0  # a paced or watched trial is looked at this often (wall): 
 
 __all__ = [
     "FAILURE_MODES",
+    "TISSUE_COUNTS",
     "TISSUE_LABELS",
     "Failure",
     "TrialResult",
@@ -203,7 +204,7 @@ class TrialResult:
             "compute_share": round(self.compute_share(), 5),
             "replans_per_fragment": round(plans / max(self.fragments_removed, 1), 3) if n else 0.0,
             "failures": counts,
-            "tissue": {k: int(self.tissue.get(k, 0)) for k in ("healthy_total", *TISSUE_LABELS)},
+            "tissue": {k: int(self.tissue.get(k, 0)) for k in TISSUE_COUNTS},
             "fault_labels": self.fault_labels(),
             "collisions": self.collisions,
             "grasp_touches": len(self.grasp_touches()),
@@ -413,6 +414,7 @@ def _result(
 
 
 TISSUE_LABELS = ("healthy_removed", "diseased_left")  # beside the paper's nine: the tissue's outcomes
+TISSUE_COUNTS = ("healthy_total", *TISSUE_LABELS)  # the metrics' ``tissue`` and the CSVs' columns
 MOVED_M = 0.001  # a healthy fragment this far from where it lay was taken, even if it fell back
 
 
@@ -421,7 +423,7 @@ def tissue_outcomes(world: SimWorld) -> dict[str, int]:
     jaws, or moved from where they lay: the worst outcome), diseased ones not in the receptacle
     (on the surface, still held, or dropped on the way)."""
     start = {f.id: f for f in world.scene.fragments}
-    out = {"healthy_total": 0, "healthy_removed": 0, "diseased_left": 0}
+    out = dict.fromkeys(TISSUE_COUNTS, 0)
     for fs in world.truth.fragments():
         f = fs.fragment
         if f.tissue == "healthy":
