@@ -141,6 +141,9 @@ class RigConfig:
     mount_error_deg: float = 2.0
 
 
+SURFACES = ("flat", "cavity")
+
+
 @dataclass(frozen=True)
 class SceneConfig:
     """Worksurface, receptacle and the seeded fragment layout (the paper: six foam fragments).
@@ -164,8 +167,25 @@ class SceneConfig:
     receptacle_wall_height_m: float = 0.012
     receptacle_wall_thickness_m: float = 0.003
     worksurface_m: tuple[float, float, float, float] = (-0.15, 0.15, -0.12, 0.12)
+    # ``flat`` (z = 0) or ``cavity``: a curved, tilted floor under the fragments with walls
+    # beside and behind it (``autonomy.sim.cavity``), seeded per scene.
+    surface: str = "flat"
+    cavity_tilt_deg: float = 10.0  # the floor's tilt is drawn in [0.5, 1] times this
+    cavity_depth_m: float = 0.005  # how far the bowl rises from its middle to the fragment area's edges
+    cavity_wall_m: float = 0.02  # the walls' height beside and behind the fragment area
 
     def __post_init__(self) -> None:
+        if self.surface not in SURFACES:
+            raise ValueError(f"sim.scene.surface must be one of {', '.join(SURFACES)}, got {self.surface!r}")
+        if not (
+            0.0 <= self.cavity_tilt_deg <= 20.0
+            and 0.0 <= self.cavity_depth_m <= 0.02
+            and 0.0 <= self.cavity_wall_m <= 0.04
+        ):
+            raise ValueError(
+                "the cavity's tilt is 0-20 deg, its depth 0-0.02 m and its walls 0-0.04 m high, got "
+                f"{self.cavity_tilt_deg:g} deg, {self.cavity_depth_m:g} m and {self.cavity_wall_m:g} m"
+            )
         mean, spread = self.healthy_saturation
         if not (0.0 <= mean <= 255.0 and 0.0 <= spread < np.inf):
             raise ValueError(

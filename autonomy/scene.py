@@ -17,6 +17,7 @@ import numpy as np
 from autonomy.config import RigConfig, SceneConfig
 from autonomy.geometry import Array, exp_so3, invert, make, rot_z
 from autonomy.kinematics import ArmSide
+from autonomy.surface import HeightField
 
 
 @dataclass(frozen=True)
@@ -24,7 +25,8 @@ class Fragment:
     """A foam fragment: outline (N, 2) in its own frame [m], height [m], pose on the surface.
 
     ``tissue``: ``diseased`` (to remove) or ``healthy`` (to leave); ``saturation``: how saturated
-    its top's red is as made (HSV, 0-255; None: the diseased tissue's own), for the renderer."""
+    its top's red is as made (HSV, 0-255; None: the diseased tissue's own), for the renderer.
+    ``z``: the height of its base [m], the surface's under its centroid (0 on a flat one)."""
 
     id: int
     outline: Array
@@ -34,10 +36,11 @@ class Fragment:
     yaw: float
     tissue: str = "diseased"
     saturation: float | None = None
+    z: float = 0.0
 
     @property
     def T_world_fragment(self) -> Array:
-        return make(rot_z(self.yaw), (self.x, self.y, 0.0))
+        return make(rot_z(self.yaw), (self.x, self.y, self.z))
 
     def outline_world(self) -> Array:
         """Outline vertices in world x-y [m]."""
@@ -92,6 +95,7 @@ class Scene:
     receptacle: Receptacle
     fragment_area: tuple[float, float, float, float]
     worksurface: tuple[float, float, float, float]
+    surface: HeightField | None = None  # the true shape of a cavity; None: flat, z = 0
 
     def describe(self) -> str:
         lines = [

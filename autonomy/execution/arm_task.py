@@ -30,15 +30,20 @@ from autonomy.kinematics import ArmSide, JointLimits, fk
 from autonomy.perception.fragments import FragmentDetection
 from autonomy.planning.collision import Box
 from autonomy.scene import Receptacle
+from autonomy.surface import HeightField, surface_height
 
 
-def fragment_box(det: FragmentDetection, name: str) -> Box:
-    """A detected fragment as a box obstacle: its outline's minimum-area rectangle, surface to top."""
+def fragment_box(det: FragmentDetection, name: str, relief: HeightField | None = None) -> Box:
+    """A detected fragment as a box obstacle: its outline's minimum-area rectangle, from the
+    surface under its centroid (z = 0, or the ``relief`` measured) to its top."""
     (cx, cy), (w, h), deg = cv2.minAreaRect(det.outline.astype(np.float32))
     a = np.deg2rad(deg)
     R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
     top = float(det.centroid[2])
-    return Box(name, np.array([cx, cy, top / 2]), R, np.array([w / 2, h / 2, top / 2]))
+    if relief is None:
+        return Box(name, np.array([cx, cy, top / 2]), R, np.array([w / 2, h / 2, top / 2]))
+    base = min(surface_height(relief, float(det.centroid[0]), float(det.centroid[1])), top - 0.001)
+    return Box(name, np.array([cx, cy, (top + base) / 2]), R, np.array([w / 2, h / 2, (top - base) / 2]))
 
 
 Stage = Literal[
@@ -62,6 +67,7 @@ class Beliefs:
     q: Array
     fragments: tuple[FragmentDetection, ...]
     limits: JointLimits | None = None
+    relief: HeightField | None = None  # the surface as measured (None: flat, z = 0)
 
 
 @dataclass(frozen=True)
@@ -252,7 +258,8 @@ class ArmTaskMachine:
         self.attempt = Attempt(self.arm, pick.x, pick.y, b.t)
         self._plans_this_move = self._rejections = 0
         x, y, top = float(det.centroid[0]), float(det.centroid[1]), float(det.centroid[2])
-        poses = grasp_poses(self.arm, self.T_world_rcm, x, y, det.jaw_angle, top, self.cfg, b.q, b.limits)
+        base = surface_height(b.relief, x, y)
+        poses = grasp_poses(self.arm, self.T_world_rcm, x, y, det.jaw_angle, top, self.cfg, b.q, b.limits, base)
         if poses is None:
             # Given back (the place counts a failure); the next look offers the next fragment.
             self._fail("approach", "no reachable grasp at the fragment", b.t)

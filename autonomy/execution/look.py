@@ -11,6 +11,8 @@ as an arm fault (``autonomy.execution.vigilance``).
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,12 +23,15 @@ from autonomy.execution.charges import ComputeCharges
 from autonomy.execution.slots import ArmSlot
 from autonomy.execution.vigilance import frame_stale
 from autonomy.geometry import Array
-from autonomy.kinematics import GRASP_OPEN, JAW_LENGTH, ArmSide
+from autonomy.kinematics import GRASP_OPEN, JAW_LENGTH, ArmSide, capsules
 from autonomy.perception.fragments import FragmentDetection
 from autonomy.perception.markers import GripperDetection, placed_by_marks
 from autonomy.perception.pipeline import Detections, Perception
+from autonomy.perception.relief import RELIEF, survey
+from autonomy.perception.stereo import DenseStereo
 from autonomy.ports import Clock, StereoCamera, StereoFrame
 from autonomy.scene import Receptacle
+from autonomy.surface import HeightField, surface_height
 
 
 @dataclass(frozen=True)
@@ -44,6 +49,7 @@ class Look:
     stale: str | None = None  # why the frame is not to act on (nothing was perceived), or None
     doubted: frozenset[ArmSide] = frozenset()  # arms whose detected pose waits for the next look
     faults: dict[ArmSide, str] = field(default_factory=dict)  # arms seen far from their estimate
+    relief: HeightField | None = None  # the worksurface as the first look measured it; None: flat
 
     def under_jaws(self, d: FragmentDetection, arms: list[ArmSide] | None = None) -> bool:
         """Whether a detection lies under an arm's low jaws, which hide part of it from one
@@ -78,6 +84,10 @@ class Looker:
         self.looks = 0
         self.last: Look | None = None  # the last look acted on (a stale one is not kept)
         self._frame_t: float | None = None  # the newest frame's exposure time [s]
+        self.relief: HeightField | None = None  # the surface's relief, from the first look (None: flat)
+        self._dense: DenseStereo | None = None
+        self.told_relief: list[Callable[[HeightField | None], None]] = []  # told the relief once measured
+        self.survey_s: float | None = None  # what measuring it took [s] (set-up: not charged to the clock)
 
     def look(self, slots: dict[ArmSide, ArmSlot], ready: set[ArmSide]) -> Look:
         """One stereo frame, perceived; the estimators of the ``ready`` (still) arms observe it."""
@@ -100,8 +110,9 @@ class Looker:
         self.looks += 1
         now = self.clock.now()
         seen, doubted, faults = [], set(), {}
+        read: dict[ArmSide, Array] = {}
         for arm, slot in slots.items():
-            q = slot.driver.joints()
+            q = read[arm] = slot.driver.joints()
             g = det.grippers[arm]
             if arm in ready:
                 slot.off_path_m.clear()  # at rest: a watch of the next motion starts afresh
@@ -132,16 +143,35 @@ class Looker:
         if q_ask and t0 - 1e-9 <= frame.t:  # the moving arms, as a watch sees them
             faults.update(self._off_path(slots, q_ask, q_came, det))
         self.sink.emit(Looked(now, t_cam, compute, len(det.fragments), tuple(seen)))
+        if self.survey_s is None:
+            self._survey(frame, slots, read)
         low = {}
         for arm, slot in slots.items():
             T = slot.est.estimate(slot.driver.joints())
             p = T[:3, 3] + T[:3, 0] * (0.5 * JAW_LENGTH)  # halfway along the jaws, where a held fragment is
-            if p[2] < self.cfg.under_jaws_z_m:
+            if p[2] - surface_height(self.relief, p[0], p[1]) < self.cfg.under_jaws_z_m:
                 low[arm] = p[:2]
         self.last = Look(
-            frame, det, now, self._surface(det), low, self.cfg.under_jaws_m, None, frozenset(doubted), faults
-        )
+            frame, det, now, self._surface(det), low, self.cfg.under_jaws_m, None, frozenset(doubted), faults,
+            self.relief,
+        )  # fmt: skip
         return self.last
+
+    def _survey(self, frame: StereoFrame, slots: dict[ArmSide, ArmSlot], read: dict[ArmSide, Array]) -> None:
+        """Measure the worksurface's relief from this (the first) frame, the arms where their
+        estimators put them at the joints ``read`` for the look left out (``autonomy.perception.relief``).
+        Set-up, as the paper's static point cloud: its compute is kept in ``survey_s``, not charged to the clock."""
+        t0 = time.perf_counter()
+        caps = []
+        for arm, slot in slots.items():
+            q = slot.est.joint_estimate(read[arm])
+            caps += [(c.a, c.b, c.radius) for c in capsules(slot.est.T_world_rcm, q, arm, slot.driver.grasp())]
+        if self._dense is None:
+            self._dense = DenseStereo(self.perception.calib, scale=RELIEF.scale)
+        self.relief = survey(self._dense, frame.left, frame.right, caps, RELIEF.area_m, RELIEF, self.receptacle)
+        self.survey_s = time.perf_counter() - t0
+        for tell in self.told_relief:
+            tell(self.relief)
 
     def watch(self, slots: dict[ArmSide, ArmSlot], moving: list[ArmSide]) -> dict[ArmSide, str]:
         """One frame while ``moving`` arms move: each is compared with its estimate at the
@@ -224,7 +254,9 @@ class Looker:
         return tuple(
             d
             for d in det.fragments
-            if float(d.centroid[2]) <= self.cfg.max_fragment_z_m and not rec.contains(d.centroid, m)
+            if float(d.centroid[2]) - surface_height(self.relief, float(d.centroid[0]), float(d.centroid[1]))
+            <= self.cfg.max_fragment_z_m
+            and not rec.contains(d.centroid, m)
         )
 
 

@@ -103,6 +103,7 @@ class MPCExecutor:
         self.looker = Looker(camera, perception, clock, receptacle, self.cfg, self.sink, charges)
         walls, plan_cfg = receptacle_walls(receptacle), planning or PlanningConfig()
         self.requests = PlanRequests(self.slots, walls, self.cfg, plan_cfg, clock, self.sink, position, charges)
+        self.requests.looker_relief = lambda: self.looker.relief
         self.review = Review(supervisor or AutoSupervisor(), self.sink, self.cfg)
         self.schedule = schedule_for(self.cfg, PlannerBarrier(self.sink))
         self._plans = 0  # plans reviewed, to tell the halves of one plan for both arms
@@ -318,7 +319,8 @@ class MPCExecutor:
         machine, drv, est = slot.machine, slot.driver, slot.est
         assert machine is not None
         q = drv.joints()
-        beliefs = Beliefs(t, est.estimate(q), q, fragments, self.requests.limits(slot, est.joint_estimate(q), q))
+        limits = self.requests.limits(slot, est.joint_estimate(q), q)
+        beliefs = Beliefs(t, est.estimate(q), q, fragments, limits, self.looker.relief)
         it = machine.intent(beliefs)
         if isinstance(it, Check):
             check = self.looker.perception.pickup_check(look.frame, beliefs.T_gripper, drv.grasp())

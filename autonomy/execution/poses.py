@@ -40,9 +40,11 @@ def grasp_poses(
     cfg: ExecutionConfig,
     seed: Array,
     limits: JointLimits | None = None,
+    base: float = 0.0,
 ) -> tuple[tuple[Array, Array], tuple[Array, Array], Array] | None:
-    """The task's poses at a fragment centred on (x, y) with its top at ``top`` [m]: over it
-    (T, q), down around it (T, q), and lifted (T), or None when out of reach.
+    """The task's poses at a fragment centred on (x, y) with its top at ``top`` [m] on the
+    surface at height ``base`` [m]: over it (T, q), down around it (T, q), and lifted (T), or
+    None when out of reach.
 
     Down is straight below over, turned the same way when it can be: the other finger order or
     mark tilt would turn the wrist (by up to pi) on the way down, which costs time and, for an
@@ -52,9 +54,9 @@ def grasp_poses(
     if above is None:
         return None
     T_down = above[0].copy()
-    T_down[2, 3] += cfg.grasp_tip_z_m + JAW_RADIUS - (top + cfg.approach_m)
+    T_down[2, 3] += base + cfg.grasp_tip_z_m + JAW_RADIUS - (top + cfg.approach_m)
     down = _at(arm, T_world_rcm, T_down, above[1], lim) or reach(
-        arm, T_world_rcm, x, y, jaw_angle, cfg.grasp_tip_z_m + JAW_RADIUS, above[1], lim
+        arm, T_world_rcm, x, y, jaw_angle, base + cfg.grasp_tip_z_m + JAW_RADIUS, above[1], lim
     )
     if down is None:
         return None

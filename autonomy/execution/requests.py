@@ -10,7 +10,7 @@ along a plan (grown for a stage whose commands overshot them before).
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import replace
 
 import numpy as np
@@ -25,10 +25,11 @@ from autonomy.execution.steps import beyond_limits, encoder_commands
 from autonomy.geometry import Array
 from autonomy.kinematics import ArmSide, JointLimits
 from autonomy.perception.fragments import FragmentDetection
-from autonomy.planning.collision import Box
+from autonomy.planning.collision import Box, Relief
 from autonomy.planning.planner import Plan, plan
 from autonomy.planning.task import ArmTask
 from autonomy.ports import Clock
+from autonomy.surface import HeightField
 
 Joints = dict[ArmSide, Array]
 
@@ -51,16 +52,20 @@ class PlanRequests:
         self.clock, self.sink, self.camera_position = clock, sink, camera_position
         self.charges = charges or ComputeCharges(cfg)
         self.compute_s: list[float] = []  # every planner call's charged compute [s]
+        self.looker_relief: Callable[[], HeightField | None] = lambda: None  # the surface measured
 
     # ---- the problem ----------------------------------------------------------------------
     def obstacles(self, surface: tuple[FragmentDetection, ...], arms: Iterable[ArmSide] = ()) -> list[Box]:
         """The receptacle's walls and every fragment on the surface, as boxes; the walls grown by
-        the most any of ``arms`` (those planned) must keep farther from them (``trip_margin``)."""
+        the most any of ``arms`` (those planned) must keep farther from them (``trip_margin``);
+        and the surface's relief, when it is not flat."""
         walls = self.walls if self.plan_cfg.avoid_walls else []  # off only to test the safety monitor
         grow = max((self.slots[a].trip_margin("receptacle") for a in arms), default=0.0)
         if grow > 0:
             walls = [replace(w, half=w.half + grow) for w in walls]
-        return walls + [fragment_box(d, f"fragment{i}") for i, d in enumerate(surface)]
+        relief = self.looker_relief()
+        boxes = walls + [fragment_box(d, f"fragment{i}", relief) for i, d in enumerate(surface)]
+        return boxes if relief is None else [Relief.of(relief), *boxes]
 
     def ignore(self, look: Look, move: Move, arm: ArmSide) -> frozenset[str]:
         """The obstacles an arm's move may touch: its own fragment, seen where it was chosen or

@@ -65,7 +65,7 @@ def motion_lower_bound_clocks(world: SimWorld, arms: tuple[ArmSide, ...], cfg: E
         left.remove(f)
         T_rcm = world.truth.T_world_rcm(arm)
         a, _ = narrow_axis(f.outline_world())  # the jaw angle perception would give, from the true outline
-        poses = grasp_poses(arm, T_rcm, f.x, f.y, a, f.height, cfg, q_now[arm])
+        poses = grasp_poses(arm, T_rcm, f.x, f.y, a, f.z + f.height, cfg, q_now[arm], None, f.z)
         drop = None if poses is None else drop_pose(arm, T_rcm, rec, a, cfg, poses[1][1])
         if poses is None or drop is None:
             continue
@@ -107,7 +107,7 @@ def _cycles(
         plans: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         for k, f in enumerate(frags):  # the fragment's poses, reached from where the arm stands
             a, _ = narrow_axis(f.outline_world())
-            poses = grasp_poses(arm, T_rcm, f.x, f.y, a, f.height, cfg, starts[-1])
+            poses = grasp_poses(arm, T_rcm, f.x, f.y, a, f.z + f.height, cfg, starts[-1], None, f.z)
             drop = None if poses is None else drop_pose(arm, T_rcm, rec, a, cfg, poses[1][1])
             if poses is None or drop is None:
                 continue

@@ -369,6 +369,7 @@ def _monitor(world: SimWorld, executor: MPCExecutor, cfg: Config, bus: EventSink
     ests = {arm: monitor_estimator(slot.est) for arm, slot in executor.slots.items()}
     group = world.arm_group()
     monitor = SafetyMonitor(group, group.arms, ests, world.scene.receptacle, cfg.safety, bus, executor.safety_tripped)
+    executor.looker.told_relief.append(lambda relief: setattr(monitor, "relief", relief))
     monitor.attach()
     return monitor
 

@@ -89,23 +89,37 @@ class DenseStereo:
         d[d < self._min_disp + 0.5] = np.nan
         return d
 
-    def point_cloud(self, left: Array, right: Array, step: int = 2) -> PointCloud:
-        """World points from the disparity image, every ``step`` pixels."""
-        rl, _ = self.rectify(left, right)
+    def point_cloud(self, left: Array, right: Array, step: int = 2, both: bool = False) -> PointCloud:
+        """World points from the disparity image, every ``step`` pixels. With ``both``, also
+        those only matched from the right image (the left image's first columns, beyond
+        the disparity search of a left-referenced match: the scene's left side)."""
+        rl, rr = self.rectify(left, right)
         d = self.disparity(left, right)
         h, w = d.shape
         ys, xs = np.mgrid[0:h:step, 0:w:step]
         dd = d[ys, xs]
         ok = np.isfinite(dd)
+        u, v, disp = xs[ok], ys[ok], dd[ok]
+        if both:
+            # Right-referenced: match the pair mirrored (the mirrored right image is then the
+            # reference); a right pixel u_r of disparity d is the left pixel u_r + d.
+            dr = self._matcher.compute(np.ascontiguousarray(rr[:, ::-1]), np.ascontiguousarray(rl[:, ::-1]))
+            dr = (dr.astype(np.float32) / 16.0)[:, ::-1]
+            dr[dr < self._min_disp + 0.5] = np.nan
+            rd = dr[ys, xs]
+            ul = xs + rd
+            extra = np.isfinite(rd) & (ul < self._min_disp + self._num_disp)
+            u, v, disp = np.r_[u, ul[extra]], np.r_[v, ys[extra]], np.r_[disp, rd[extra]]
+        colours = rl[v.astype(int), np.clip(np.round(u).astype(int), 0, w - 1)]
         s = self.scale
         # Back to full-resolution rectified pixels (the reduced maps use S @ P, so u = s * u'),
         # then through Q to the rectified left camera.
-        u, v, disp = xs[ok] * s, ys[ok] * s, dd[ok] * s
+        u, v, disp = u * s, v * s, disp * s
         X = np.column_stack([u, v, disp, np.ones_like(u)]) @ self._Q.T
         P_rect = X[:, :3] / X[:, 3:4]
         P_cam = P_rect @ self._R1  # rectified frame -> left camera frame (R1 maps camera to rectified)
         P = transform_points(self.calib.T_world_left, P_cam)
-        return PointCloud(P, rl[ys[ok], xs[ok]])
+        return PointCloud(P, colours)
 
     def surface_height(self, cloud: PointCloud, area: tuple[float, float, float, float]) -> float:
         """Median height [m] of the white worksurface inside the x-y area (x0, x1, y0, y1)."""

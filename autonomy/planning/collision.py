@@ -16,6 +16,7 @@ import numpy as np
 
 from autonomy.geometry import Array
 from autonomy.scene import Receptacle
+from autonomy.surface import HeightField
 
 _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 
@@ -28,6 +29,21 @@ class Box:
     centre: Array
     R: Array
     half: Array
+
+
+@dataclass(frozen=True)
+class Relief(Box):
+    """The worksurface as a height field (a cavity's, as measured), in place of the plane z = 0:
+    an obstacle named ``worksurface``; its box is the field's bounds, for what reads only boxes."""
+
+    field: HeightField
+
+    @staticmethod
+    def of(field: HeightField) -> Relief:
+        x0, x1, y0, y1 = field.extent
+        lo = np.array([x0, y0, float(field.z.min())])
+        hi = np.array([x1, y1, float(field.z.max())])
+        return Relief("worksurface", (lo + hi) / 2, np.eye(3), (hi - lo) / 2, field)
 
 
 def receptacle_walls(receptacle: Receptacle) -> list[Box]:

@@ -25,7 +25,7 @@ import scipy.sparse as sp
 from autonomy.config import PlanningConfig
 from autonomy.geometry import Array, log_so3, skew
 from autonomy.planning.arm_model import CAPSULE_NAMES, CAPSULE_RADII, cross
-from autonomy.planning.collision import Box, segment_box, segment_plane_z, segment_segment
+from autonomy.planning.collision import Box, Relief, segment_box, segment_plane_z, segment_segment
 from autonomy.planning.task import ArmTask, Linearization, Sampling
 
 JOINT_WEIGHT = np.array([1.0, 1.0, 10.0, 1.0, 1.0, 1.0])  # insertion [m] counts 10x a radian
@@ -522,14 +522,15 @@ class Problem:
     ) -> tuple[Array, Array, Array, list[str]]:
         """Axis distances (S, C, O), closest fractions s, normals (S, C, O, 3) to the surface and boxes."""
         S, C = a.shape[:2]
-        obstacles = [o for o in self.obstacles if o.name not in task.ignore]
+        relief = next((o.field for o in self.obstacles if isinstance(o, Relief)), None)
+        obstacles = [o for o in self.obstacles if o.name not in task.ignore and not isinstance(o, Relief)]
         names = [SURFACE] + [o.name for o in obstacles]
         n_obj = len(names)
         d = np.full((S, C, n_obj), np.inf)
         s = np.zeros((S, C, n_obj))
         n = np.zeros((S, C, n_obj, 3))
         A, B = a.reshape(-1, 3), b.reshape(-1, 3)
-        dz, sz, nz = segment_plane_z(A, B)
+        dz, sz, nz = segment_plane_z(A, B) if relief is None else relief.segment_clearance(A, B)
         d[:, :, 0], s[:, :, 0], n[:, :, 0] = dz.reshape(S, C), sz.reshape(S, C), nz.reshape(S, C, 3)
         if obstacles:
             centre = np.array([o.centre for o in obstacles])  # (O', 3)

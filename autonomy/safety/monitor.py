@@ -29,6 +29,7 @@ from autonomy.planning.arm_model import CAPSULE_NAMES, CAPSULE_RADII, ArmGeometr
 from autonomy.ports import ArmDriver, ServoController
 from autonomy.safety.distance import box_gap, segment_box_distances, segment_distances
 from autonomy.scene import Receptacle
+from autonomy.surface import HeightField
 
 N_CAPSULES = len(CAPSULE_NAMES)  # per pose; the first pose is the arm's now
 REUSE_Q = np.array([0.01, 0.01, 0.001, 0.01, 0.01, 0.01])  # rad, m: the correction is kept this near
@@ -77,6 +78,7 @@ class SafetyMonitor:
         self._corrections: dict[ArmSide, tuple[Array, Array, Array]] = {}
         self._covered: tuple[object, float] | None = None  # (the motions checked, until when they are covered)
         self._beliefs: dict[ArmSide, tuple[Array, Array]] = {}  # each arm's belief at the last check
+        self.relief: HeightField | None = None  # the surface as the brain measured it (a cavity); None: z = 0
 
     def attach(self) -> None:
         """Run at every servo tick from now on."""
@@ -201,11 +203,15 @@ class SafetyMonitor:
         d = (segment_box_distances(s.a, s.b, self._centres, self._sizes) - s.r[:, None]).min(axis=1)
         return float(d.min()), float(d[:N_CAPSULES].min())
 
-    @staticmethod
-    def _to_surface(s: _Swept) -> tuple[float, float]:
-        """Clearance of the shaft and wrist capsules to the worksurface plane z = 0 over the
-        horizon, and now [m]."""
-        low = np.where(s.surface, np.minimum(s.a[:, 2], s.b[:, 2]) - s.r, np.inf)
+    def _to_surface(self, s: _Swept) -> tuple[float, float]:
+        """Clearance of the shaft and wrist capsules to the worksurface over the horizon, and
+        now [m]: the plane z = 0, or the relief the brain measured."""
+        if self.relief is None:
+            above = np.minimum(s.a[:, 2], s.b[:, 2])
+        else:
+            above = np.full(len(s.a), np.inf)
+            above[s.surface] = self.relief.segment_clearance(s.a[s.surface], s.b[s.surface])[0]
+        low = np.where(s.surface, above - s.r, np.inf)
         return float(low.min()), float(low[:N_CAPSULES].min())
 
 

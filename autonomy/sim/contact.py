@@ -13,6 +13,7 @@ import numpy as np
 
 from autonomy.geometry import Array
 from autonomy.kinematics import Capsule
+from autonomy.surface import HeightField
 
 
 def _clamp01(x: float) -> float:
@@ -85,9 +86,12 @@ class Proximity:
 
 
 class ContactChecker:
-    """Distances between the arms' capsules and the static world (surface plane z=0, wall boxes)."""
+    """Distances between the arms' capsules and the static world (the surface, wall boxes). The
+    surface is the plane z = 0, or a cavity's height field (``surface``), whose distance is taken
+    along its normal at 17 points along each capsule's axis."""
 
-    def __init__(self, walls: list[tuple[Array, Array]]) -> None:
+    def __init__(self, walls: list[tuple[Array, Array]], surface: HeightField | None = None) -> None:
+        self._surface = surface
         self._walls = [fcl.CollisionObject(fcl.Box(*size), fcl.Transform(np.eye(3), centre)) for centre, size in walls]
         self._wall_top = max((c[2] + s[2] / 2 for c, s in walls), default=-np.inf)
         self._wall_lo = np.min([c - s / 2 for c, s in walls], axis=0) if walls else None
@@ -101,8 +105,13 @@ class ContactChecker:
         names = sorted(arms)
         low = {k: max(v, 0.0) for k, v in (floor or {}).items()}
         for arm in names:
-            for c in arms[arm]:
-                out.append(Proximity(c.name, "worksurface", "surface", min(c.a[2], c.b[2]) - c.radius))
+            if self._surface is not None and arms[arm]:
+                ends_a = np.array([c.a for c in arms[arm]])
+                ends_b = np.array([c.b for c in arms[arm]])
+                over = self._surface.segment_clearance(ends_a, ends_b, 17)[0]
+            for k, c in enumerate(arms[arm]):
+                above = min(c.a[2], c.b[2]) if self._surface is None else float(over[k])
+                out.append(Proximity(c.name, "worksurface", "surface", above - c.radius))
                 out.extend(self._walls_vs(c, low.get("receptacle", np.inf)))
         skip = low.get("arm", np.inf)
         for i, a in enumerate(names):

@@ -11,6 +11,7 @@ carried fragment. Sensor noise is added last.
 from __future__ import annotations
 
 import functools
+import hashlib
 from dataclasses import dataclass, field
 
 import cv2
@@ -32,6 +33,7 @@ from autonomy.kinematics import (
 )
 from autonomy.scene import Receptacle, points_in_polygon
 from autonomy.sim.contact import segment_distance
+from autonomy.surface import HeightField, surface_height
 
 BGR = tuple[int, int, int]
 
@@ -224,10 +226,13 @@ TEXTURE_CELL_M = 0.00025  # the worksurface's faint fibre texture, sampled every
 TEXTURE_AMPLITUDE = 7.0  # grey levels
 
 
-def _backgrounds(rig: StereoRig, seed: int) -> list[Array]:
+def _backgrounds(rig: StereoRig, seed: int, surface: HeightField | None = None) -> list[Array]:
     """The white worksurface as each camera sees it: a faint paper-like texture fixed to the
-    surface (so stereo can match it), and mild vignetting. Computed once per rig and process."""
+    surface (so stereo can match it), and mild vignetting; a cavity's relief shaded by a light
+    beside each camera (Lambert). Computed once per rig, surface and process."""
     key = (seed, rig.left.K.tobytes() + rig.left.T_world_camera.tobytes() + rig.right.T_world_camera.tobytes())
+    if surface is not None:
+        key = (seed, key[1] + hashlib.sha1(surface.z.tobytes()).digest() + np.array(surface.extent).tobytes())
     if key in _BACKGROUND_CACHE:
         return _BACKGROUND_CACHE[key]
     rng = np.random.default_rng([seed, 9])
@@ -247,6 +252,12 @@ def _backgrounds(rig: StereoRig, seed: int) -> list[Array]:
         rays = np.column_stack([norm, np.ones(len(norm))]) @ cam.T_world_camera[:3, :3].T
         o = cam.centre
         t = -o[2] / rays[:, 2]
+        if surface is not None:
+            t = _ray_relief(o, rays, t, surface)
+            hit = o + rays * t[:, None]
+            to_light = o - hit
+            lit = np.einsum("ij,ij->i", surface.normal(hit), to_light / np.linalg.norm(to_light, axis=1, keepdims=True))
+            shade = (0.3 + 0.7 * np.clip(lit, 0.0, 1.0) ** 2).reshape(gy.shape).astype(np.float32)
         xy = (o[:2] + rays[:, :2] * t[:, None]).reshape(gy.shape[0], gy.shape[1], 2)
         grid = ((xy + extent / 2) / TEXTURE_CELL_M).astype(np.float32)
         fine = cv2.resize(grid, (gx.shape[1] * step, gy.shape[0] * step), interpolation=cv2.INTER_LINEAR)
@@ -258,6 +269,11 @@ def _backgrounds(rig: StereoRig, seed: int) -> list[Array]:
         ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
         r2 = ((xs - w / 2) / (w / 2)) ** 2 + ((ys - h / 2) / (h / 2)) ** 2
         v = (236.0 - 9.0 * r2 + texture).astype(np.float32)
+        if surface is not None:
+            v *= cv2.warpAffine(
+                cv2.resize(shade, (gx.shape[1] * step, gy.shape[0] * step), interpolation=cv2.INTER_LINEAR),
+                M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            )  # fmt: skip
         img = np.repeat(v[:, :, None], 3, axis=2)
         img[:, :, 0] -= 3.0  # slightly warm light
         out.append(np.clip(img, 0, 255).astype(np.uint8))
@@ -265,14 +281,26 @@ def _backgrounds(rig: StereoRig, seed: int) -> list[Array]:
     return out
 
 
-class Renderer:
-    """Renders a stereo pair of a RenderView. Noise fields are drawn once; each frame shifts them."""
+def _ray_relief(o: Array, rays: Array, t: Array, surface: HeightField) -> Array:
+    """Where rays o + t r first meet the relief: from their meeting with z = 0, by fixed-point
+    steps t = (h(x, y) - o_z) / r_z (they converge where the relief's slope across a ray is
+    below the ray's steepness, as from cameras above a cavity's walls)."""
+    for _ in range(40):
+        p = o + rays * t[:, None]
+        t = (surface.height(p) - o[2]) / rays[:, 2]
+    return t
 
-    def __init__(self, rig: StereoRig, cfg: CameraConfig, seed: int) -> None:
+
+class Renderer:
+    """Renders a stereo pair of a RenderView. Noise fields are drawn once; each frame shifts them.
+    ``surface``: a cavity's relief (None: the flat worksurface)."""
+
+    def __init__(self, rig: StereoRig, cfg: CameraConfig, seed: int, surface: HeightField | None = None) -> None:
         self.rig = rig
         self.cfg = cfg
+        self.surface = surface
         rng = np.random.default_rng([seed, 5])
-        self._backgrounds = _backgrounds(rig, seed)
+        self._backgrounds = _backgrounds(rig, seed, surface)
         self._noise = []
         for _ in range(2):
             n = np.empty((cfg.height + 64, cfg.width + 64, 3), np.int8)
@@ -280,13 +308,18 @@ class Renderer:
             cv2.randn(n, 0.0, cfg.noise_sigma)  # type: ignore[call-overload]
             self._noise.append(n)
 
+    def _lifted(self, f: FragmentView) -> bool:
+        """Off the surface (in the jaws): its prism may hide a jaw mark."""
+        T = f.T_world_fragment
+        return bool(T[2, 3] > 1e-4 + surface_height(self.surface, float(T[0, 3]), float(T[1, 3])))
+
     def render(self, view: RenderView, rng: np.random.Generator) -> tuple[Array, Array]:
         """Left and right images (H, W, 3) uint8 BGR of the view."""
         occ = _Occluder()
         arm_caps = {arm.arm: _arm_capsules(arm) for arm in view.arms}
         for caps in arm_caps.values():
             occ.capsules.extend(caps)
-        occ.prisms = [f for f in view.fragments if f.T_world_fragment[2, 3] > 1e-4]
+        occ.prisms = [f for f in view.fragments if self._lifted(f)]
         static = _Batch()
         if view.receptacle is not None:
             _receptacle_faces(view.receptacle, static.add)

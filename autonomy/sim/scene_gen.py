@@ -14,6 +14,7 @@ from autonomy.config import RigConfig, SceneConfig
 from autonomy.geometry import Array, exp_so3, make
 from autonomy.kinematics import ARMS, ArmSide
 from autonomy.scene import Fragment, Scene, nominal_mount, nominal_receptacle, polygon_centroid, polygon_distance
+from autonomy.sim.cavity import cavity_field
 
 LAYOUTS = ("random", "packed", "edge")
 
@@ -127,7 +128,11 @@ def generate_scene(cfg: SceneConfig, seed: int) -> Scene:
             continue
         placed.append(frag)
         worlds.append(wo)
-    return Scene(seed, _tissues(placed, cfg, seed), nominal_receptacle(cfg), cfg.fragment_area_m, cfg.worksurface_m)
+    fragments = _tissues(placed, cfg, seed)
+    surface = cavity_field(cfg, seed) if cfg.surface == "cavity" else None
+    if surface is not None:
+        fragments = tuple(replace(f, z=float(surface.height(np.array([f.x, f.y])))) for f in fragments)
+    return Scene(seed, fragments, nominal_receptacle(cfg), cfg.fragment_area_m, cfg.worksurface_m, surface)
 
 
 def _tissues(placed: list[Fragment], cfg: SceneConfig, seed: int) -> tuple[Fragment, ...]:

@@ -34,6 +34,7 @@ from autonomy.sim.faults import SimFaults
 from autonomy.sim.grasp import fragment_samples, grip_quality
 from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, RenderView, make_rig, tissue_colours
 from autonomy.sim.scene_gen import generate_scene, true_mounts
+from autonomy.surface import surface_height
 from autonomy.trajectory import JointTrajectory, corner_speed, time_parameterize, unit_direction
 
 HOME_LEFT = (-0.045, 0.035, 0.05)  # m, where each arm starts: jaw tips above the workspace
@@ -160,7 +161,7 @@ class _ArmState:
 
 
 class SimWorld:
-    """The simulated two-arm Raven II over a planar worksurface."""
+    """The simulated two-arm Raven II over a worksurface: a plane, or a cavity's height field."""
 
     def __init__(
         self,
@@ -179,7 +180,7 @@ class SimWorld:
         self.t = 0.0
         self.mounts = true_mounts(self.config.rig)
         self.rig = make_rig(self.config.camera, self.config.rig.seed)
-        self.renderer = Renderer(self.rig, self.config.camera, self.config.rig.seed)
+        self.renderer = Renderer(self.rig, self.config.camera, self.config.rig.seed, self.scene.surface)
         self.fragments = {f.id: FragmentState(f, f.T_world_fragment) for f in self.scene.fragments}
         self._samples = {
             f.id: fragment_samples(f.outline, f.height, self.config.grasp.sample_spacing_m)
@@ -191,7 +192,7 @@ class SimWorld:
         self.grasp_events: list[GraspEvent] = []
         self.board: BoardView | None = None
         self._spans: dict[int, float] = {}
-        self._checker = ContactChecker(self.scene.receptacle.walls())
+        self._checker = ContactChecker(self.scene.receptacle.walls(), self.scene.surface)
         self._posed: dict[ArmSide, tuple[tuple[bytes, float, bytes], Array, list[Any]]] = {}  # by arm: its last pose
         self._proximities: tuple[dict[ArmSide, list[Any]], list[Any]] | None = None  # the last capsules' answer
         self._watch: Callable[[float], None] | None = None
@@ -511,8 +512,9 @@ class SimWorld:
         yaw = float(np.arctan2(T[1, 0], T[0, 0]))
         rec = self.scene.receptacle
         x, y = float(c[0]), float(c[1])
-        fs.T_world_fragment = make(rot_z(yaw), (x, y, 0.0))
         fs.status = "receptacle" if rec.contains((x, y)) else "surface"
+        z = surface_height(self.scene.surface, x, y) if fs.status == "surface" else 0.0
+        fs.T_world_fragment = make(rot_z(yaw), (x, y, z))
         fs.carried_by = None
         fs.T_gripper_fragment = None
         fs.lift_from_z = fs.slip_budget_m = fs.cling_m = None
