@@ -3,11 +3,13 @@
 The paper built a static point cloud of the workspace from the disparity image at the start;
 here that cloud gives the surface's height under every point, so that grasp heights and the
 planner's collision surface come from what the cameras see (a body cavity is not flat), never
-from the sim. Points of the fragments (red), near the arms' capsules (where the estimators put
-them) and over the receptacle are left out; each grid cell takes the median height of its points, cells that stand
+from the sim. Points of the fragments (red) and within 3 mm of them (their edges blend into the
+surface in the images), near the arms' capsules (where the estimators put them) and over the
+receptacle are left out; each grid cell takes the median height of its points, cells that stand
 out from their neighbours are dropped, and the cells without points (under a fragment or an
-arm, or out of view) are filled from those around them. A surface everywhere within
-``flat_tol_m`` of z = 0 is reported flat (None): the brain then keeps its plane.
+arm, or out of view) are filled from those around them (cubic inside, nearest beyond). A
+surface everywhere within ``flat_tol_m`` of z = 0 is reported flat (None): the brain then keeps
+its plane.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from scipy.interpolate import griddata
+from scipy.spatial import cKDTree
 from scipy.ndimage import generic_filter
 
 from autonomy.geometry import Array
@@ -42,6 +45,7 @@ class ReliefSettings:
 
 
 RELIEF = ReliefSettings()
+FRAGMENT_CLEARANCE_M = 0.003  # surface points this near (x-y) a fragment's are left out
 
 
 def _to_segment(P: Array, a: Array, b: Array) -> Array:
@@ -61,9 +65,12 @@ def surface_points(
     ``clearance_m`` from every capsule (a, b, radius) of the arms, and not over the receptacle
     (its floor and walls, by design, grown by ``clearance_m``)."""
     c = cloud.colours.astype(np.int16)
-    red = (c[:, 2] - np.maximum(c[:, 0], c[:, 1])) > 40
-    keep = ~red
+    red = (c[:, 2] - np.maximum(c[:, 0], c[:, 1])) > 20
     P = cloud.points
+    keep = ~red
+    if red.any():  # a fragment's edge blends into the surface in the images: keep off it
+        near, _ = cKDTree(P[red, :2]).query(P[keep, :2], distance_upper_bound=FRAGMENT_CLEARANCE_M)
+        keep[np.flatnonzero(keep)[np.isfinite(near)]] = False
     if receptacle is not None:
         keep &= ~receptacle.contains(P, receptacle.wall_thickness + clearance_m)
     for a, b, r in capsules:
@@ -104,7 +111,7 @@ def grid_relief(
     jj, ii = np.nonzero(seen)
     hj, hi = np.nonzero(~seen)
     if len(hj):
-        filled = griddata((ii, jj), grid[seen], (hi, hj), method="linear")
+        filled = griddata((ii, jj), grid[seen], (hi, hj), method="cubic")
         near = griddata((ii, jj), grid[seen], (hi, hj), method="nearest")
         grid[hj, hi] = np.where(np.isfinite(filled), filled, near)
     grid = cv2.GaussianBlur(grid.astype(np.float64), (5, 5), 0.8)
