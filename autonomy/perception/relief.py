@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from scipy.interpolate import griddata
-from scipy.spatial import cKDTree
 from scipy.ndimage import generic_filter
+from scipy.spatial import cKDTree
 
 from autonomy.geometry import Array
 from autonomy.perception.stereo import DenseStereo, PointCloud
