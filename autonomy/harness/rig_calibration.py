@@ -30,6 +30,8 @@ from autonomy.perception.calibration import (
     register_arm,
     register_world,
 )
+from autonomy.perception.relief import RELIEF, dense_bias
+from autonomy.perception.stereo import DenseStereo
 from autonomy.ports import ArmsHalted
 from autonomy.scene import (
     BRACKET_BOARD_SQUARE_M,
@@ -184,6 +186,35 @@ def collect_error_samples(
     return np.array(q_enc), np.array(q_obs), np.array(approach)
 
 
+def _levelled(calib: StereoCalibration, config: Config, path: Path, say: Progress) -> StereoCalibration:
+    """The calibration with its dense stereo levelled: one made before that was measured is
+    levelled now (on the bare rig) and saved to ``path`` again."""
+    if calib.dense_offset_m is None:
+        say(f"{path} has no dense stereo levelling: levelling on the bare worksurface")
+        level_dense_stereo(_bare_world(config), calib, say)
+        calib.save(path)
+    return calib
+
+
+def _bare_world(config: Config) -> SimWorld:
+    """The rig with nothing on its worksurface, which is flat: where it is calibrated."""
+    return SimWorld(
+        replace(config.sim, scene=replace(config.sim.scene, fragments=0, healthy=0, surface="flat")), seed=0
+    )
+
+
+def level_dense_stereo(world: SimWorld, calib: StereoCalibration, progress: Progress | None = None) -> None:
+    """Measure dense stereo's height bias on the bare, flat worksurface (the arms parked, no
+    board), where the world frame puts z = 0; a survey of the relief takes it off."""
+    park_arms(world)
+    world.show_board(None)
+    world.mount_bracket(None)
+    f = world.camera.capture()
+    calib.dense_offset_m = dense_bias(DenseStereo(calib, scale=RELIEF.scale), f.left, f.right, RELIEF.level_area_m)
+    if progress is not None:
+        progress(f"dense stereo levelled on the bare worksurface (its bias {calib.dense_offset_m * 1e3:+.2f} mm)")
+
+
 def calibrate_error_models(
     world: SimWorld,
     calib: StereoCalibration,
@@ -286,7 +317,7 @@ def load_or_calibrate(
     if p.exists():
         calib = StereoCalibration.load(p, *rig_identity(config))
         if all(arm in calib.models for arm in ARMS):
-            return calib
+            return _levelled(calib, config, p, say)
         say(f"{p} has no kinematic error models: calibrating again")
     else:
         kept = cached_calibration(config)
@@ -295,14 +326,15 @@ def load_or_calibrate(
             say(f"the rig's calibration for {calib.camera_serial}, from {source}; saved to {p}")
             p.parent.mkdir(parents=True, exist_ok=True)
             calib.save(p)
-            return calib
+            return _levelled(calib, config, p, say)
     say(f"calibrating the rig (once; saved to {p}) ...")
-    world = SimWorld(replace(config.sim, scene=replace(config.sim.scene, fragments=0)), seed=0)
+    world = _bare_world(config)
     world.arm_group().halt_when(stop)
     if tap is not None:
         world.tap = lambda t: tap(world, t)
     calib = calibrate_sim_rig(world, progress=say)
     calibrate_error_models(world, calib, ERROR_POSES if poses is None else poses, progress=say)
+    level_dense_stereo(world, calib, say)
     p.parent.mkdir(parents=True, exist_ok=True)
     calib.save(p)
     if poses is None:  # the full calibration: kept for this rig's next first start

@@ -113,6 +113,9 @@ class StereoCalibration:
     T_world_rcm: dict[str, Array] = field(default_factory=dict)
     residuals_mm: dict[str, float] = field(default_factory=dict)
     models: dict[str, object] = field(default_factory=dict)  # error models fitted later (estimation)
+    dense_offset_m: float | None = (
+        None  # how high dense stereo puts the bare worksurface (z = 0) [m]; None: not measured
+    )
 
     # ---- geometry ---------------------------------------------------------------------------
     @property
@@ -200,6 +203,7 @@ class StereoCalibration:
             "T_world_rcm": {k: v.tolist() for k, v in self.T_world_rcm.items()},
             "residuals_mm": self.residuals_mm,
             "models": self.models,
+            "dense_offset_m": self.dense_offset_m,
         }
 
     def save(self, path: str | Path) -> None:
@@ -242,6 +246,7 @@ class StereoCalibration:
             T_world_rcm={k: np.array(v) for k, v in d["T_world_rcm"].items()},
             residuals_mm=dict(d["residuals_mm"]),
             models=dict(d.get("models", {})),
+            dense_offset_m=None if d.get("dense_offset_m") is None else float(d["dense_offset_m"]),
         )
 
 

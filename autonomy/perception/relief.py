@@ -36,6 +36,7 @@ class ReliefSettings:
     a surface may be and still be called flat [m]."""
 
     area_m: tuple[float, float, float, float] = (-0.15, 0.15, -0.12, 0.12)  # the worksurface as designed
+    level_area_m: tuple[float, float, float, float] = (-0.06, 0.06, 0.005, 0.06)  # the fragment area, to level on
     scale: int = 2  # the dense match's reduction of the images
     cell_m: float = 0.004
     arm_clearance_m: float = 0.02
@@ -128,6 +129,19 @@ def survey(
     receptacle: Receptacle | None = None,
 ) -> HeightField | None:
     """The relief of ``area`` from one stereo pair, the arms' capsules and the receptacle left
-    out (see module)."""
+    out, the dense match's bias (``dense_offset_m``, measured at calibration) taken off."""
     cloud = dense.point_cloud(left, right, step=2, both=True)
-    return grid_relief(surface_points(cloud, capsules, s.arm_clearance_m, receptacle), area, s)
+    points = surface_points(cloud, capsules, s.arm_clearance_m, receptacle)
+    return grid_relief(points - np.array([0.0, 0.0, dense.calib.dense_offset_m or 0.0]), area, s)
+
+
+def dense_bias(dense: DenseStereo, left: Array, right: Array, area: tuple[float, float, float, float]) -> float:
+    """The median height [m] dense stereo gives the bare, flat worksurface inside the x-y
+    ``area``: z = 0 by the world frame's definition, so this is the match's own bias (the
+    half-resolution match's subpixel bias on this rig's texture, about +0.7 mm)."""
+    P = surface_points(dense.point_cloud(left, right, step=2), [], 0.0)
+    x0, x1, y0, y1 = area
+    inside = (P[:, 0] > x0) & (P[:, 0] < x1) & (P[:, 1] > y0) & (P[:, 1] < y1)
+    if inside.sum() < 100:
+        raise ValueError("too few worksurface points seen to level dense stereo")
+    return float(np.median(P[inside, 2]))
