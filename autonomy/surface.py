@@ -107,6 +107,11 @@ class HeightField:
         return verts, faces
 
 
+def coarse(field: HeightField, stride: int) -> HeightField:
+    """Every ``stride``-th node of the field (to draw or send it, not to plan on)."""
+    return HeightField(field.x0, field.y0, field.step * stride, field.z[::stride, ::stride].copy())
+
+
 def surface_height(surface: HeightField | None, x: float, y: float) -> float:
     """h(x, y) [m]: 0 on the flat worksurface."""
     return 0.0 if surface is None else float(surface.height(np.array([x, y])))

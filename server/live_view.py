@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from autonomy.harness.snapshots import LiveMessage, Snapshot, StaticScene, TrialEnded
+from autonomy.surface import HeightField
 
 
 def _r(a: Any, digits: int = 5) -> Any:
@@ -35,7 +36,20 @@ def static_of(snap: StaticScene) -> dict[str, Any]:
             "wall_height_m": r.wall_height,
         },
         "arms": list(snap.arms),
+        **({} if snap.surface is None else {"relief": relief_of(snap.surface)}),
     }
+
+
+def relief_of(field: HeightField) -> dict[str, Any]:
+    """A cavity's relief as JSON: its grid's origin and step [m] and its heights [m, to 0.1 mm]."""
+    return {"x0": field.x0, "y0": field.y0, "step": field.step, "z": np.round(field.z, 4).tolist()}
+
+
+def relief_from(d: dict[str, Any] | None) -> HeightField | None:
+    """``relief_of`` read back (None: a flat worksurface, or a recording made before reliefs)."""
+    if not d:
+        return None
+    return HeightField(float(d["x0"]), float(d["y0"]), float(d["step"]), np.array(d["z"], dtype=float))
 
 
 def view_of(snap: Snapshot | None, paths_of: Collection[str] | None = None) -> dict[str, Any]:

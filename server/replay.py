@@ -24,6 +24,7 @@ from autonomy.harness.snapshots import (
     StaticScene,
 )
 from autonomy.scene import Receptacle
+from server.live_view import relief_from
 
 CACHED = 4  # recordings kept read, newest first
 CAMERAS = {"/camera/left": 0, "/camera/right": 1}
@@ -116,7 +117,8 @@ class Recording:
         receptacle = Receptacle(
             tuple(r["centre"]), tuple(r["size"]), float(r.get("wall_height_m", WALL_HEIGHT_M)), float(r["wall_m"])
         )
-        return StaticScene(tuple(self.static["worksurface"]), receptacle, tuple(self.static["arms"]))  # type: ignore[arg-type]
+        relief = relief_from(self.static.get("relief"))
+        return StaticScene(tuple(self.static["worksurface"]), receptacle, tuple(self.static["arms"]), relief)  # type: ignore[arg-type]
 
     def snapshot_at(self, t: float) -> Snapshot | None:
         """The trial at trial time ``t`` [s] as the live feed's snapshot (belief and truth, the

@@ -232,10 +232,16 @@ class ConsoleScene:
         self._nodes, self._detection_nodes, self._gizmos, self._detections = {}, [], {}, []
         self._trial, self._arms, self._modes = trial_id, list(snap.arms), {}
         x0, x1, y0, y1 = snap.worksurface
-        sc.add_box(
-            "/surface", color=(245, 245, 245), dimensions=(x1 - x0, y1 - y0, 0.002),
-            position=((x0 + x1) / 2, (y0 + y1) / 2, -0.001),
-        )  # fmt: skip
+        if snap.surface is None:
+            sc.add_box(
+                "/surface", color=(245, 245, 245), dimensions=(x1 - x0, y1 - y0, 0.002),
+                position=((x0 + x1) / 2, (y0 + y1) / 2, -0.001),
+            )  # fmt: skip
+        else:  # a cavity: its relief as a shaded mesh
+            vertices, faces = snap.surface.triangles()
+            self._nodes["surface"] = sc.add_mesh_simple(
+                "/surface", vertices.astype(np.float32), faces.astype(np.uint32), color=(235, 228, 222), side="double"
+            )
         r = snap.receptacle
         (cx, cy), (sx, sy), h, w = r.centre, r.size, r.wall_height, r.wall_thickness
         for i, (px, py, dx, dy) in enumerate(

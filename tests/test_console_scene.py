@@ -313,3 +313,27 @@ def test_healthy_tissue_is_drawn_apart_live_and_in_a_replay(scene, calibrated_ri
     s.update(1, TrialEnded("done"))  # a replay waits for the live trial to end
     assert s.replay(9, recording.static_scene(), again, recording.duration_s)
     assert len(s._nodes["fragments_healthy"].points) == edges["healthy"]
+
+
+def test_a_cavity_is_drawn_as_its_relief_and_a_recording_keeps_it(scene):
+    """A cavity's static scene draws the worksurface as the relief's mesh (its heights where the
+    relief has them); the page's static view carries the relief, and reads back the same."""
+    from autonomy.config import SceneConfig
+    from autonomy.harness.snapshots import StaticScene
+    from autonomy.sim.scene_gen import generate_scene
+    from autonomy.surface import coarse
+    from server.live_view import relief_from, static_of
+
+    s, _ = scene
+    cav = generate_scene(SceneConfig(surface="cavity"), 3)
+    relief = coarse(cav.surface, 4)
+    s.update(1, StaticScene(cav.worksurface, cav.receptacle, ("left", "right"), relief))
+    mesh = s._nodes["surface"]
+    v = np.asarray(mesh.vertices)
+    assert len(v) == relief.z.size and np.ptp(v[:, 2]) > 0.02
+    np.testing.assert_allclose(v[:, 2], cav.surface.height(v[:, :2]), atol=1e-6)
+    back = relief_from(static_of(StaticScene(cav.worksurface, cav.receptacle, ("left",), relief))["relief"])
+    np.testing.assert_allclose(back.z, relief.z, atol=5e-5)
+    assert (back.x0, back.y0, back.step) == (relief.x0, relief.y0, relief.step)
+    s.update(2, StaticScene(cav.worksurface, cav.receptacle, ("left", "right")))  # a flat one next: no mesh
+    assert "surface" not in s._nodes

@@ -28,9 +28,11 @@ from autonomy.harness.snapshots import (
     StaticScene,
 )
 from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, capsules, tip_positions
+from autonomy.surface import coarse
 
 RESYNC_S = 0.25  # behind the wall clock by more than this (a person took their time): start again from now
 IMAGE_WIDTH = 320  # camera images in a snapshot [px], JPEG
+STATIC_RELIEF_STRIDE = 4  # a cavity's relief, sent to be drawn, every this many nodes (4 mm)
 
 
 class Pacer:
@@ -120,7 +122,8 @@ class LiveFeed:
     def static(self) -> StaticScene:
         """What does not move: the worksurface and receptacle, sent once."""
         scene = self.world.scene
-        return StaticScene(tuple(scene.worksurface), scene.receptacle, tuple(self.executor.slots))
+        relief = None if scene.surface is None else coarse(scene.surface, STATIC_RELIEF_STRIDE)
+        return StaticScene(tuple(scene.worksurface), scene.receptacle, tuple(self.executor.slots), relief)
 
     def __call__(self, t_sim: float) -> None:
         now = self.clock()

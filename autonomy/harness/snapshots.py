@@ -12,15 +12,18 @@ from dataclasses import dataclass
 from autonomy.geometry import Array
 from autonomy.kinematics import ArmSide
 from autonomy.scene import Receptacle
+from autonomy.surface import HeightField
 
 
 @dataclass(frozen=True)
 class StaticScene:
-    """What does not move: the worksurface (x0, x1, y0, y1) [m], the receptacle, the working arms."""
+    """What does not move: the worksurface (x0, x1, y0, y1) [m], the receptacle, the working arms,
+    and a cavity's relief (None: the flat worksurface)."""
 
     worksurface: tuple[float, float, float, float]
     receptacle: Receptacle
     arms: tuple[ArmSide, ...]
+    surface: HeightField | None = None
 
 
 @dataclass(frozen=True)
