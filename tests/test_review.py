@@ -173,7 +173,9 @@ def test_a_fragment_in_low_jaws_is_judged_from_halfway_along_them_not_from_the_g
     from fakes import FakeCamera
 
     from autonomy.execution.look import Looker
+    from autonomy.harness.rig_calibration import KNOWN_RIGS
     from autonomy.kinematics import JAW_LENGTH
+    from autonomy.perception.calibration import StereoCalibration
     from autonomy.perception.markers import GripperDetection
     from autonomy.sim.scene_gen import generate_scene
 
@@ -190,11 +192,14 @@ def test_a_fragment_in_low_jaws_is_judged_from_halfway_along_them_not_from_the_g
     assert np.linalg.norm(inside - origin) > cfg.under_jaws_m
     frags = tuple(added_fragment(float(x), float(y)) for x, y in (inside, beyond))
     det = Detections(0.0, frags, {"left": GripperDetection("left", None, reason="not looked for")})
-    perception = SimpleNamespace(detect=lambda frame: replace_t(det, frame.t))
+    calib = StereoCalibration.load(KNOWN_RIGS / "sim-stereo-2014-1280x960.json")
+    perception = SimpleNamespace(detect=lambda frame: replace_t(det, frame.t), calib=calib)
     rec = generate_scene(SimConfig().scene, 0).receptacle
     looker = Looker(FakeCamera(clock), perception, clock, rec, cfg, ListSink())
     look = looker.look({"left": slot}, set())
     assert positions(look.choices()) == [tuple(np.round(beyond, 6))]
+    # The fake camera's blank frames show no surface to measure: the plane is kept, and why is said.
+    assert look.relief is None and "too few worksurface points" in (looker.survey_note or "")
 
 
 def replace_t(det, t):

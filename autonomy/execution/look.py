@@ -88,6 +88,7 @@ class Looker:
         self._dense: DenseStereo | None = None
         self.told_relief: list[Callable[[HeightField | None], None]] = []  # told the relief once measured
         self.survey_s: float | None = None  # what measuring it took [s] (set-up: not charged to the clock)
+        self.survey_note: str | None = None  # why the survey could not measure the relief (the plane is kept)
 
     def look(self, slots: dict[ArmSide, ArmSlot], ready: set[ArmSide]) -> Look:
         """One stereo frame, perceived; the estimators of the ``ready`` (still) arms observe it."""
@@ -168,7 +169,10 @@ class Looker:
             caps += [(c.a, c.b, c.radius) for c in capsules(slot.est.T_world_rcm, q, arm, slot.driver.grasp())]
         if self._dense is None:
             self._dense = DenseStereo(self.perception.calib, scale=RELIEF.scale)
-        self.relief = survey(self._dense, frame.left, frame.right, caps, RELIEF.area_m, RELIEF, self.receptacle)
+        try:
+            self.relief = survey(self._dense, frame.left, frame.right, caps, RELIEF.area_m, RELIEF, self.receptacle)
+        except ValueError as e:  # the cameras saw too little of the surface: keep the plane, and say why
+            self.relief, self.survey_note = None, str(e)
         self.survey_s = time.perf_counter() - t0
         for tell in self.told_relief:
             tell(self.relief)
