@@ -149,7 +149,8 @@ class SceneConfig:
     """Worksurface, receptacle and the seeded fragment layout (the paper: six foam fragments).
 
     ``layout``: ``random`` (separated), ``packed`` (some touching pairs: the paper's lumping
-    case) or ``edge`` (some fragments at the border of the fragment area).
+    case), ``edge`` (some fragments at the border of the fragment area) or ``clutter`` (every
+    second fragment lies partly on top of another: 30-50% of it over the one under it).
     """
 
     fragments: int = 6  # diseased fragments: the ones to remove
@@ -320,6 +321,12 @@ class ExecutionConfig:
     max_rejections: int = 3  # plans a supervisor may reject in a row before the arm gives the fragment up
     attempts_per_spot: int = 3  # failed attempts at one place before the arms leave it
     max_fragment_z_m: float = 0.015  # detections higher than this are in the jaws, not on the surface
+    # Clutter (``autonomy.execution.clutter``): no fragment alone stands taller than this above
+    # the surface, so a higher top lies on another: on the one beside it (outlines this near)
+    # whose top is at least this much lower.
+    single_fragment_max_m: float = 0.0085
+    stack_gap_m: float = 0.003
+    stack_step_m: float = 0.002
     compute_charge: str = "measured"  # "measured" or "fixed"
     fixed_perception_s: float = 0.01
     fixed_planning_s: float = 0.02

@@ -26,7 +26,8 @@ class Fragment:
 
     ``tissue``: ``diseased`` (to remove) or ``healthy`` (to leave); ``saturation``: how saturated
     its top's red is as made (HSV, 0-255; None: the diseased tissue's own), for the renderer.
-    ``z``: the height of its base [m], the surface's under its centroid (0 on a flat one)."""
+    ``z``: the height of its base [m], the surface's under its centroid (0 on a flat one), or
+    the top of the fragment ``on`` (its id) it lies on, in clutter."""
 
     id: int
     outline: Array
@@ -37,6 +38,7 @@ class Fragment:
     tissue: str = "diseased"
     saturation: float | None = None
     z: float = 0.0
+    on: int | None = None
 
     @property
     def T_world_fragment(self) -> Array:

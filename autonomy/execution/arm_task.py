@@ -23,6 +23,7 @@ import numpy as np
 
 from autonomy.config import ExecutionConfig
 from autonomy.events import AttemptEnded, BackedOff, EventSink, NullSink, StageEntered
+from autonomy.execution.clutter import covered, grasp_base
 from autonomy.execution.coordination import Candidate, FragmentAllocator, ReceptacleToken
 from autonomy.execution.poses import drop_pose, grasp_poses, home_pose
 from autonomy.geometry import Array, pose_error
@@ -242,10 +243,13 @@ class ArmTaskMachine:
         raise AssertionError(self.stage)
 
     def _fetch(self, b: Beliefs) -> Intent | None:
-        cands = [  # healthy tissue, and what may be, stays where it is: only the surely diseased is fetched
+        # Healthy tissue, and what may be, stays where it is: only the surely diseased is fetched;
+        # and in clutter the top one first (what something lies on waits).
+        under = covered(b.fragments, b.relief, self.cfg)
+        cands = [
             Candidate(i, float(d.centroid[0]), float(d.centroid[1]))
             for i, d in enumerate(b.fragments)
-            if d.p_diseased >= self.cfg.tissue_min_p
+            if d.p_diseased >= self.cfg.tissue_min_p and i not in under
         ]
         tip = (self.T_world_rcm @ fk(b.q, self.arm))[:3, 3]
         pick = self.allocator.request(self.arm, cands, b.t, tuple(float(v) for v in tip))
@@ -258,7 +262,7 @@ class ArmTaskMachine:
         self.attempt = Attempt(self.arm, pick.x, pick.y, b.t)
         self._plans_this_move = self._rejections = 0
         x, y, top = float(det.centroid[0]), float(det.centroid[1]), float(det.centroid[2])
-        base = surface_height(b.relief, x, y)
+        base = grasp_base(pick.index, b.fragments, b.relief, self.cfg)
         poses = grasp_poses(self.arm, self.T_world_rcm, x, y, det.jaw_angle, top, self.cfg, b.q, b.limits, base)
         if poses is None:
             # Given back (the place counts a failure); the next look offers the next fragment.

@@ -13,10 +13,19 @@ import numpy as np
 from autonomy.config import RigConfig, SceneConfig
 from autonomy.geometry import Array, exp_so3, make
 from autonomy.kinematics import ARMS, ArmSide
-from autonomy.scene import Fragment, Scene, nominal_mount, nominal_receptacle, polygon_centroid, polygon_distance
+from autonomy.scene import (
+    Fragment,
+    Scene,
+    nominal_mount,
+    nominal_receptacle,
+    points_in_polygon,
+    polygon_centroid,
+    polygon_distance,
+)
 from autonomy.sim.cavity import cavity_field
 
-LAYOUTS = ("random", "packed", "edge")
+LAYOUTS = ("random", "packed", "edge", "clutter")
+CLUTTER_HEIGHTS_M = ((0.004, 0.006), (0.005, 0.007))  # in clutter: the one under, the one on top
 
 
 def true_mounts(rig: RigConfig) -> dict[ArmSide, Array]:
@@ -68,6 +77,33 @@ def _touching(
     return frag
 
 
+def _on_top(
+    rng: np.random.Generator, under: Fragment, under_world: Array, index: int, outline: Array, height: float, yaw: float
+) -> Fragment | None:
+    """A fragment lying partly on ``under``: moved off its centre in a seeded direction until
+    30-50% (seeded) of its area lies over it, or None when no such place was found."""
+    direction = rng.uniform(0, 2 * np.pi)
+    share = rng.uniform(0.3, 0.5)
+    u = np.array([np.cos(direction), np.sin(direction)])
+    grid = _area_samples(outline)
+    c, s = np.cos(yaw), np.sin(yaw)
+    local = grid @ np.array([[c, -s], [s, c]]).T
+    for dist in np.linspace(0.0, 0.03, 61):
+        x, y = under.x + u[0] * dist, under.y + u[1] * dist
+        over = float(points_in_polygon(local + np.array([x, y]), under_world).mean())
+        if over <= share:
+            return Fragment(index, outline, height, x, y, yaw, on=under.id) if over >= 0.3 else None
+    return None
+
+
+def _area_samples(outline: Array, spacing: float = 0.0005) -> Array:
+    """Points inside an outline on a regular grid (its own frame) [m]: to weigh its area."""
+    lo, hi = outline.min(axis=0), outline.max(axis=0)
+    xs, ys = np.arange(lo[0], hi[0], spacing), np.arange(lo[1], hi[1], spacing)
+    pts = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
+    return pts[points_in_polygon(pts, outline)]  # type: ignore[no-any-return]
+
+
 def _free_place(rng: np.random.Generator, cfg: SceneConfig, index: int, margin: float) -> tuple[float, float]:
     """Where a fragment not placed against another goes: anywhere in the fragment area, or for
     every other fragment of the ``edge`` layout, along one of its four edges."""
@@ -96,7 +132,7 @@ def generate_scene(cfg: SceneConfig, seed: int) -> Scene:
     if cfg.fragments < 0 or cfg.healthy < 0:
         raise ValueError(f"fragments and healthy must be >= 0, got {cfg.fragments} and {cfg.healthy}")
     if cfg.layout not in LAYOUTS:
-        raise ValueError(f"unknown layout {cfg.layout!r}: choose random, packed or edge")
+        raise ValueError(f"unknown layout {cfg.layout!r}: choose random, packed, edge or clutter")
     rng = np.random.default_rng([seed, 1])
     x0, x1, y0, y1 = cfg.fragment_area_m
     footprint = (0.5 * sum(cfg.size_range_m) + cfg.min_gap_m) ** 2
@@ -115,8 +151,16 @@ def generate_scene(cfg: SceneConfig, seed: int) -> Scene:
         outline = _outline(rng, size)
         height = rng.uniform(*cfg.height_range_m)
         yaw = rng.uniform(-np.pi, np.pi)
-        touching = bool(cfg.layout == "packed" and placed and len(placed) % 2 == 1)
-        if touching:
+        touching = bool(cfg.layout in ("packed", "clutter") and placed and len(placed) % 2 == 1)
+        if cfg.layout == "clutter":  # a pair's heights keep the one on top's within the detectors' range
+            lo, hi = cfg.height_range_m
+            a, b = CLUTTER_HEIGHTS_M[int(touching)]
+            height = a + (height - lo) / max(hi - lo, 1e-9) * (b - a)
+        if touching and cfg.layout == "clutter":
+            frag = _on_top(rng, placed[-1], worlds[-1], len(placed), outline, height, yaw)
+            if frag is None:
+                continue
+        elif touching:
             frag = _touching(rng, placed[-1], worlds[-1], len(placed), outline, height, yaw)
             if frag is None:
                 continue
@@ -132,6 +176,10 @@ def generate_scene(cfg: SceneConfig, seed: int) -> Scene:
     surface = cavity_field(cfg, seed) if cfg.surface == "cavity" else None
     if surface is not None:
         fragments = tuple(replace(f, z=float(surface.height(np.array([f.x, f.y])))) for f in fragments)
+    if cfg.layout == "clutter":  # each on top lies at the top of the one under it (placed just before it)
+        fragments = tuple(
+            replace(f, z=fragments[f.on].z + fragments[f.on].height) if f.on is not None else f for f in fragments
+        )
     return Scene(seed, fragments, nominal_receptacle(cfg), cfg.fragment_area_m, cfg.worksurface_m, surface)
 
 
@@ -141,7 +189,11 @@ def _tissues(placed: list[Fragment], cfg: SceneConfig, seed: int) -> tuple[Fragm
     if not cfg.healthy:
         return tuple(placed)
     rng = np.random.default_rng([seed, 71])
-    chosen = set(rng.choice(len(placed), cfg.healthy, replace=False).tolist())
+    # Healthy tissue never lies on top of another fragment: the one under it could not be taken.
+    free = [i for i, f in enumerate(placed) if f.on is None]
+    if cfg.healthy > len(free):
+        raise ValueError(f"{cfg.healthy} healthy fragments do not fit among the {len(free)} not lying on another")
+    chosen = set(np.asarray(free)[rng.choice(len(free), cfg.healthy, replace=False)].tolist())
     mean, spread = cfg.healthy_saturation
     out = []
     for f in placed:

@@ -76,6 +76,7 @@ class FragmentState:
     slip_budget_m: float | None = None  # falls after this much carried travel
     cling_m: float | None = None  # clings to the open jaw for this much travel
     history: list[tuple[float, str]] = field(default_factory=list)
+    on: int | None = None  # the fragment it lies on (clutter), while it does
 
 
 @dataclass(frozen=True)
@@ -181,7 +182,7 @@ class SimWorld:
         self.mounts = true_mounts(self.config.rig)
         self.rig = make_rig(self.config.camera, self.config.rig.seed)
         self.renderer = Renderer(self.rig, self.config.camera, self.config.rig.seed, self.scene.surface)
-        self.fragments = {f.id: FragmentState(f, f.T_world_fragment) for f in self.scene.fragments}
+        self.fragments = {f.id: FragmentState(f, f.T_world_fragment, on=f.on) for f in self.scene.fragments}
         self._samples = {
             f.id: fragment_samples(f.outline, f.height, self.config.grasp.sample_spacing_m)
             for f in self.scene.fragments
@@ -485,7 +486,19 @@ class SimWorld:
                 else None
             )
             fs.history.append((self.t, f"grasped by {arm} (quality {q:.2f})"))
+            fs.on = None
             st.carried.append(fid)
+        for fid in captured:
+            self._slide_off(fid)
+
+    def _slide_off(self, fid: int) -> None:
+        """What lay on fragment ``fid``, now taken from under it, drops to the surface where it is."""
+        for other in self.fragments.values():
+            if other.on == fid and other.status == "surface":
+                T = other.T_world_fragment.copy()
+                T[2, 3] = surface_height(self.scene.surface, float(T[0, 3]), float(T[1, 3]))
+                other.T_world_fragment, other.on = T, None
+                other.history.append((self.t, f"dropped to the surface as fragment {fid} was taken from under it"))
 
     def _release(self, arm: ArmSide) -> None:
         st = self._arms[arm]
