@@ -264,6 +264,7 @@ class PerceptionConfig:
     min_fragment_area_px: int = 120  # full-resolution pixels
     min_mark_area_px: int = 12
     lump_solidity: float = 0.92  # below this a red region is examined for touching fragments
+    stack_split_m: float = 0.0025  # ... and is two tops, one on another, when its outline's heights part by this
     occlusion_offset_px: float = 12.0  # the paper's reference point: this far above the lower bound
     max_row_error_px: float = 3.0  # rectified rows of a left-right match must agree this well
     height_range_m: tuple[float, float] = (-0.005, 0.045)  # where fragments can be (above the surface)

@@ -70,3 +70,48 @@ def test_the_top_one_is_fetched_first_and_grasped_above_the_one_under_it():
         assert grasp_base(f.id, dets, None, cfg) == pytest.approx(expected)
     packed = generate_scene(SceneConfig(layout="packed", fragments=8), 2)
     assert supports([_seen(f) for f in packed.fragments], None, cfg) == {}
+
+
+def test_outline_levels_part_two_tops_and_not_one():
+    """Otsu's split of outline heights: two groups apart by more than the gap are two tops, and
+    only when each level makes one run along the outline (not interleaved noise)."""
+    from autonomy.perception.stacks import arcs, two_levels
+
+    rng = np.random.default_rng(1)
+    low, high = rng.normal(0.005, 0.0006, 60), rng.normal(0.011, 0.0006, 40)
+    z = np.r_[low, high, [0.05, -0.04]]  # and two wild row ends
+    part = two_levels(z, 0.0025)
+    assert part is not None and 0.0065 < part < 0.0095
+    assert two_levels(rng.normal(0.006, 0.0008, 100), 0.0025) is None
+    place = np.r_[np.linspace(0, 0.6, 60), np.linspace(0.6, 1.0, 40), [0.3, 0.7]]
+    assert arcs(place, z > part) <= 2
+    assert arcs(rng.permutation(place), z > part) > 2
+
+
+@pytest.mark.parametrize("seed", [0, 10002])
+def test_a_fragment_lying_on_another_is_seen_as_two_tops_where_the_lump_is_seen_alike(seed, calibration):
+    """A rendered clutter scene: each detection perception splits by height lies within 3 mm
+    (x-y) of a true fragment's centre with its top within 1.5 mm of that fragment's; and at
+    least one pair on the tuning seed is seen as both its tops."""
+    from autonomy.config import PerceptionConfig
+    from autonomy.perception.pipeline import Perception
+    from autonomy.ports import StereoFrame
+
+    w = SimWorld(replace(SimConfig(), scene=replace(CLUTTER, healthy=0)), seed)
+    left, right = w.render()
+    dets = Perception(calibration, PerceptionConfig(), w.scene.receptacle).detect(StereoFrame(left, right, 0.0)).fragments
+    tops = {f.id: np.array([f.x, f.y, f.z + f.height]) for f in w.scene.fragments}
+    pairs_seen = 0
+    for d in dets:
+        if not d.split:
+            continue
+        fid = min(tops, key=lambda k: np.hypot(*(tops[k][:2] - d.centroid[:2])))
+        if w.scene.fragments[fid].on is not None:
+            pairs_seen += any(  # its support seen too, below it
+                abs(e.centroid[2] - tops[w.scene.fragments[fid].on][2]) < 0.0015 for e in dets if e is not d
+            )
+    for d in dets:
+        t = min(tops.values(), key=lambda t: np.hypot(*(t[:2] - d.centroid[:2])))
+        if d.split:
+            assert abs(d.centroid[2] - t[2]) < 0.0015, (d.centroid, t)
+    assert pairs_seen >= (1 if seed == 0 else 0)

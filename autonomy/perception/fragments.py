@@ -19,6 +19,7 @@ from autonomy.config import PerceptionConfig
 from autonomy.geometry import Array
 from autonomy.perception.calibration import StereoCalibration
 from autonomy.perception.colour import ColourImage
+from autonomy.perception.stacks import Level, split_by_height
 from autonomy.perception.tissue import p_diseased, region_saturation, tissue_of
 from autonomy.scene import Receptacle, polygon_area
 
@@ -62,6 +63,8 @@ class Region:
     split: bool
     contour: Array  # full-resolution outline pixels (N, 2)
     saturation: float = 255.0  # the median HSV saturation of its interior (0-255)
+    lumpy: bool = False  # not convex enough to be one fragment (``lump_solidity``), split or not
+    whole: Region | None = None  # for a part split from a lump: the lump as one region
 
 
 def _solidity(contour: Array) -> float:
@@ -129,7 +132,22 @@ def fragment_regions(img: ColourImage, cfg: PerceptionConfig) -> list[Region]:
         region = blob.region
         contours, _ = cv2.findContours(region.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         outline = max(contours, key=cv2.contourArea)
-        parts = _split_lump(region, cfg) if _solidity(outline) < cfg.lump_solidity else [region]
+        lumpy = _solidity(outline) < cfg.lump_solidity
+        parts = _split_lump(region, cfg) if lumpy else [region]
+        whole = None
+        if len(parts) > 1:  # kept whole too: the other view may not part it so (a fragment on another)
+            (cx, cy), weight = img.soft_centroid(
+                region, blob.bbox, lo, hi, cfg.fragment_top_value, dilate=True, full_resolution=False
+            )
+            ys, xs = np.nonzero(region)
+            low = ys.max()
+            whole = Region(
+                region, blob.bbox, np.array([cx, cy]), weight,
+                np.array([(x + xs[ys == low].mean() + 0.5) * s - 0.5, (blob.bbox[1] + low + 1.0) * s - 0.5]),
+                _touches_tool(hsv, region, x, blob.bbox[1]), False,
+                (outline.reshape(-1, 2).astype(float) + [x, blob.bbox[1]] + 0.5) * s - 0.5,
+                region_saturation(hsv, region, x, blob.bbox[1]), True,
+            )  # fmt: skip
         for part in parts:
             if len(parts) > 1:
                 # Grow the part over its anti-aliased edge, but not into the fragment it touches.
@@ -152,7 +170,11 @@ def fragment_regions(img: ColourImage, cfg: PerceptionConfig) -> list[Region]:
             contour = (cnt + [px, py] + 0.5) * s - 0.5
             bottom = np.array([(x + bx + 0.5) * s - 0.5, (y + bottom_row + 1.0) * s - 0.5])
             sat = region_saturation(hsv, sub, px, py)
-            out.append(Region(sub, (px, py, pw, ph), centroid, weight, bottom, touches, len(parts) > 1, contour, sat))
+            out.append(
+                Region(
+                    sub, (px, py, pw, ph), centroid, weight, bottom, touches, len(parts) > 1, contour, sat, lumpy, whole
+                )
+            )
     return out
 
 
@@ -221,29 +243,125 @@ def detect_fragments(
     """
     rl = fragment_regions(left, cfg) if regions_left is None else regions_left
     rr = fragment_regions(right, cfg)
-    pairs = _match(calib, rl, rr, cfg)
+    pairs, levels = _pairs(calib, rl, rr, left, cfg)
+    out = []
+    for lv, pixel_right in levels:
+        if receptacle is not None and _in_receptacle(lv.centroid, receptacle, cfg):
+            continue
+        angle, size = narrow_axis(lv.outline)
+        c, pd = lv.centroid, p_diseased(lv.saturation, cfg)
+        out.append(
+            FragmentDetection(c, c * [1.0, 1.0, 0.5], angle, lv.outline, size, lv.pixel, pixel_right, False, True, pd)
+        )
     if not pairs:
-        return []
-    occluded = [rl[i].touches_tool or rr[j].touches_tool for i, j in pairs]
+        return _merge_cut_pieces(out)
+    occluded = [a.touches_tool or b.touches_tool for a, b in pairs]
     uv_l = np.array(
-        [rl[i].bottom - [0, cfg.occlusion_offset_px] if occ else rl[i].centroid for (i, _), occ in zip(pairs, occluded)]
+        [a.bottom - [0, cfg.occlusion_offset_px] if occ else a.centroid for (a, _), occ in zip(pairs, occluded)]
     )
     uv_r = np.array(
-        [rr[j].bottom - [0, cfg.occlusion_offset_px] if occ else rr[j].centroid for (_, j), occ in zip(pairs, occluded)]
+        [b.bottom - [0, cfg.occlusion_offset_px] if occ else b.centroid for (_, b), occ in zip(pairs, occluded)]
     )
     P = calib.triangulate(uv_l, uv_r)
-    out = []
-    for (i, j), p, occ, a, b in zip(pairs, P, occluded, uv_l, uv_r):
+    for (ra, rb), p, occ, a, b in zip(pairs, P, occluded, uv_l, uv_r):
         if receptacle is not None and _in_receptacle(p, receptacle, cfg):
             continue
         if not cfg.height_range_m[0] <= p[2] <= cfg.height_range_m[1]:
             continue  # an occluded region's reference point can triangulate where no fragment can be
-        outline = calib.rays_to_plane(rl[i].contour, float(p[2]))[:, :2]
+        outline = calib.rays_to_plane(ra.contour, float(p[2]))[:, :2]
         angle, size = narrow_axis(outline) if len(outline) >= 3 else (0.0, (0.0, 0.0))
         grasp = np.array([p[0], p[1], p[2] / 2])
-        pd = p_diseased(0.5 * (rl[i].saturation + rr[j].saturation), cfg)  # both views' colour
-        out.append(FragmentDetection(p, grasp, angle, outline, size, a, b, occ, rl[i].split or rr[j].split, pd))
+        pd = p_diseased(0.5 * (ra.saturation + rb.saturation), cfg)  # both views' colour
+        out.append(FragmentDetection(p, grasp, angle, outline, size, a, b, occ, ra.split or rb.split, pd))
     return _merge_cut_pieces(out)
+
+
+def _pairs(
+    calib: StereoCalibration, rl: list[Region], rr: list[Region], left: ColourImage, cfg: PerceptionConfig
+) -> tuple[list[tuple[Region, Region]], list[tuple[Level, Array]]]:
+    """The left and right regions seen as one fragment each, and the tops of lumps split by
+    height (with the right region's centroid). Whole red regions are matched first; a lump
+    parted alike in both views gives its parts' pairs. A lump parted in one view only, or in
+    neither, may be one fragment lying on another (clutter): it is split by its outline's
+    heights when they part (``stacks``), and else kept whole."""
+    ul, ur = _units(rl), _units(rr)
+    pairs: list[tuple[Region, Region]] = []
+    levels: list[tuple[Level, Array]] = []
+    matched = _match(calib, ul, ur, cfg)
+    ml, mr = {i for i, _ in matched}, {j for _, j in matched}
+    left_over = [i for i in range(len(ul)) if i not in ml]
+    right_over = [j for j in range(len(ur)) if j not in mr]
+    for i, j in _match_spans(calib, [ul[i] for i in left_over], [ur[j] for j in right_over], cfg):
+        matched.append((left_over[i], right_over[j]))
+    for i, j in matched:
+        a, b = ul[i], ur[j]
+        parts_a = [r for r in rl if r.whole is a] or [a]
+        parts_b = [r for r in rr if r.whole is b] or [b]
+        found = None
+        if (a.lumpy or b.lumpy) and not (a.touches_tool or b.touches_tool):
+            found = split_by_height(calib, a.mask, a.bbox, a.contour, b.contour, left, cfg)
+        if len(parts_a) > 1 and len(parts_b) > 1:
+            for m, n in _match(calib, parts_a, parts_b, cfg):
+                pa, pb = parts_a[m], parts_b[n]
+                if found is None:
+                    pairs.append((pa, pb))
+                else:  # parted alike at the neck, each part at the height of the top it is
+                    near = min(found, key=lambda lv: float(np.hypot(*(lv.pixel - pa.centroid))))
+                    levels.append((_level_of(calib, pa, float(near.centroid[2])), pb.centroid))
+        elif found is None:
+            pairs.append((a, b))
+        else:
+            levels += [(lv, b.centroid) for lv in found]
+    return pairs, levels
+
+
+def _level_of(calib: StereoCalibration, r: Region, z: float) -> Level:
+    """A left region placed at height ``z`` [m]: its centroid and outline on that plane."""
+    return Level(
+        calib.rays_to_plane(r.centroid[None], z)[0], calib.rays_to_plane(r.contour, z)[:, :2], r.centroid, r.saturation
+    )
+
+
+def _match_spans(
+    calib: StereoCalibration, left: list[Region], right: list[Region], cfg: PerceptionConfig
+) -> list[tuple[int, int]]:
+    """Pairs of lumps by the rows they span in the rectified pair (at least 70% shared), similar
+    size and a height in range: the views of one fragment lying on another hide different parts
+    of the one under it, so their centroids need not share a row."""
+    lumps_l = [i for i, r in enumerate(left) if r.lumpy]
+    lumps_r = [j for j, r in enumerate(right) if r.lumpy]
+    if not lumps_l or not lumps_r:
+        return []
+    span = {}
+    for side, regions, idx in (("left", left, lumps_l), ("right", right, lumps_r)):
+        for k in idx:
+            rows = calib.rectified(side, regions[k].contour)[:, 1]
+            span[side, k] = (float(rows.min()), float(rows.max()))
+    cost = np.full((len(lumps_l), len(lumps_r)), 1e6)
+    for m, i in enumerate(lumps_l):
+        for n, j in enumerate(lumps_r):
+            (a0, a1), (b0, b1) = span["left", i], span["right", j]
+            shared = (min(a1, b1) - max(a0, b0)) / max(max(a1, b1) - min(a0, b0), 1e-9)
+            ratio = left[i].area / max(right[j].area, 1.0)
+            if shared < 0.7 or not 0.5 < ratio < 2.0:
+                continue
+            z = calib.triangulate(left[i].centroid[None], right[j].centroid[None])[0, 2]
+            if cfg.height_range_m[0] <= z <= cfg.height_range_m[1]:
+                cost[m, n] = (1.0 - shared) + abs(np.log(ratio))
+    rows, cols = linear_sum_assignment(cost)
+    return [(lumps_l[r], lumps_r[c]) for r, c in zip(rows, cols) if cost[r, c] < 1e5]
+
+
+def _units(regions: list[Region]) -> list[Region]:
+    """One region per red blob: a lump that was parted, whole; every other region as it is."""
+    out: list[Region] = []
+    seen: set[int] = set()
+    for r in regions:
+        w = r.whole if r.whole is not None else r
+        if id(w) not in seen:
+            seen.add(id(w))
+            out.append(w)
+    return out
 
 
 def _merge_cut_pieces(
