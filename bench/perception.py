@@ -28,7 +28,7 @@ from autonomy.kinematics import ARMS
 from autonomy.perception.markers import pickup_check
 from autonomy.perception.pipeline import Perception
 from autonomy.perception.tissue import TISSUES
-from autonomy.scene import polygon_distance
+from autonomy.scene import Fragment, polygon_distance
 from autonomy.sim.oracle import drive_true, true_grasp_pose
 from autonomy.sim.world import SimWorld
 from bench.common import finish, parser, say, with_held_out
@@ -199,6 +199,7 @@ def run(seed: int = 0, n: int = 50) -> dict[str, object]:
         return float(a / b) if b else 1.0
 
     tissue = _tissue_scores(base, calib, seed, n)
+    clutter = _clutter_scores(base, calib, seed, max(n // 2, 1))
     errs = np.array(stats["errors"]) if stats["errors"] else np.zeros(1)
     pairs_total = sum(p for p, _ in stats["pairs"])
     pickup = stats["pickup"]
@@ -228,10 +229,41 @@ def run(seed: int = 0, n: int = 50) -> dict[str, object]:
         "ms_per_pair_p95": float(np.percentile(stats["ms"], 95)),
         "stage_ms": {k: float(np.median([st[k] for st in stats["stages"]])) for k in stats["stages"][0]},
         "tissue": tissue,
+        "clutter": clutter,
     }
 
 
 HEALTHY = 3  # healthy fragments among the six diseased ones of each tissue scene
+STACK_XY_M, STACK_Z_M = 0.004, 0.0015  # a top seen this near a true one's centre and height is seen
+
+
+def _clutter_scores(base: SimConfig, calib: object, seed: int, n: int) -> dict[str, object]:
+    """Clutter (``layout=clutter``, arms parked): of the fragments lying on another and of those
+    under them, the share seen (a detection within ``STACK_XY_M`` of its centre, its top within
+    ``STACK_Z_M``), and the share of pairs seen as both their tops."""
+    on = under = on_seen = under_seen = both = 0
+    for k in range(n):
+        world = SimWorld(replace(base, scene=replace(base.scene, layout="clutter")), seed=seed * 1000 + k)
+        park_arms(world)
+        dets = Perception(calib, PerceptionConfig(), world.scene.receptacle).detect(world.camera.capture()).fragments  # type: ignore[arg-type]
+
+        def seen(f: Fragment, dets: list = dets) -> bool:  # type: ignore[type-arg]
+            return any(
+                np.hypot(f.x - d.centroid[0], f.y - d.centroid[1]) <= STACK_XY_M
+                and abs(f.z + f.height - d.centroid[2]) <= STACK_Z_M
+                for d in dets
+            )
+
+        frags = world.scene.fragments
+        for f in frags:
+            if f.on is None:
+                continue
+            a, b = seen(f), seen(frags[f.on])
+            on, under, on_seen, under_seen, both = on + 1, under + 1, on_seen + a, under_seen + b, both + (a and b)
+    return {
+        "scenes": n, "pairs": on, "on_seen": on_seen / max(on, 1), "under_seen": under_seen / max(under, 1),
+        "pairs_seen": both / max(on, 1),
+    }  # fmt: skip
 
 
 def _tissue_scores(base: SimConfig, calib: object, seed: int, n: int) -> dict[str, object]:
@@ -319,6 +351,12 @@ def report(r: dict[str, object]) -> str:
         f" healthy {t['healthy_precision']:.3f} / {t['healthy_recall']:.3f} ({t['healthy_fragments']});"
         f" wrong ones' confidence {[round(c, 2) for c in t['wrong_confidence']]}"
     )
+    c = r.get("clutter")
+    if isinstance(c, dict):
+        lines.append(
+            f"  clutter, {c['scenes']} scenes ({c['pairs']} fragments lying on another): seen, on top {c['on_seen']:.3f},"
+            f" under {c['under_seen']:.3f}, both of a pair {c['pairs_seen']:.3f}"
+        )
     lines.append("  (the paper spent about 1 s of perception per replanning cycle)")
     return "\n".join(lines)
 
