@@ -23,6 +23,10 @@ from autonomy.perception.stacks import Level, split_by_height
 from autonomy.perception.tissue import p_diseased, region_saturation, tissue_of
 from autonomy.scene import Receptacle, polygon_area
 
+# A lump parted in one view and matched whole may be two fragments of different tissue: it is
+# judged by its paler part, this percentile of its saturation (taking healthy tissue is the worst outcome).
+LUMP_SATURATION_Q = 20.0
+
 
 @dataclass(frozen=True)
 class FragmentDetection:
@@ -146,7 +150,7 @@ def fragment_regions(img: ColourImage, cfg: PerceptionConfig) -> list[Region]:
                 np.array([(x + xs[ys == low].mean() + 0.5) * s - 0.5, (blob.bbox[1] + low + 1.0) * s - 0.5]),
                 _touches_tool(hsv, region, x, blob.bbox[1]), False,
                 (outline.reshape(-1, 2).astype(float) + [x, blob.bbox[1]] + 0.5) * s - 0.5,
-                region_saturation(hsv, region, x, blob.bbox[1]), True,
+                region_saturation(hsv, region, x, blob.bbox[1], LUMP_SATURATION_Q), True,
             )  # fmt: skip
         for part in parts:
             if len(parts) > 1:
@@ -280,35 +284,39 @@ def _pairs(
     calib: StereoCalibration, rl: list[Region], rr: list[Region], left: ColourImage, cfg: PerceptionConfig
 ) -> tuple[list[tuple[Region, Region]], list[tuple[Level, Array]]]:
     """The left and right regions seen as one fragment each, and the tops of lumps split by
-    height (with the right region's centroid). Whole red regions are matched first; a lump
-    parted alike in both views gives its parts' pairs. A lump parted in one view only, or in
-    neither, may be one fragment lying on another (clutter): it is split by its outline's
-    heights when they part (``stacks``), and else kept whole."""
-    ul, ur = _units(rl), _units(rr)
+    height (with the right region's centroid). Regions are matched as they are first. A lump
+    matched whole that is one fragment lying on another (clutter) is split by its outline's
+    heights when they part (``stacks``). What is left unmatched (a lump the two views parted
+    differently) is matched again as whole lumps, by the rows they span, and split so too."""
     pairs: list[tuple[Region, Region]] = []
     levels: list[tuple[Level, Array]] = []
-    matched = _match(calib, ul, ur, cfg)
-    ml, mr = {i for i, _ in matched}, {j for _, j in matched}
-    left_over = [i for i in range(len(ul)) if i not in ml]
-    right_over = [j for j in range(len(ur)) if j not in mr]
-    for i, j in _match_spans(calib, [ul[i] for i in left_over], [ur[j] for j in right_over], cfg):
-        matched.append((left_over[i], right_over[j]))
-    for i, j in matched:
-        a, b = ul[i], ur[j]
-        parts_a = [r for r in rl if r.whole is a] or [a]
-        parts_b = [r for r in rr if r.whole is b] or [b]
+    matched = [(rl[i], rr[j]) for i, j in _match(calib, rl, rr, cfg)]
+    ul = _units([r for r in rl if r.whole is None or not any(a.whole is r.whole for a, _ in matched)])
+    ur = _units([r for r in rr if r.whole is None or not any(b.whole is r.whole for _, b in matched)])
+    ul = [u for u in ul if not any(u is a for a, _ in matched)]
+    ur = [u for u in ur if not any(u is b for _, b in matched)]
+    again = [(ul[i], ur[j]) for i, j in _match_spans(calib, ul, ur, cfg)]
+    lumps: dict[tuple[int, int], list[Level] | None] = {}  # lumps parted alike in both views: their levels
+    for a, b in matched + again:
+        if a.whole is not None and b.whole is not None:  # a part of a lump parted alike in both views
+            key = (id(a.whole), id(b.whole))
+            if key not in lumps:
+                wa, wb = a.whole, b.whole
+                tool = wa.touches_tool or wb.touches_tool
+                lumps[key] = (
+                    None if tool else split_by_height(calib, wa.mask, wa.bbox, wa.contour, wb.contour, left, cfg)
+                )
+            found = lumps[key]
+            if found is None:
+                pairs.append((a, b))
+            else:  # each part at the height of the top it is (its centroid hides differently in the two views)
+                near = min(found, key=lambda lv: float(np.hypot(*(lv.pixel - a.centroid))))
+                levels.append((_level_of(calib, a, float(near.centroid[2])), b.centroid))
+            continue
         found = None
-        if (a.lumpy or b.lumpy) and not (a.touches_tool or b.touches_tool):
+        if a.whole is None and b.whole is None and (a.lumpy or b.lumpy) and not (a.touches_tool or b.touches_tool):
             found = split_by_height(calib, a.mask, a.bbox, a.contour, b.contour, left, cfg)
-        if len(parts_a) > 1 and len(parts_b) > 1:
-            for m, n in _match(calib, parts_a, parts_b, cfg):
-                pa, pb = parts_a[m], parts_b[n]
-                if found is None:
-                    pairs.append((pa, pb))
-                else:  # parted alike at the neck, each part at the height of the top it is
-                    near = min(found, key=lambda lv: float(np.hypot(*(lv.pixel - pa.centroid))))
-                    levels.append((_level_of(calib, pa, float(near.centroid[2])), pb.centroid))
-        elif found is None:
+        if found is None:
             pairs.append((a, b))
         else:
             levels += [(lv, b.centroid) for lv in found]

@@ -44,14 +44,15 @@ def _dense(contour: Array) -> Array:
     return contour[idx] + (nxt - contour)[idx] * frac[:, None]  # type: ignore[no-any-return]
 
 
-def _row_ends(rect: Array) -> dict[int, tuple[int, int]]:
-    """For each rectified row: the indices of the outline's left-most and right-most points."""
+def _row_ends(rect: Array) -> tuple[Array, Array, Array]:
+    """The rectified rows the outline crosses, and for each the indices of its left-most and
+    right-most points there."""
     rows = np.round(rect[:, 1]).astype(int)
-    out = {}
-    for r in np.unique(rows):
-        i = np.flatnonzero(rows == r)
-        out[int(r)] = (int(i[np.argmin(rect[i, 0])]), int(i[np.argmax(rect[i, 0])]))
-    return out
+    order = np.lexsort((rect[:, 0], rows))  # by row, then by x within a row
+    r = rows[order]
+    first = np.flatnonzero(np.r_[True, r[1:] != r[:-1]])
+    last = np.r_[first[1:] - 1, len(r) - 1]
+    return r[first], order[first], order[last]
 
 
 def outline_heights(
@@ -62,14 +63,15 @@ def outline_heights(
     bottom ``trim`` of rows (where an outline runs along a row and its ends are ill-defined)
     left out."""
     cl, cr = _dense(contour_left), _dense(contour_right)
-    el, er = _row_ends(calib.rectified("left", cl)), _row_ends(calib.rectified("right", cr))
-    rows = sorted(set(el) & set(er))
+    rows_l, lo_l, hi_l = _row_ends(calib.rectified("left", cl))
+    rows_r, lo_r, hi_r = _row_ends(calib.rectified("right", cr))
+    rows, kl, kr = np.intersect1d(rows_l, rows_r, assume_unique=True, return_indices=True)
     if len(rows) < 8:
         return np.zeros(0), np.zeros((0, 2)), np.zeros(0)
     cut = int(len(rows) * trim)
-    rows = rows[cut : len(rows) - cut]
-    il = np.array([el[r] for r in rows]).ravel()
-    ir = np.array([er[r] for r in rows]).ravel()
+    kl, kr = kl[cut : len(rows) - cut], kr[cut : len(rows) - cut]
+    il = np.column_stack([lo_l[kl], hi_l[kl]]).ravel()
+    ir = np.column_stack([lo_r[kr], hi_r[kr]]).ravel()
     z = calib.triangulate(cl[il], cr[ir])[:, 2]
     return z, cl[il], il / len(cl)
 

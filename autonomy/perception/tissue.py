@@ -17,13 +17,14 @@ from autonomy.geometry import Array
 TISSUES = ("diseased", "healthy")
 
 
-def region_saturation(hsv: Array, mask: Array, x: int, y: int) -> float:
-    """Median HSV saturation (0-255) of a region's interior: ``mask`` (boolean) placed at (x, y)
-    of ``hsv``; the whole region when it is too thin to lose its edge."""
+def region_saturation(hsv: Array, mask: Array, x: int, y: int, q: float = 50.0) -> float:
+    """The ``q``-th percentile (the median by default) of the HSV saturation (0-255) of a
+    region's interior: ``mask`` (boolean) placed at (x, y) of ``hsv``; the whole region when it
+    is too thin to lose its edge."""
     inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     use = inner if inner.sum() >= 4 else mask
     patch = hsv[y : y + mask.shape[0], x : x + mask.shape[1], 1]
-    return float(np.median(patch[use]))
+    return float(np.median(patch[use]) if q == 50.0 else np.percentile(patch[use], q))
 
 
 def p_diseased(saturation: float, cfg: PerceptionConfig) -> float:
