@@ -232,9 +232,9 @@ def test_a_page_action_without_the_operator_token_moves_nothing(server, browser)
     page = _open(browser, server, RE)
     page.wait_for_selector("#role.researcher")
     controls = [".arm[data-arm=left] button[data-act=manual]", "#estop", "#start-submit", "#apply-supervision"]
-    for sel in controls:  # disabled, saying why
-        page.wait_for_selector(f"{sel}:disabled")
-        assert "researcher role" in page.get_attribute(sel, "title")
+    for sel in controls:  # disabled, saying why (once the role is known: before, they say to enter a token)
+        page.wait_for_selector(f"{sel}:disabled[title*='researcher role']")
+        assert page.is_disabled(sel)
     page.locator("body").press("Space")  # the e-stop's key does nothing for a researcher either
     page.locator("body").press("a")
     page.fill("#token", "")
