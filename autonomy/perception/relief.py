@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 from scipy.interpolate import griddata
-from scipy.ndimage import generic_filter
 from scipy.spatial import cKDTree
 
 from autonomy.geometry import Array
@@ -79,11 +79,9 @@ def surface_points(
     return P[keep]  # type: ignore[no-any-return]
 
 
-def grid_relief(
-    points: Array, area: tuple[float, float, float, float], s: ReliefSettings = ReliefSettings()
-) -> HeightField | None:
-    """The median height of the points per ``cell_m`` cell over the x-y ``area`` (x0, x1, y0,
-    y1), outliers dropped and holes filled; None when the surface is flat within ``flat_tol_m``."""
+def _cells(points: Array, area: tuple[float, float, float, float], s: ReliefSettings) -> Array:
+    """The median height of the points per ``cell_m`` cell over the x-y ``area`` (x0, x1, y0, y1),
+    cells that stand out from their neighbours' median dropped (NaN: unseen)."""
     x0, x1, y0, y1 = area
     nx, ny = int(np.ceil((x1 - x0) / s.cell_m)) + 1, int(np.ceil((y1 - y0) / s.cell_m)) + 1
     i = np.round((points[:, 0] - x0) / s.cell_m).astype(int)
@@ -91,24 +89,39 @@ def grid_relief(
     ok = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
     cell = j[ok] * nx + i[ok]
     z = points[ok, 2]
-    order = np.argsort(cell, kind="stable")
+    order = np.lexsort((z, cell))  # by cell, then by height within a cell
     cell, z = cell[order], z[order]
     starts = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]])
     counts = np.diff(np.r_[starts, len(cell)])
+    full = counts >= s.min_points
+    st, n = starts[full], counts[full]
     grid = np.full(ny * nx, np.nan)
-    for st, n in zip(starts, counts):
-        if n >= s.min_points:
-            grid[cell[st]] = np.median(z[st : st + n])
+    grid[cell[st]] = 0.5 * (z[st + (n - 1) // 2] + z[st + n // 2])  # each cell's median
     grid = grid.reshape(ny, nx)  # type: ignore[assignment]
     if np.isfinite(grid).sum() < 16:
         raise ValueError("too few worksurface points seen to measure its relief")
+    windows = sliding_window_view(np.pad(grid, 2, mode="edge"), (5, 5))
     with warnings.catch_warnings():  # a window of cells all unseen has no median: it stays unseen
         warnings.simplefilter("ignore", RuntimeWarning)
-        local = generic_filter(grid, np.nanmedian, size=5, mode="nearest")
+        local = np.nanmedian(windows, axis=(-2, -1))
     grid[np.abs(grid - local) > s.outlier_m] = np.nan
+    return grid
+
+
+def _flat(grid: Array, s: ReliefSettings) -> bool:
     seen = np.isfinite(grid)
-    if float(np.percentile(np.abs(grid[seen]), 99)) < s.flat_tol_m:
+    return float(np.percentile(np.abs(grid[seen]), 99)) < s.flat_tol_m
+
+
+def grid_relief(
+    points: Array, area: tuple[float, float, float, float], s: ReliefSettings = ReliefSettings()
+) -> HeightField | None:
+    """The median height of the points per ``cell_m`` cell over the x-y ``area`` (x0, x1, y0,
+    y1), outliers dropped and holes filled; None when the surface is flat within ``flat_tol_m``."""
+    grid = _cells(points, area, s)
+    if _flat(grid, s):
         return None
+    seen = np.isfinite(grid)
     jj, ii = np.nonzero(seen)
     hj, hi = np.nonzero(~seen)
     if len(hj):
@@ -116,7 +129,7 @@ def grid_relief(
         near = griddata((ii, jj), grid[seen], (hi, hj), method="nearest")
         grid[hj, hi] = np.where(np.isfinite(filled), filled, near)
     grid = cv2.GaussianBlur(grid.astype(np.float64), (5, 5), 0.8)
-    return HeightField(x0, y0, s.cell_m, grid)
+    return HeightField(area[0], area[2], s.cell_m, grid)
 
 
 def survey(
@@ -130,9 +143,14 @@ def survey(
 ) -> HeightField | None:
     """The relief of ``area`` from one stereo pair, the arms' capsules and the receptacle left
     out, the dense match's bias (``dense_offset_m``, measured at calibration) taken off."""
+    level = np.array([0.0, 0.0, dense.calib.dense_offset_m or 0.0])
+    # The left-referenced match alone tells a flat surface (most scenes), at half the cost.
+    first = surface_points(dense.point_cloud(left, right, step=2), capsules, s.arm_clearance_m, receptacle)
+    if _flat(_cells(first - level, area, s), s):
+        return None
     cloud = dense.point_cloud(left, right, step=2, both=True)
     points = surface_points(cloud, capsules, s.arm_clearance_m, receptacle)
-    return grid_relief(points - np.array([0.0, 0.0, dense.calib.dense_offset_m or 0.0]), area, s)
+    return grid_relief(points - level, area, s)
 
 
 def dense_bias(dense: DenseStereo, left: Array, right: Array, area: tuple[float, float, float, float]) -> float:
