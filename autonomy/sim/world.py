@@ -18,7 +18,6 @@ import numpy as np
 from autonomy.config import FaultConfig, SimConfig
 from autonomy.geometry import Array, invert, make, rot_z, transform_points
 from autonomy.kinematics import ARMS, GRASP_OPEN, ArmSide, Capsule, JointLimits, capsules, frames, jacobian, reach_grasp
-from autonomy.ports import ArmsHalted
 from autonomy.scene import (
     BRACKET_BOARD_SQUARE_M,
     BRACKET_BOARD_SQUARES,
@@ -34,6 +33,7 @@ from autonomy.sim.faults import SimFaults
 from autonomy.sim.grasp import fragment_samples, grip_quality
 from autonomy.sim.render import ArmView, BoardView, FragmentView, Renderer, RenderView, make_rig, tissue_colours
 from autonomy.sim.scene_gen import generate_scene, true_mounts
+from autonomy.sim.servo import Servo, Share
 from autonomy.surface import surface_height
 from autonomy.trajectory import JointTrajectory, corner_speed, time_parameterize, unit_direction
 
@@ -79,80 +79,11 @@ class FragmentState:
     on: int | None = None  # the fragment it lies on (clutter), while it does
 
 
-@dataclass(frozen=True)
-class _Share:
-    """One arm's part of a trajectory timed for several arms together (its six columns)."""
-
-    traj: JointTrajectory
-    cols: slice
-
-    @property
-    def duration(self) -> float:
-        return self.traj.duration
-
-    def sample(self, t: float) -> tuple[Array, Array]:
-        q, qd = self.traj.sample(t)
-        return q[self.cols], qd[self.cols]
-
-
-class _Servo:
-    """The arms' servo controller: its setpoints ahead, a halt, and a call at every tick (for
-    the robot's safety monitor, which may halt an arm before the next tick)."""
-
-    def __init__(self, world: SimWorld) -> None:
-        self._world = world
-        self.on_tick: Callable[[float], None] | None = None
-        self.revisions: dict[ArmSide, int] = dict.fromkeys(ARMS, 0)  # counts changes of each arm's motion
-        self.signal: Callable[[], bool] | None = None  # the e-stop's channel, polled at every tick
-        self.requested = False  # halt() asked (from any thread): latched at the next tick
-        self.latched = False
-
-    def check(self) -> None:
-        """At a servo tick, and before any motion command: latch a halt that was asked for or
-        signalled, and raise :class:`ArmsHalted` while it is latched."""
-        if not self.latched and (self.requested or (self.signal is not None and self.signal())):
-            self.latched = True
-            for a, st in self._world._arms.items():  # commanded joints and jaws freeze where they are
-                st.traj = None
-                st.grasp_target = st.grasp
-                st.closing_on = None
-                self.revisions[a] += 1
-        if self.latched:
-            raise ArmsHalted("the arms are halted: nothing moves until the halt is cleared")
-
-    def clear(self) -> None:
-        self.requested = self.latched = False
-
-    def setpoint_ahead(self, arm: ArmSide, dt: float) -> Array:
-        st = self._world._arms[arm]
-        if st.traj is None:
-            return st.q_motor.copy()
-        t = min(self._world.t - st.traj_t0 + max(dt, 0.0), st.traj.duration)
-        return st.traj.sample(t)[0]
-
-    def grasp_target(self, arm: ArmSide) -> float:
-        return float(self._world._arms[arm].grasp_target)
-
-    def halt(self, arm: ArmSide, jaws: bool = False) -> None:
-        held = self._world._arms[arm]
-        if held.grasp_target > held.grasp or (jaws and held.grasp_target != held.grasp):
-            held.grasp_target = held.grasp  # opening jaws stop where they are (closing ones close on, unless told)
-            if jaws:
-                held.closing_on = None
-        traj = held.traj
-        # An arm moving in step with the other halts with it: the other's half assumed it moved.
-        shared = isinstance(traj, _Share)
-        for a, st in self._world._arms.items():
-            if a == arm or (shared and isinstance(st.traj, _Share) and st.traj.traj is traj.traj):  # type: ignore[union-attr]
-                st.traj = None  # the motor holds where the last tick left it
-                self.revisions[a] += 1
-
-
 @dataclass
 class _ArmState:
     q_motor: Array
     cable: CableErrorModel
-    traj: JointTrajectory | _Share | None = None
+    traj: JointTrajectory | Share | None = None
     traj_t0: float = 0.0
     grasp: float = GRASP_OPEN
     grasp_target: float = GRASP_OPEN
@@ -208,7 +139,7 @@ class SimWorld:
             cable.reset_backlash(q0)
             cable.update_motor(q0)
             self._arms[arm] = _ArmState(q_motor=q0, cable=cable)
-        self.servo = _Servo(self)
+        self.servo = Servo(self)
         self.arms = {arm: SimArm(self, arm) for arm in ARMS}
         self.camera = SimCamera(self)
         self.clock = SimClock(self)
@@ -309,7 +240,7 @@ class SimWorld:
         )
         for i, a in enumerate(arms):
             self.servo.revisions[a] += 1
-            self._arms[a].traj = _Share(traj, slice(6 * i, 6 * i + 6))
+            self._arms[a].traj = Share(traj, slice(6 * i, 6 * i + 6))
             self._arms[a].traj_t0 = self.t
 
     def _set_grasp(self, arm: ArmSide, closed: bool) -> None:
