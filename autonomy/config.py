@@ -176,6 +176,12 @@ class SceneConfig:
     cavity_wall_m: float = 0.02  # the walls' height beside and behind the fragment area
 
     def __post_init__(self) -> None:
+        if self.layout == "clutter" and self.healthy > (self.fragments + self.healthy + 1) // 2:
+            raise ValueError(
+                f"in clutter half the fragments lie on others and healthy tissue never does: at most"
+                f" {(self.fragments + self.healthy + 1) // 2} of {self.fragments + self.healthy} may be healthy,"
+                f" got {self.healthy}"
+            )
         if self.surface not in SURFACES:
             raise ValueError(f"sim.scene.surface must be one of {', '.join(SURFACES)}, got {self.surface!r}")
         if not (
@@ -253,6 +259,8 @@ class PerceptionConfig:
     tissue_saturation_width: float = 4.0
 
     def __post_init__(self) -> None:
+        if not self.stack_split_m > 0.0:
+            raise ValueError(f"perception.stack_split_m must be > 0, got {self.stack_split_m:g}")
         if not (0.0 <= self.tissue_saturation_split <= 255.0 and 0.0 < self.tissue_saturation_width < np.inf):
             raise ValueError(
                 "perception.tissue_saturation_split must be in 0-255 and tissue_saturation_width positive,"
@@ -323,9 +331,10 @@ class ExecutionConfig:
     attempts_per_spot: int = 3  # failed attempts at one place before the arms leave it
     max_fragment_z_m: float = 0.015  # detections higher than this are in the jaws, not on the surface
     # Clutter (``autonomy.execution.clutter``): no fragment alone stands taller than this above
-    # the surface, so a higher top lies on another: on the one beside it (outlines this near)
-    # whose top is at least this much lower.
-    single_fragment_max_m: float = 0.0085
+    # the surface (the foam is cut to at most 8 mm; stereo errs up to about 1.2 mm), so a higher
+    # top lies on another: on the one beside it (outlines this near) whose top is at least this
+    # much lower.
+    single_fragment_max_m: float = 0.0095
     stack_gap_m: float = 0.003
     stack_step_m: float = 0.002
     compute_charge: str = "measured"  # "measured" or "fixed"
@@ -377,6 +386,11 @@ class ExecutionConfig:
     watch_drift_mps: float = 0.05  # the fastest a faulty arm's error can grow: the tip's top speed [m/s]
 
     def __post_init__(self) -> None:
+        if not (0.0 < self.stack_step_m < self.single_fragment_max_m and self.stack_gap_m >= 0.0):
+            raise ValueError(
+                "execution.single_fragment_max_m must exceed stack_step_m > 0 and stack_gap_m must be >= 0, got"
+                f" {self.single_fragment_max_m:g}, {self.stack_step_m:g} and {self.stack_gap_m:g}"
+            )
         if not 0.5 <= self.tissue_min_p <= 1.0:
             raise ValueError(f"execution.tissue_min_p must be from 0.5 to 1, got {self.tissue_min_p}")
         if not self.watch_period_s >= 0:

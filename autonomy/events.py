@@ -140,6 +140,19 @@ class Looked(Event):
 
 
 @dataclass(frozen=True)
+class SurfaceSurveyed(Event):
+    """The worksurface's relief measured by dense stereo (``measured``: its lowest and highest
+    heights [m]), or not (``failed``, and why: the plane is kept); set-up compute [s], not
+    charged to the clock. A flat surface, measured flat, is not reported."""
+
+    outcome: str
+    compute_s: float
+    low_m: float
+    high_m: float
+    note: str = ""
+
+
+@dataclass(frozen=True)
 class DetectionsReviewed(Event):
     """A set of fragment detections the supervisor decided on, before an arm was given one.
 

@@ -314,8 +314,8 @@ class ConsoleScene:
             ("diseased", "fragments_true", TRUE_FRAGMENT),
             ("healthy", "fragments_healthy", TRUE_HEALTHY),
         ):
-            outlines = [np.column_stack([f.outline, np.full(len(f.outline), 0.0005)]) for f in snap.fragments_true
-                        if f.status == "surface" and f.tissue == tissue]  # fmt: skip
+            outlines = [np.column_stack([f.outline, np.full(len(f.outline), f.xyz[2] + 0.0005)])  # on its base
+                        for f in snap.fragments_true if f.status == "surface" and f.tissue == tissue]  # fmt: skip
             # None left on the surface: one point, drawn as nothing (the last ones must not stay drawn)
             segs = np.vstack([_polyline(np.vstack([o, o[:1]])) for o in outlines]) if outlines else np.zeros((1, 2, 3))
             _set_points(self._nodes[node], segs.astype(np.float32), colour)

@@ -48,12 +48,13 @@ def make_calibrated_rig():
     to the sim's rig or to calibration, ``python tests/conftest.py`` makes the file again."""
     from dataclasses import replace
 
-    from autonomy.harness.rig_calibration import calibrate_error_models, calibrate_sim_rig
+    from autonomy.harness.rig_calibration import calibrate_error_models, calibrate_sim_rig, level_dense_stereo
 
     base = SimConfig()
     world = SimWorld(replace(base, scene=replace(base.scene, fragments=0)), seed=0)
     calib = calibrate_sim_rig(world)
     calibrate_error_models(world, calib, poses=30, frames=1)
+    level_dense_stereo(world, calib)
     return calib
 
 

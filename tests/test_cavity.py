@@ -146,3 +146,24 @@ def test_the_relief_the_cameras_measure_is_the_cavitys_within_a_millimetre_under
 
 def test_a_flat_worksurface_is_measured_flat(levelled):
     assert _measured(3, levelled, SceneConfig())[1] is None
+
+
+@pytest.mark.slow
+def test_a_trial_in_a_cavity_grasps_on_the_relief_it_measured_and_clears_it(calibrated_rig):
+    """Two arms, three fragments on a cavity's floor: the first look measures the relief (a
+    ``SurfaceSurveyed`` event, its heights the floor's), every fragment is removed, no collision,
+    and every grasp's jaws stay above the true floor (its touches within the 1 mm of a touch)."""
+    from autonomy.events import SurfaceSurveyed
+    from autonomy.harness.trial import TrialSpec, run_trial
+
+    spec = TrialSpec(2, 3, 4, "fast", ("sim.scene.surface=cavity", "execution.compute_charge=fixed"))
+    r = run_trial(spec, calibrated_rig)
+    m = r.metrics()
+    surveyed = [e for e in r.events if isinstance(e, SurfaceSurveyed)]
+    assert len(surveyed) == 1 and surveyed[0].outcome == "measured" and surveyed[0].t < 1.0
+    truth = generate_scene(CAVITY, 4).surface
+    fx0, fx1, fy0, fy1 = CAVITY.fragment_area_m
+    floor = truth.height(np.stack(np.meshgrid(np.linspace(fx0, fx1, 20), np.linspace(fy0, fy1, 10)), -1))
+    assert surveyed[0].high_m > floor.max() - 0.002
+    assert m["fragments_removed"] == 3 and m["collisions"] == 0
+    assert m["min_clearance_by_kind_m"]["surface"] > -0.001

@@ -198,8 +198,13 @@ def test_a_fragment_in_low_jaws_is_judged_from_halfway_along_them_not_from_the_g
     looker = Looker(FakeCamera(clock), perception, clock, rec, cfg, ListSink())
     look = looker.look({"left": slot}, set())
     assert positions(look.choices()) == [tuple(np.round(beyond, 6))]
-    # The fake camera's blank frames show no surface to measure: the plane is kept, and why is said.
+    # The fake camera's blank frames show no surface to measure: the plane is kept, and why is
+    # said; the next looks try again, three in all.
     assert look.relief is None and "too few worksurface points" in (looker.survey_note or "")
+    for _ in range(3):
+        looker.look({"left": slot}, set())
+    failed = [e for e in looker.sink.events if type(e).__name__ == "SurfaceSurveyed"]
+    assert [e.outcome for e in failed] == ["failed"] * 3 and looker.surveys == 3
 
 
 def replace_t(det, t):

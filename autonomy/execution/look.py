@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autonomy.config import ExecutionConfig
-from autonomy.events import EstimateReset, EventSink, FrameStale, Looked, SightDoubted
+from autonomy.events import EstimateReset, EventSink, FrameStale, Looked, SightDoubted, SurfaceSurveyed
 from autonomy.execution.charges import ComputeCharges
 from autonomy.execution.slots import ArmSlot
 from autonomy.execution.vigilance import frame_stale
@@ -32,6 +32,8 @@ from autonomy.perception.stereo import DenseStereo
 from autonomy.ports import Clock, StereoCamera, StereoFrame
 from autonomy.scene import Receptacle
 from autonomy.surface import HeightField, surface_height
+
+SURVEY_TRIES = 3  # looks that try to measure the relief before the plane is kept for good
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,7 @@ class Looker:
         self.told_relief: list[Callable[[HeightField | None], None]] = []  # told the relief once measured
         self.survey_s: float | None = None  # what measuring it took [s] (set-up: not charged to the clock)
         self.survey_note: str | None = None  # why the survey could not measure the relief (the plane is kept)
+        self.surveys = 0  # tries so far: one that fails is tried again at the next look, up to SURVEY_TRIES
 
     def look(self, slots: dict[ArmSide, ArmSlot], ready: set[ArmSide]) -> Look:
         """One stereo frame, perceived; the estimators of the ``ready`` (still) arms observe it."""
@@ -169,11 +172,22 @@ class Looker:
             caps += [(c.a, c.b, c.radius) for c in capsules(slot.est.T_world_rcm, q, arm, slot.driver.grasp())]
         if self._dense is None:
             self._dense = DenseStereo(self.perception.calib, scale=RELIEF.scale)
+        self.surveys += 1
         try:
             self.relief = survey(self._dense, frame.left, frame.right, caps, RELIEF.area_m, RELIEF, self.receptacle)
-        except ValueError as e:  # the cameras saw too little of the surface: keep the plane, and say why
-            self.relief, self.survey_note = None, str(e)
-        self.survey_s = time.perf_counter() - t0
+            self.survey_note = None
+        except (ValueError, IndexError, RuntimeError) as e:  # seen too little, or too little to fill from
+            self.relief, self.survey_note = None, f"the survey could not measure the surface: {e}"
+        spent = time.perf_counter() - t0
+        self.survey_s = spent if self.survey_note is None or self.surveys >= SURVEY_TRIES else None  # else: again
+        if self.survey_note is not None or self.relief is not None:  # a flat surface, as always, goes unsaid
+            z = self.relief.z if self.relief is not None else np.zeros(1)
+            outcome = "measured" if self.survey_note is None else "failed"
+            self.sink.emit(
+                SurfaceSurveyed(
+                    self.clock.now(), outcome, spent, float(z.min()), float(z.max()), self.survey_note or ""
+                )
+            )
         for tell in self.told_relief:
             tell(self.relief)
 

@@ -210,7 +210,7 @@ def level_dense_stereo(world: SimWorld, calib: StereoCalibration, progress: Prog
     world.show_board(None)
     world.mount_bracket(None)
     f = world.camera.capture()
-    calib.dense_offset_m = dense_bias(DenseStereo(calib, scale=RELIEF.scale), f.left, f.right, RELIEF.level_area_m)
+    calib.dense_offset_m = dense_bias(DenseStereo(calib, scale=RELIEF.scale), f.left, f.right, RELIEF.fragment_area_m)
     if progress is not None:
         progress(f"dense stereo levelled on the bare worksurface (its bias {calib.dense_offset_m * 1e3:+.2f} mm)")
 

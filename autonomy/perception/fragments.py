@@ -42,6 +42,7 @@ class FragmentDetection:
     occluded: bool = False  # partly hidden (by a jaw): centroid is the paper's reference point
     split: bool = False  # separated from a lump of touching fragments
     p_diseased: float = 1.0  # how likely it is diseased tissue, from its colour (``perception.tissue``)
+    level: bool = False  # one of two tops of a lump parted by height, placed at its top (``stacks``)
 
     @property
     def tissue(self) -> str:
@@ -252,11 +253,12 @@ def detect_fragments(
     for lv, pixel_right in levels:
         if receptacle is not None and _in_receptacle(lv.centroid, receptacle, cfg):
             continue
+        if not cfg.height_range_m[0] <= lv.centroid[2] <= cfg.height_range_m[1]:
+            continue
         angle, size = narrow_axis(lv.outline)
         c, pd = lv.centroid, p_diseased(lv.saturation, cfg)
-        out.append(
-            FragmentDetection(c, c * [1.0, 1.0, 0.5], angle, lv.outline, size, lv.pixel, pixel_right, False, True, pd)
-        )
+        grasp = c * [1.0, 1.0, 0.5]
+        out.append(FragmentDetection(c, grasp, angle, lv.outline, size, lv.pixel, pixel_right, False, True, pd, True))
     if not pairs:
         return _merge_cut_pieces(out)
     occluded = [a.touches_tool or b.touches_tool for a, b in pairs]
@@ -287,7 +289,9 @@ def _pairs(
     height (with the right region's centroid). Regions are matched as they are first. A lump
     matched whole that is one fragment lying on another (clutter) is split by its outline's
     heights when they part (``stacks``). What is left unmatched (a lump the two views parted
-    differently) is matched again as whole lumps, by the rows they span, and split so too."""
+    differently) is matched again as whole lumps, by the rows they span, and split so too. A
+    lump parted alike in both views keeps its parts and their triangulated heights (touching
+    fragments side by side: the one under a fragment on another is then placed too high)."""
     pairs: list[tuple[Region, Region]] = []
     levels: list[tuple[Level, Array]] = []
     matched = [(rl[i], rr[j]) for i, j in _match(calib, rl, rr, cfg)]
@@ -296,24 +300,8 @@ def _pairs(
     ul = [u for u in ul if not any(u is a for a, _ in matched)]
     ur = [u for u in ur if not any(u is b for _, b in matched)]
     again = [(ul[i], ur[j]) for i, j in _match_spans(calib, ul, ur, cfg)]
-    lumps: dict[tuple[int, int], list[Level] | None] = {}  # lumps parted alike in both views: their levels
     for a, b in matched + again:
-        if a.whole is not None and b.whole is not None:  # a part of a lump parted alike in both views
-            key = (id(a.whole), id(b.whole))
-            if key not in lumps:
-                wa, wb = a.whole, b.whole
-                tool = wa.touches_tool or wb.touches_tool
-                lumps[key] = (
-                    None if tool else split_by_height(calib, wa.mask, wa.bbox, wa.contour, wb.contour, left, cfg)
-                )
-            found = lumps[key]
-            if found is None:
-                pairs.append((a, b))
-            else:  # each part at the height of the top it is (its centroid hides differently in the two views)
-                near = min(found, key=lambda lv: float(np.hypot(*(lv.pixel - a.centroid))))
-                levels.append((_level_of(calib, a, float(near.centroid[2])), b.centroid))
-            continue
-        found = None
+        found = None  # a lump parted alike in both views keeps its parts, as before: only a lump matched whole is split
         if a.whole is None and b.whole is None and (a.lumpy or b.lumpy) and not (a.touches_tool or b.touches_tool):
             found = split_by_height(calib, a.mask, a.bbox, a.contour, b.contour, left, cfg)
         if found is None:
@@ -321,13 +309,6 @@ def _pairs(
         else:
             levels += [(lv, b.centroid) for lv in found]
     return pairs, levels
-
-
-def _level_of(calib: StereoCalibration, r: Region, z: float) -> Level:
-    """A left region placed at height ``z`` [m]: its centroid and outline on that plane."""
-    return Level(
-        calib.rays_to_plane(r.centroid[None], z)[0], calib.rays_to_plane(r.contour, z)[:, :2], r.centroid, r.saturation
-    )
 
 
 def _match_spans(

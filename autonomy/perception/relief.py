@@ -36,13 +36,14 @@ class ReliefSettings:
     a surface may be and still be called flat [m]."""
 
     area_m: tuple[float, float, float, float] = (-0.15, 0.15, -0.12, 0.12)  # the worksurface as designed
-    level_area_m: tuple[float, float, float, float] = (-0.06, 0.06, 0.005, 0.06)  # the fragment area, to level on
+    fragment_area_m: tuple[float, float, float, float] = (-0.06, 0.06, 0.005, 0.06)  # the fragment area (design)
     scale: int = 2  # the dense match's reduction of the images
     cell_m: float = 0.004
     arm_clearance_m: float = 0.02
     min_points: int = 4
     outlier_m: float = 0.0025
     flat_tol_m: float = 0.0015
+    min_seen: float = 0.3  # the share of the fragment area's cells that must be seen to measure it
 
 
 RELIEF = ReliefSettings()
@@ -105,6 +106,11 @@ def _cells(points: Array, area: tuple[float, float, float, float], s: ReliefSett
         warnings.simplefilter("ignore", RuntimeWarning)
         local = np.nanmedian(windows, axis=(-2, -1))
     grid[np.abs(grid - local) > s.outlier_m] = np.nan
+    fx0, fx1, fy0, fy1 = s.fragment_area_m
+    gx, gy = x0 + np.arange(nx) * s.cell_m, y0 + np.arange(ny) * s.cell_m
+    under = grid[np.ix_((gy >= fy0) & (gy <= fy1), (gx >= fx0) & (gx <= fx1))]
+    if np.isfinite(under).mean() < s.min_seen:
+        raise ValueError(f"only {np.isfinite(under).mean():.0%} of the fragment area seen (needs {s.min_seen:.0%})")
     return grid
 
 

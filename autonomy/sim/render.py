@@ -222,6 +222,7 @@ def mark_visible(cam: CameraModel, centre: Array, normal: Array, occ: _Occluder,
 
 
 _BACKGROUND_CACHE: dict[tuple[int, bytes], list[Array]] = {}
+BACKGROUNDS_KEPT = 4  # rigs and surfaces whose backgrounds a process keeps (about 7 MB each)
 TEXTURE_CELL_M = 0.00025  # the worksurface's faint fibre texture, sampled every 0.25 mm
 TEXTURE_AMPLITUDE = 7.0  # grey levels
 
@@ -277,6 +278,8 @@ def _backgrounds(rig: StereoRig, seed: int, surface: HeightField | None = None) 
         img = np.repeat(v[:, :, None], 3, axis=2)
         img[:, :, 0] -= 3.0  # slightly warm light
         out.append(np.clip(img, 0, 255).astype(np.uint8))
+    if len(_BACKGROUND_CACHE) >= BACKGROUNDS_KEPT:  # a cavity's are its own: keep the newest few only
+        _BACKGROUND_CACHE.pop(next(iter(_BACKGROUND_CACHE)))
     _BACKGROUND_CACHE[key] = out
     return out
 

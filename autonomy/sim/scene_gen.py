@@ -25,7 +25,10 @@ from autonomy.scene import (
 from autonomy.sim.cavity import cavity_field
 
 LAYOUTS = ("random", "packed", "edge", "clutter")
-CLUTTER_HEIGHTS_M = ((0.004, 0.006), (0.005, 0.007))  # in clutter: the one under, the one on top
+# In clutter the heights are drawn in these ranges (the one under, the one on top) in place of
+# ``height_range_m``: a pair stands 10-14 mm, within the detectors' reach, and taller than any
+# fragment alone (8 mm), so that what lies on another can be told from its height.
+CLUTTER_HEIGHTS_M = ((0.004, 0.006), (0.006, 0.008))
 
 
 def true_mounts(rig: RigConfig) -> dict[ArmSide, Array]:

@@ -401,6 +401,7 @@ class SimWorld:
                 fs.T_world_fragment = fs.T_world_fragment.copy()
                 fs.T_world_fragment[:2, 3] += push
                 fs.history.append((self.t, f"pushed aside {np.linalg.norm(push) * 1e3:.1f} mm by the grasp"))
+                self._slide_off(fid)
             captured = {}
         self.grasp_events.append(GraspEvent(self.t, arm, dict(captured)))
         st = self._arms[arm]
@@ -423,13 +424,13 @@ class SimWorld:
             self._slide_off(fid)
 
     def _slide_off(self, fid: int) -> None:
-        """What lay on fragment ``fid``, now taken from under it, drops to the surface where it is."""
+        """What lay on fragment ``fid``, now taken or pushed from under it, drops to the surface where it is."""
         for other in self.fragments.values():
             if other.on == fid and other.status == "surface":
                 T = other.T_world_fragment.copy()
                 T[2, 3] = surface_height(self.scene.surface, float(T[0, 3]), float(T[1, 3]))
                 other.T_world_fragment, other.on = T, None
-                other.history.append((self.t, f"dropped to the surface as fragment {fid} was taken from under it"))
+                other.history.append((self.t, f"dropped to the surface as fragment {fid} went from under it"))
 
     def _release(self, arm: ArmSide) -> None:
         st = self._arms[arm]
