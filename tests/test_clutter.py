@@ -68,6 +68,11 @@ def test_the_top_one_is_fetched_first_and_grasped_above_the_one_under_it():
     for f in scene.fragments:
         expected = 0.0 if f.on is None else f.z
         assert grasp_base(f.id, dets, None, cfg) == pytest.approx(expected)
+    # With the one under it not seen, a fragment that tall is two seen as one: it is left.
+    up = next(f for f in scene.fragments if f.on is not None)
+    unseen = [d for f, d in zip(scene.fragments, dets) if f.id != up.on]
+    tall = next(i for i, f in enumerate(f for f in scene.fragments if f.id != up.on) if f.id == up.id)
+    assert tall in covered(unseen, None, cfg) and tall not in supports(unseen, None, cfg)
     packed = generate_scene(SceneConfig(layout="packed", fragments=8), 2)
     assert supports([_seen(f) for f in packed.fragments], None, cfg) == {}
 

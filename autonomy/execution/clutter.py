@@ -5,7 +5,8 @@ under it; a detection whose top is higher lies on something. What it lies on is 
 detection beside it (their seen outlines within ``stack_gap_m``: the upper fragment's shaded
 sides part their lit tops in the images) whose top is lower by at least ``stack_step_m``. The
 jaws then close that much higher (above the one underneath, not through it), and the one
-underneath is not fetched while anything lies on it: the top one first.
+underneath is not fetched while anything lies on it: the top one first. A detection that tall
+with nothing seen under it is two seen as one, and is left.
 """
 
 from __future__ import annotations
@@ -50,8 +51,12 @@ def supports(
 
 
 def covered(fragments: Sequence[FragmentDetection], relief: HeightField | None, cfg: ExecutionConfig) -> set[int]:
-    """The detections something lies on: not to be fetched until it is gone."""
-    return set(supports(fragments, relief, cfg).values())
+    """The detections not to fetch now: those something lies on (until it is gone), and those
+    taller than a fragment alone with nothing seen under them (a lump of two seen as one:
+    grasped from the surface, the jaws would take both, and what is under may be healthy)."""
+    under = supports(fragments, relief, cfg)
+    tall = {i for i, d in enumerate(fragments) if _above(d, relief) > cfg.single_fragment_max_m}
+    return set(under.values()) | (tall - set(under))
 
 
 def grasp_base(
