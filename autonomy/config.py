@@ -337,6 +337,7 @@ class ExecutionConfig:
     single_fragment_max_m: float = 0.0095
     stack_gap_m: float = 0.003
     stack_step_m: float = 0.002
+    stack_bite_m: float = 0.004  # ... and one that tall on nothing seen is grasped this far below its top
     compute_charge: str = "measured"  # "measured" or "fixed"
     fixed_perception_s: float = 0.01
     fixed_planning_s: float = 0.02

@@ -68,11 +68,15 @@ def test_the_top_one_is_fetched_first_and_grasped_above_the_one_under_it():
     for f in scene.fragments:
         expected = 0.0 if f.on is None else f.z
         assert grasp_base(f.id, dets, None, cfg) == pytest.approx(expected)
-    # With the one under it not seen, a fragment that tall is two seen as one: it is left.
+    # With the one under it not seen, a fragment that tall is two seen as one: the jaws close
+    # on its top part only, above the one under it.
     up = next(f for f in scene.fragments if f.on is not None)
     unseen = [d for f, d in zip(scene.fragments, dets) if f.id != up.on]
     tall = next(i for i, f in enumerate(f for f in scene.fragments if f.id != up.on) if f.id == up.id)
-    assert tall in covered(unseen, None, cfg) and tall not in supports(unseen, None, cfg)
+    assert tall not in supports(unseen, None, cfg)
+    base = grasp_base(tall, unseen, None, cfg)
+    assert base + cfg.grasp_tip_z_m == pytest.approx(up.z + up.height - cfg.stack_bite_m)
+    assert base + cfg.grasp_tip_z_m > up.z  # the jaws' tips above the one under it
     packed = generate_scene(SceneConfig(layout="packed", fragments=8), 2)
     assert supports([_seen(f) for f in packed.fragments], None, cfg) == {}
 

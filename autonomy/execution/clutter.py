@@ -6,7 +6,9 @@ detection beside it (their seen outlines within ``stack_gap_m``: the upper fragm
 sides part their lit tops in the images) whose top is lower by at least ``stack_step_m``. The
 jaws then close that much higher (above the one underneath, not through it), and the one
 underneath is not fetched while anything lies on it: the top one first. A detection that tall
-with nothing seen under it is two seen as one, and is left.
+with nothing seen under it is two seen as one: its jaws close ``stack_bite_m`` below its top,
+on the top one's part, not from the surface (they would take both, and what is under may be
+healthy).
 """
 
 from __future__ import annotations
@@ -51,20 +53,20 @@ def supports(
 
 
 def covered(fragments: Sequence[FragmentDetection], relief: HeightField | None, cfg: ExecutionConfig) -> set[int]:
-    """The detections not to fetch now: those something lies on (until it is gone), and those
-    taller than a fragment alone with nothing seen under them (a lump of two seen as one:
-    grasped from the surface, the jaws would take both, and what is under may be healthy)."""
-    under = supports(fragments, relief, cfg)
-    tall = {i for i, d in enumerate(fragments) if _above(d, relief) > cfg.single_fragment_max_m}
-    return set(under.values()) | (tall - set(under))
+    """The detections something lies on: not to be fetched until it is gone."""
+    return set(supports(fragments, relief, cfg).values())
 
 
 def grasp_base(
     index: int, fragments: Sequence[FragmentDetection], relief: HeightField | None, cfg: ExecutionConfig
 ) -> float:
-    """The height [m] the jaws close above for detection ``index``: the surface under it, or
-    the top of the fragment it lies on."""
+    """The height [m] the jaws close above for detection ``index``: the surface under it, the
+    top of the fragment it lies on, or (on one unseen) ``stack_bite_m`` below its own top."""
     d = fragments[index]
     base = surface_height(relief, float(d.centroid[0]), float(d.centroid[1]))
     under = supports(fragments, relief, cfg).get(index)
-    return base if under is None else max(base, float(fragments[under].centroid[2]))
+    if under is not None:
+        return max(base, float(fragments[under].centroid[2]))
+    if _above(d, relief) > cfg.single_fragment_max_m:  # on something unseen: close on its top part only
+        return float(d.centroid[2]) - cfg.stack_bite_m - cfg.grasp_tip_z_m
+    return base
