@@ -139,20 +139,8 @@ def fragment_regions(img: ColourImage, cfg: PerceptionConfig) -> list[Region]:
         outline = max(contours, key=cv2.contourArea)
         lumpy = _solidity(outline) < cfg.lump_solidity
         parts = _split_lump(region, cfg) if lumpy else [region]
-        whole = None
-        if len(parts) > 1:  # kept whole too: the other view may not part it so (a fragment on another)
-            (cx, cy), weight = img.soft_centroid(
-                region, blob.bbox, lo, hi, cfg.fragment_top_value, dilate=True, full_resolution=False
-            )
-            ys, xs = np.nonzero(region)
-            low = ys.max()
-            whole = Region(
-                region, blob.bbox, np.array([cx, cy]), weight,
-                np.array([(x + xs[ys == low].mean() + 0.5) * s - 0.5, (blob.bbox[1] + low + 1.0) * s - 0.5]),
-                _touches_tool(hsv, region, x, blob.bbox[1]), False,
-                (outline.reshape(-1, 2).astype(float) + [x, blob.bbox[1]] + 0.5) * s - 0.5,
-                region_saturation(hsv, region, x, blob.bbox[1], LUMP_SATURATION_Q), True,
-            )  # fmt: skip
+        # A lump parted is kept whole too: the other view may not part it so (a fragment on another).
+        whole = _whole(img, region, blob.bbox, outline, cfg) if len(parts) > 1 else None
         for part in parts:
             if len(parts) > 1:
                 # Grow the part over its anti-aliased edge, but not into the fragment it touches.
@@ -181,6 +169,24 @@ def fragment_regions(img: ColourImage, cfg: PerceptionConfig) -> list[Region]:
                 )
             )
     return out
+
+
+def _whole(
+    img: ColourImage, region: Array, bbox: tuple[int, int, int, int], outline: Array, cfg: PerceptionConfig
+) -> Region:
+    """A parted lump as one region (its reduced-scale ``region`` mask within ``bbox``), judged
+    by its paler part's saturation (``LUMP_SATURATION_Q``)."""
+    s, (x, y, _, _), lo, hi = img.scale, bbox, *cfg.fragment_hue
+    centroid, weight = img.soft_centroid(
+        region, bbox, lo, hi, cfg.fragment_top_value, dilate=True, full_resolution=False
+    )
+    ys, xs = np.nonzero(region)
+    low = ys.max()
+    bottom = np.array([(x + xs[ys == low].mean() + 0.5) * s - 0.5, (y + low + 1.0) * s - 0.5])
+    contour = (outline.reshape(-1, 2).astype(float) + [x, y] + 0.5) * s - 0.5
+    hsv = img.small_hsv
+    sat = region_saturation(hsv, region, x, y, LUMP_SATURATION_Q)
+    return Region(region, bbox, centroid, weight, bottom, _touches_tool(hsv, region, x, y), False, contour, sat, True)
 
 
 def _touches_tool(hsv: Array, sub: Array, px: int, py: int, pad: int = 3) -> bool:
