@@ -164,7 +164,10 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
                     ),
                     (14, 0),
                 )
-                circle.click()
+                try:  # the map redraws live: under load the circle may not hold still long enough
+                    circle.click(timeout=5000)
+                except PlaywrightTimeout:
+                    continue  # the question stays: the next pass clicks again
                 page.mouse.click(cx + dx, cy + dy)
                 page.wait_for_selector("#map path.added")
                 _shot(page, "2b-detections-edited")
