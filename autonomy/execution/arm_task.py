@@ -23,7 +23,7 @@ import numpy as np
 
 from autonomy.config import ExecutionConfig
 from autonomy.events import AttemptEnded, BackedOff, EventSink, NullSink, StageEntered
-from autonomy.execution.clutter import covered, grasp_base
+from autonomy.execution.clutter import covered, grasp_base, supports
 from autonomy.execution.coordination import Candidate, FragmentAllocator, ReceptacleToken
 from autonomy.execution.poses import drop_pose, grasp_poses, home_pose
 from autonomy.geometry import Array, pose_error
@@ -245,7 +245,8 @@ class ArmTaskMachine:
     def _fetch(self, b: Beliefs) -> Intent | None:
         # Healthy tissue, and what may be, stays where it is: only the surely diseased is fetched;
         # and in clutter the top one first (what something lies on waits).
-        under = covered(b.fragments, b.relief, self.cfg)
+        on = supports(b.fragments, b.relief, self.cfg)  # in clutter: which detection lies on which
+        under = covered(b.fragments, b.relief, self.cfg, on)
         cands = [
             Candidate(i, float(d.centroid[0]), float(d.centroid[1]))
             for i, d in enumerate(b.fragments)
@@ -262,7 +263,7 @@ class ArmTaskMachine:
         self.attempt = Attempt(self.arm, pick.x, pick.y, b.t)
         self._plans_this_move = self._rejections = 0
         x, y, top = float(det.centroid[0]), float(det.centroid[1]), float(det.centroid[2])
-        base = grasp_base(pick.index, b.fragments, b.relief, self.cfg)
+        base = grasp_base(pick.index, b.fragments, b.relief, self.cfg, on)
         poses = grasp_poses(self.arm, self.T_world_rcm, x, y, det.jaw_angle, top, self.cfg, b.q, b.limits, base)
         if poses is None:
             # Given back (the place counts a failure); the next look offers the next fragment.

@@ -52,19 +52,30 @@ def supports(
     return out
 
 
-def covered(fragments: Sequence[FragmentDetection], relief: HeightField | None, cfg: ExecutionConfig) -> set[int]:
-    """The detections something lies on: not to be fetched until it is gone."""
-    return set(supports(fragments, relief, cfg).values())
+def covered(
+    fragments: Sequence[FragmentDetection],
+    relief: HeightField | None,
+    cfg: ExecutionConfig,
+    on: dict[int, int] | None = None,
+) -> set[int]:
+    """The detections something lies on: not to be fetched until it is gone (``on``:
+    ``supports`` of these detections, when the caller has it already)."""
+    return set((supports(fragments, relief, cfg) if on is None else on).values())
 
 
 def grasp_base(
-    index: int, fragments: Sequence[FragmentDetection], relief: HeightField | None, cfg: ExecutionConfig
+    index: int,
+    fragments: Sequence[FragmentDetection],
+    relief: HeightField | None,
+    cfg: ExecutionConfig,
+    on: dict[int, int] | None = None,
 ) -> float:
     """The height [m] the jaws close above for detection ``index``: the surface under it, the
-    top of the fragment it lies on, or (on one unseen) ``stack_bite_m`` below its own top."""
+    top of the fragment it lies on, or (on one unseen) ``stack_bite_m`` below its own top.
+    ``on``: ``supports`` of these detections, when the caller has it already."""
     d = fragments[index]
     base = surface_height(relief, float(d.centroid[0]), float(d.centroid[1]))
-    under = supports(fragments, relief, cfg).get(index)
+    under = (supports(fragments, relief, cfg) if on is None else on).get(index)
     if under is not None:
         return max(base, float(fragments[under].centroid[2]))
     if _above(d, relief) > cfg.single_fragment_max_m:  # on something unseen: close on its top part only

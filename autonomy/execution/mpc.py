@@ -103,7 +103,7 @@ class MPCExecutor:
         self.looker = Looker(camera, perception, clock, receptacle, self.cfg, self.sink, charges)
         walls, plan_cfg = receptacle_walls(receptacle), planning or PlanningConfig()
         self.requests = PlanRequests(self.slots, walls, self.cfg, plan_cfg, clock, self.sink, position, charges)
-        self.requests.looker_relief = lambda: self.looker.relief
+        self.looker.told_relief.append(lambda relief: setattr(self.requests, "relief", relief))
         self.review = Review(supervisor or AutoSupervisor(), self.sink, self.cfg)
         self.schedule = schedule_for(self.cfg, PlannerBarrier(self.sink))
         self._plans = 0  # plans reviewed, to tell the halves of one plan for both arms

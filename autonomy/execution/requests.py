@@ -10,7 +10,7 @@ along a plan (grown for a stage whose commands overshot them before).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import replace
 
 import numpy as np
@@ -52,7 +52,7 @@ class PlanRequests:
         self.clock, self.sink, self.camera_position = clock, sink, camera_position
         self.charges = charges or ComputeCharges(cfg)
         self.compute_s: list[float] = []  # every planner call's charged compute [s]
-        self.looker_relief: Callable[[], HeightField | None] = lambda: None  # the surface measured
+        self.relief: HeightField | None = None  # the surface as the looks measured it (None: flat)
 
     # ---- the problem ----------------------------------------------------------------------
     def obstacles(self, surface: tuple[FragmentDetection, ...], arms: Iterable[ArmSide] = ()) -> list[Box]:
@@ -63,7 +63,7 @@ class PlanRequests:
         grow = max((self.slots[a].trip_margin("receptacle") for a in arms), default=0.0)
         if grow > 0:
             walls = [replace(w, half=w.half + grow) for w in walls]
-        relief = self.looker_relief()
+        relief = self.relief
         boxes = walls + [fragment_box(d, f"fragment{i}", relief) for i, d in enumerate(surface)]
         return boxes if relief is None else [Relief.of(relief), *boxes]
 
