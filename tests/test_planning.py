@@ -223,6 +223,32 @@ def test_qp_step_matches_cvxpy():
     assert model == pytest.approx(ref, rel=2e-3, abs=2e-3)
 
 
+def test_a_qp_cut_off_at_its_iteration_cap_still_offers_a_step_inside_its_box():
+    """OSQP stopped after a few iterations: its iterate is returned (SCO's ratio test judges it),
+    inside the trust region, the joint limits and slacks >= 0 that the QP was given."""
+    tasks, walls = _wall_task()
+    init = [straight_line(tasks[0].q_start, goal_joints(tasks[0], JointLimits())[0], 10)]
+    pr = Problem(tasks, walls, PlanningConfig(), init, CAMERA)
+    lin = pr.linearize(init)
+    qp = _QP(pr, JointLimits())
+    qp.solver.update_settings(max_iter=3)
+    captured = {}
+    update = qp.solver.update
+
+    def spy(**kw):
+        captured.update(kw)
+        update(**kw)
+
+    qp.solver.update = spy
+    x0 = pr.pack(init)
+    xn, model = qp.solve(lin, x0, 0.05, 10.0)
+    assert xn is not None and np.isfinite(model)
+    lo, hi = captured["l"][: pr.n], captured["u"][: pr.n]
+    assert np.all(xn >= lo) and np.all(xn <= hi)
+    assert np.all(np.abs(xn[: pr.n_q] - x0[: pr.n_q]) <= 0.05 * qp.trust_scale + 1e-12)
+    assert np.all(xn[pr.n_q :] >= 0.0)
+
+
 def test_a_plan_goes_over_the_wall_the_straight_line_hits():
     tasks, walls = _wall_task()
     init = [straight_line(tasks[0].q_start, goal_joints(tasks[0], JointLimits())[0], 10)]
@@ -341,7 +367,7 @@ def test_a_plan_does_not_depend_on_the_plans_made_before_it():
             np.testing.assert_allclose(a.paths[arm], b.paths[arm], rtol=0, atol=1e-9)
 
 
-@pytest.mark.parametrize(("kind", "seed"), [("edge", 1000000168), ("surface", 182)])
+@pytest.mark.parametrize(("kind", "seed"), [("edge", 1000000168), ("crossing", 317)])
 def test_a_plan_the_camera_cone_forbids_is_made_within_the_wider_fallback_cone(kind, seed):
     """Two suite problems (one held-out) with no plan that keeps the jaw marks within the 80 deg
     cone: without a fallback they fail on the marks; with it (120 deg) the plan holds every other

@@ -28,7 +28,9 @@ def test_no_generated_request_breaks_the_api_or_its_document(tmp_path, calibrati
              "--seed", "1", "--no-color"],
             capture_output=True, text=True, timeout=300, cwd=tmp_path,
         )  # fmt: skip
-        assert out.returncode == 0, out.stdout[-6000:]
+        # Lines cut to 300 characters: a fuzzed URL can fill the whole message and hide the failure.
+        report = "\n".join(line[:300] for line in out.stdout.splitlines())
+        assert out.returncode == 0, report[-8000:]
         assert " passed" in out.stdout
     finally:
         server.stop()

@@ -21,7 +21,7 @@ from autonomy.config import PlanningConfig
 from autonomy.geometry import Array, invert
 from autonomy.kinematics import ArmSide, JointLimits, fk, ik
 from autonomy.planning.collision import Box
-from autonomy.planning.problem import Problem
+from autonomy.planning.problem import COLLISION_SCALE, Problem
 from autonomy.planning.sco import holds, optimise
 from autonomy.planning.task import ArmTask, Linearization
 
@@ -303,8 +303,16 @@ def _within_steps(X: Array, cfg: PlanningConfig) -> bool:
     return bool(np.all(np.abs(np.diff(X, axis=0)) <= step + 1e-12))
 
 
+def shortfall(problem: Problem, lin: Linearization) -> float:
+    """How far a true evaluation (``model=False``) is from holding, in the QP's scaled units: the
+    clearance short of the margin (mm) and the camera rows' shortfall. (``violation`` counts the
+    QP's collision rows, which such an evaluation has none of; the targets are met by every seed.)"""
+    cam = float(np.maximum(-lin.cam_c, 0.0).sum()) if lin.cam_c.size else 0.0
+    return COLLISION_SCALE * max(-lin.clearance_slack - problem.cfg.buffer_m, 0.0) + cam
+
+
 def _best_seed(problem: Problem, seeds: Iterator[list[Array]]) -> tuple[list[Array], Linearization, bool] | None:
-    """The first seed whose constraints all hold, else the one with the least violation
+    """The first seed whose constraints all hold, else the one least short of holding
     (with its evaluation, and whether it holds); None when there are no seeds left."""
     best: tuple[list[Array], Linearization] | None = None
     best_v = np.inf
@@ -314,7 +322,7 @@ def _best_seed(problem: Problem, seeds: Iterator[list[Array]]) -> tuple[list[Arr
         lin = problem.linearize(X, model=False)
         if holds(problem, lin)[0]:
             return X, lin, True
-        v = lin.violation()
+        v = shortfall(problem, lin)
         if v < best_v:
             best, best_v = (X, lin), v
     return None if best is None else (best[0], best[1], False)

@@ -31,7 +31,7 @@ PENALTY_INIT, PENALTY_GROWTH = 1.0, 10.0
 INF = 1e30  # what OSQP takes for infinity
 SLACK_CURVATURE = 1e-2
 QP_POLISH = False  # polishing costs a factorisation per solve; the true evaluation after each step decides
-QP_MAX_ITER = 1000  # bounds the time of a hopeless step; SCO shrinks the trust region instead
+QP_MAX_ITER = 1000  # bounds the time of a step; the iterate reached is judged as any other
 QP_EPS = 1e-2  # OSQP tolerance: SCO's ratio test tolerates inexact steps; limits are projected after
 BOUND_TIGHTEN = 2e-3  # rad (insertion: m) inside the joint limits
 
@@ -289,8 +289,11 @@ class _QP:
         lo, hi = np.clip(np.concatenate(l_parts), -INF, INF), np.clip(np.concatenate(u_parts), -INF, INF)
         self.solver.update(q=c, l=lo, u=hi, Ax=entries[p.csc_perm])
         res = self.solver.solve(raise_error=False)
-        if res.info.status not in ("solved", "solved inaccurate"):
+        if res.info.status not in ("solved", "solved inaccurate", "maximum iterations reached"):
             return None, np.inf
-        xn = np.asarray(res.x)
+        # An iterate cut off at QP_MAX_ITER is still a candidate step: inside its box (the
+        # trust region within the joint limits, slacks >= 0) it is judged, as any step, by the
+        # true merit there. Refusing it shrank the trust region for nothing (a fifth of steps).
+        xn = np.clip(np.asarray(res.x), lo[: p.n], hi[: p.n])
         model = 0.5 * float(xn @ (self.P @ xn)) + float(self.c @ xn) + self.const + mu * float(xn[p.n_q :].sum())
         return xn, model
