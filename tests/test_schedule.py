@@ -144,3 +144,42 @@ def test_a_stale_path_is_checked_against_the_other_arm_standing_where_it_is():
     # A half that keeps clear of the standing arm still runs.
     own = {"right": np.linspace(q_at("right", 0.04), q_at("right", 0.03), 4)}
     assert Lockstep(PlannerBarrier()).admit(own, {"right": 3.0}, slots, stand, [], {"right"}, False, 0.002)[0] == set()
+
+
+def test_an_arm_held_back_by_the_other_arms_step_takes_the_longest_shorter_step_that_keeps_clear():
+    """``Overlap.shorten``: a step reaching over to where the moving right arm is gets cut to half
+    or a quarter of its length, the longer that keeps the margin whatever the timing, checked
+    here by python-fcl along the shortened step; none when both would be shorter than the floor."""
+    import fcl
+
+    from autonomy.kinematics import Capsule, capsules
+    from autonomy.sim.contact import _fcl_capsule
+
+    clock = FakeClock()
+    slots = two_slots(clock)
+    start(slots["right"], clock, 4)  # the right arm's step under way (where it stands)
+    path = np.linspace(q_at("left", -0.04), q_at("left", 0.04, z=0.03), 7)
+    stand = lambda a: slots[a].driver.joints()  # noqa: E731
+    margin = 0.002
+    near, _, _ = Overlap().admit({"left": path}, {"left": 6.0}, slots, stand, ["right"], set(), False, margin)
+    assert near == {"left"}  # the whole step is held back
+    cut = Overlap().shorten("left", path, 6.0, 0.5, slots, ["right"], margin)
+    assert cut in (3.0, 1.5)
+
+    def fcl_clearance(s: float) -> float:
+        geo = {a: (slots[a].driver.T_world_rcm, slots[a].geometry().grasp) for a in slots}
+        right = [_fcl_capsule(c) for c in capsules(geo["right"][0], stand("right"), "right", geo["right"][1])]
+        best = np.inf
+        for f in np.linspace(0.0, s, 121):
+            k = min(int(f), len(path) - 2)
+            q = path[k] + (f - k) * (path[k + 1] - path[k])
+            for c in capsules(geo["left"][0], q, "left", geo["left"][1]):
+                left = _fcl_capsule(Capsule(c.name, c.a, c.b, c.radius))
+                for r in right:
+                    best = min(best, fcl.distance(left, r, fcl.DistanceRequest(), fcl.DistanceResult()))
+        return best
+
+    assert fcl_clearance(cut) >= margin
+    if cut == 1.5:  # the quarter only when half comes too near
+        assert fcl_clearance(3.0) < margin + 0.01
+    assert Overlap().shorten("left", path, 6.0, 3.5, slots, ["right"], margin) is None  # below the floor

@@ -63,6 +63,11 @@ TRIPS_KEPT = 2  # plans keep at most this many safety monitor trips' worth farth
 PROBATION_LOOKS = 2  # looks after a step that must agree before an arm let go on after a fault steps as usual
 
 
+# A step split in two stops and starts again: 80 mm in one step took 2.03 s, in two 2.47 s.
+# A held-back arm takes a shorter step only when the other arm's step has longer than this left.
+SPLIT_COST_S = 0.5
+
+
 class MPCExecutor:
     """Runs the arms' task machines to completion by look-plan-step cycles."""
 
@@ -478,6 +483,15 @@ class MPCExecutor:
         near, drop, together = self.schedule.admit(
             planned, cuts, slots, stands.__getitem__, busy, set(reused), coplanned, margin
         )
+        left_s = min((slots[o].busy_until or now) - now for o in busy) if busy else 0.0
+        if self.schedule.keeps_paths and len(near) == len(planned) == 1 and not drop and left_s > SPLIT_COST_S:
+            # Held back only by the other arm's step under way, for longer than a split costs: a
+            # shorter step that keeps clear of it whatever the timing runs now (the rest kept).
+            (arm,) = near
+            floor = index_at_travel(planned[arm], arm, ests[arm].T_world_rcm, cfg.min_step_m)
+            shorter = self.schedule.shorten(arm, planned[arm], cuts[arm], floor, slots, busy, margin)
+            if shorter is not None:
+                cuts[arm], near = shorter, set()
         for arm in drop:
             slots[arm].kept.pop(moves[arm].stage, None)
         for arm in near | drop:

@@ -22,6 +22,8 @@ from autonomy.kinematics import ArmSide
 from autonomy.planning.separation import swept_clearance
 from autonomy.ports import Clock
 
+SHORTER_SHARES = (0.5, 0.25)  # of a held-back step's cut, tried in turn
+
 
 class Schedule:
     """What the two strategies share: letting time pass until arms are still, and the test a
@@ -124,6 +126,33 @@ class Schedule:
                 # arms are planned together at the next look.
                 return set(), set(stale), False
         return set(), set(), together
+
+    def shorten(
+        self,
+        arm: ArmSide,
+        path: Array,
+        cut: float,
+        floor: float,
+        slots: dict[ArmSide, ArmSlot],
+        busy: list[ArmSide],
+        margin: float,
+    ) -> float | None:
+        """A shorter step for an arm held back only by the steps under way of the others: the
+        longest of half and a quarter of its cut (no shorter than ``floor``, a fractional index)
+        whose swept volume keeps ``margin`` from theirs whatever the timing; None when neither does."""
+        for share in SHORTER_SHARES:
+            s = cut * share
+            if s < floor:
+                return None
+            own = cut_at(path, s)
+            sweeps = [(slots[o].geometry(), slots[o].sweeping) for o in busy if o != arm]
+            if all(
+                swept_clearance(slots[arm].geometry(), own, geo, swept) >= margin
+                for geo, swept in sweeps
+                if swept is not None
+            ):
+                return s
+        return None
 
     def _in_step(self, own: dict[ArmSide, Array], slots: dict[ArmSide, ArmSlot], margin: float) -> bool:
         """Whether two arms' steps must run in step, one cut for both: unless their swept volumes
