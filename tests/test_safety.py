@@ -93,8 +93,22 @@ def test_the_monitor_stops_the_arms_meeting_when_the_planner_ignores_the_other_a
     assert m["contacts_by_kind"]["arm_arm"] == 0 and m["contacts_by_kind"]["receptacle"] == 0
     trips = [e for e in on.events if type(e).__name__ == "SafetyTripped"]
     assert m["monitor_trips"] == len(trips) > 0 and all(e.clearance_m < SafetyConfig().margin_m for e in trips)
-    # fast's own token per side, the planner as blind: with the monitor, no contact either
-    sides = run_trial(TrialSpec(2, 4, 1, "fast", blind[:-1]), calib).metrics()
+
+
+@pytest.mark.slow
+def test_the_monitor_keeps_blind_arms_apart_with_a_receptacle_token_per_side():
+    """The same blind planner and schedule with ``fast``'s own token per side: with the monitor,
+    no arm on arm and none on the receptacle either (a test of its own, so that the suite's two
+    workers can run it beside the one above)."""
+    sim = SimConfig()
+    calib = StereoCalibration.load(RIG_2014, f"sim-stereo-{sim.rig.seed}", (sim.camera.width, sim.camera.height))
+    blind = (
+        "sim.scene.fragment_area_m=[-0.02,0.02,0.005,0.06]",
+        "planning.avoid_arms=false",
+        "planning.avoid_walls=false",
+        "execution.compute_charge=fixed",
+    )
+    sides = run_trial(TrialSpec(2, 4, 1, "fast", blind), calib).metrics()
     assert sides["contacts_by_kind"]["arm_arm"] == 0 and sides["contacts_by_kind"]["receptacle"] == 0
 
 
