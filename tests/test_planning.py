@@ -240,8 +240,18 @@ def test_a_qp_cut_off_at_its_iteration_cap_still_offers_a_step_inside_its_box():
         update(**kw)
 
     qp.solver.update = spy
+    solve = qp.solver.solve
+    statuses = []
+
+    def solve_spy(**kw):
+        res = solve(**kw)
+        statuses.append(res.info.status)
+        return res
+
+    qp.solver.solve = solve_spy
     x0 = pr.pack(init)
     xn, model = qp.solve(lin, x0, 0.05, 10.0)
+    assert statuses == ["maximum iterations reached"]  # the cap was what stopped it
     assert xn is not None and np.isfinite(model)
     lo, hi = captured["l"][: pr.n], captured["u"][: pr.n]
     assert np.all(xn >= lo) and np.all(xn <= hi)
