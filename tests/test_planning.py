@@ -187,6 +187,19 @@ def test_target_rows_match_finite_differences():
         np.testing.assert_allclose(lin.target_jac[0][:, i], num, atol=1e-3 * max(1.0, np.abs(num).max()))
 
 
+def _spy_updates(qp: _QP) -> dict:
+    """What the QP gives OSQP at its next updates (its numbers, by keyword), kept as they pass."""
+    captured: dict = {}
+    update = qp.solver.update
+
+    def spy(**kw):
+        captured.update(kw)
+        update(**kw)
+
+    qp.solver.update = spy
+    return captured
+
+
 def test_qp_step_matches_cvxpy():
     tasks, walls = _wall_task()
     init = [straight_line(tasks[0].q_start, goal_joints(tasks[0], JointLimits())[0], 10)]
@@ -195,14 +208,7 @@ def test_qp_step_matches_cvxpy():
     qp = _QP(pr, JointLimits())
     qp.solver.update_settings(eps_abs=1e-5, eps_rel=1e-5, max_iter=50000)  # the planner runs looser
     x0 = pr.pack(init)
-    captured = {}
-    update = qp.solver.update
-
-    def spy(**kw):
-        captured.update(kw)
-        update(**kw)
-
-    qp.solver.update = spy
+    captured = _spy_updates(qp)
     try:
         xn, model = qp.solve(lin, x0, 0.05, 10.0)
     finally:
@@ -232,14 +238,7 @@ def test_a_qp_cut_off_at_its_iteration_cap_still_offers_a_step_inside_its_box():
     lin = pr.linearize(init)
     qp = _QP(pr, JointLimits())
     qp.solver.update_settings(max_iter=3)
-    captured = {}
-    update = qp.solver.update
-
-    def spy(**kw):
-        captured.update(kw)
-        update(**kw)
-
-    qp.solver.update = spy
+    captured = _spy_updates(qp)
     solve = qp.solver.solve
     statuses = []
 

@@ -71,21 +71,28 @@ def test_a_safety_config_refuses_what_cannot_work():
         SafetyConfig(margin_m=-0.001)
 
 
+# Fast, two arms, four fragments packed in the middle, the planner and schedule blind to the
+# other arm and to the receptacle: the scene where blind arms met.
+BLIND = (
+    "sim.scene.fragment_area_m=[-0.02,0.02,0.005,0.06]",
+    "planning.avoid_arms=false",
+    "planning.avoid_walls=false",
+    "execution.compute_charge=fixed",
+)
+
+
+def _rig_2014() -> StereoCalibration:
+    sim = SimConfig()
+    return StereoCalibration.load(RIG_2014, f"sim-stereo-{sim.rig.seed}", (sim.camera.width, sim.camera.height))
+
+
 @pytest.mark.slow
 def test_the_monitor_stops_the_arms_meeting_when_the_planner_ignores_the_other_arm():
     """Fast, two arms, four fragments packed in the middle (seed 1), the planner and the
     schedule blind to the other arm and to the receptacle: without the monitor the arms meet
     (in the sim's truth); with it they do not, and each halt is reported with its clearance."""
-    sim = SimConfig()
-    path = RIG_2014
-    calib = StereoCalibration.load(path, f"sim-stereo-{sim.rig.seed}", (sim.camera.width, sim.camera.height))
-    blind = (
-        "sim.scene.fragment_area_m=[-0.02,0.02,0.005,0.06]",
-        "planning.avoid_arms=false",
-        "planning.avoid_walls=false",
-        "execution.compute_charge=fixed",
-        "execution.token_per_side=false",  # one token: the scene where blind arms met (each side its own, they do not)
-    )
+    calib = _rig_2014()
+    blind = (*BLIND, "execution.token_per_side=false")  # one token: the scene where blind arms met
     off = run_trial(TrialSpec(2, 4, 1, "fast", (*blind, "safety.monitor=false")), calib).metrics()
     on = run_trial(TrialSpec(2, 4, 1, "fast", blind), calib)
     assert off["contacts_by_kind"]["arm_arm"] > 0 and off["monitor_trips"] == 0
@@ -100,15 +107,7 @@ def test_the_monitor_keeps_blind_arms_apart_with_a_receptacle_token_per_side():
     """The same blind planner and schedule with ``fast``'s own token per side: with the monitor,
     no arm on arm and none on the receptacle either (a test of its own, so that the suite's two
     workers can run it beside the one above)."""
-    sim = SimConfig()
-    calib = StereoCalibration.load(RIG_2014, f"sim-stereo-{sim.rig.seed}", (sim.camera.width, sim.camera.height))
-    blind = (
-        "sim.scene.fragment_area_m=[-0.02,0.02,0.005,0.06]",
-        "planning.avoid_arms=false",
-        "planning.avoid_walls=false",
-        "execution.compute_charge=fixed",
-    )
-    sides = run_trial(TrialSpec(2, 4, 1, "fast", blind), calib).metrics()
+    sides = run_trial(TrialSpec(2, 4, 1, "fast", BLIND), _rig_2014()).metrics()
     assert sides["contacts_by_kind"]["arm_arm"] == 0 and sides["contacts_by_kind"]["receptacle"] == 0
 
 
