@@ -93,7 +93,7 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
     tid = 1
 
     decided = {"detections": 0, "plan": 0}
-    clicked = {"detections": 0, "plan": 0}  # every click on an answer, whether or not its message was seen
+    clicked = {"detections": 0, "plan": 0}  # every click tried on an answer, whether or not its message was seen
     took = moved = handed_back = edited = False
     t0 = time.time()
     while time.time() - t0 < 300:
@@ -173,11 +173,11 @@ def test_a_surgeon_supervises_a_two_arm_trial_in_the_page(server, browser, tmp_p
                 _shot(page, "2b-detections-edited")
                 edited = True
             page.evaluate("() => { document.querySelector('#message').textContent = ''; }")
+            clicked[kind] += 1  # before: a click that times out as the page redraws may still have landed
             try:
-                button.click(timeout=3000)  # counted when the page says it was taken (one withdrawn meanwhile is not)
+                button.click(timeout=3000)  # decided when the page says it was taken (one withdrawn meanwhile is not)
             except PlaywrightTimeout:
                 continue
-            clicked[kind] += 1
             page.locator("#message", has_text=re.compile("done|refused")).wait_for(timeout=30000)
             decided[kind] += "refused" not in page.inner_text("#message")
         time.sleep(0.1)
