@@ -483,8 +483,12 @@ class MPCExecutor:
         near, drop, together = self.schedule.admit(
             planned, cuts, slots, stands.__getitem__, busy, set(reused), coplanned, margin
         )
-        left_s = min((slots[o].busy_until or now) - now for o in busy) if busy else 0.0
-        if self.schedule.keeps_paths and len(near) == len(planned) == 1 and not drop and left_s > SPLIT_COST_S:
+        if (
+            self.schedule.keeps_paths
+            and len(near) == len(planned) == 1
+            and not drop
+            and self._left_s(busy, now) > SPLIT_COST_S
+        ):
             # Held back only by the other arm's step under way, for longer than a split costs: a
             # shorter step that keeps clear of it whatever the timing runs now (the rest kept).
             (arm,) = near
@@ -527,6 +531,11 @@ class MPCExecutor:
                 slot.machine.moved()
             travel[arm] = float(tip_travel(step, arm, slot.est.T_world_rcm)[-1])
         return travel
+
+    def _left_s(self, busy: list[ArmSide], now: float) -> float:
+        """How long the soonest of the busy arms' steps under way has left [s] (0 when none is)."""
+        ends = [self.slots[o].busy_until for o in busy]
+        return min((now if e is None else e) - now for e in ends) if ends else 0.0
 
     def _drive(self, cmds: dict[ArmSide, Array], moves: dict[ArmSide, Move], together: bool, now: float) -> bool:
         """Send the steps' encoder commands to the arms (in step when ``together``, so the slowest

@@ -140,17 +140,14 @@ class Schedule:
         """A shorter step for an arm held back only by the steps under way of the others: the
         longest of half and a quarter of its cut (no shorter than ``floor``, a fractional index)
         whose swept volume keeps ``margin`` from theirs whatever the timing; None when neither does."""
+        mine = slots[arm].geometry()
+        sweeps = [(slots[o].geometry(), slots[o].sweeping) for o in busy if o != arm]
         for share in SHORTER_SHARES:
             s = cut * share
             if s < floor:
                 return None
             own = cut_at(path, s)
-            sweeps = [(slots[o].geometry(), slots[o].sweeping) for o in busy if o != arm]
-            if all(
-                swept_clearance(slots[arm].geometry(), own, geo, swept) >= margin
-                for geo, swept in sweeps
-                if swept is not None
-            ):
+            if all(swept_clearance(mine, own, geo, swept) >= margin for geo, swept in sweeps if swept is not None):
                 return s
         return None
 
