@@ -104,3 +104,42 @@ def test_carried_fragment_hides_the_marks_behind_it():
     outline = np.array([[-0.01, -0.01], [0.01, -0.01], [0.01, 0.01], [-0.01, 0.01]])
     occ.prisms.append(FragmentView(outline, 0.004, make(np.eye(3), mid - [0, 0, 0.002])))
     assert not mark_visible(cam, centre, normal, occ, "left.jaw1")
+
+
+def test_a_renderer_that_drew_a_fragment_in_one_place_draws_it_moved_as_a_new_renderer_would():
+    """The still parts' faces are kept between frames: after a fragment moves (or leaves the
+    view) the picture is exactly that of a renderer that never saw it elsewhere, and the noise
+    is the signed noise added with saturation (uint8, clipped at 0 and 255)."""
+    from dataclasses import replace
+
+    from autonomy.sim.render import Renderer
+
+    world = SimWorld(seed=9)
+    view = world.render_view()
+    frag = view.fragments[0]
+    T = frag.T_world_fragment.copy()
+    T[:3, 3] += (0.012, -0.004, 0.0)
+    moved = replace(view, fragments=(replace(frag, T_world_fragment=T), *view.fragments[1:]))
+    gone = replace(view, fragments=view.fragments[1:])
+
+    def fresh(v):
+        return Renderer(world.rig, world.config.camera, world.config.rig.seed, world.scene.surface).render(
+            v, np.random.default_rng(3)
+        )
+
+    kept = Renderer(world.rig, world.config.camera, world.config.rig.seed, world.scene.surface)
+    kept.render(view, np.random.default_rng(3))
+    for v in (moved, gone, view):
+        assert all(np.array_equal(a, b) for a, b in zip(kept.render(v, np.random.default_rng(3)), fresh(v)))
+    assert not np.array_equal(fresh(moved)[0], fresh(view)[0])
+
+    quiet = replace(world.config.camera, noise_sigma=0.0)
+    clean = Renderer(world.rig, quiet, world.config.rig.seed, world.scene.surface).render(
+        view, np.random.default_rng(3)
+    )
+    noisy = fresh(view)
+    noise = kept._noise[0]
+    dy, dx = np.random.default_rng(3).integers(0, 64, 2)
+    signed = noise[0].astype(int) - noise[1].astype(int)
+    want = np.clip(clean[0].astype(int) + signed[dy : dy + clean[0].shape[0], dx : dx + clean[0].shape[1]], 0, 255)
+    assert np.array_equal(noisy[0], want) and np.abs(signed).max() > 0

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -304,17 +305,50 @@ class Renderer:
         self.surface = surface
         rng = np.random.default_rng([seed, 5])
         self._backgrounds = _backgrounds(rig, seed, surface)
-        self._noise = []
+        self._faces: dict[object, _Batch] = {}  # the still parts' faces, by what they are and where
+        self._noise: list[tuple[Array, Array]] = []
         for _ in range(2):
             n = np.empty((cfg.height + 64, cfg.width + 64, 3), np.int8)
             cv2.setRNGSeed(int(rng.integers(2**31 - 1)))
             cv2.randn(n, 0.0, cfg.noise_sigma)  # type: ignore[call-overload]
-            self._noise.append(n)
+            # Kept as its positive and negative parts: two saturating uint8 operations give exactly
+            # the saturated sum with the signed noise, several times faster than a mixed-type add.
+            self._noise.append(
+                (np.maximum(n, 0).astype(np.uint8), (-np.minimum(n, 0).astype(np.int16)).astype(np.uint8))
+            )
 
     def _lifted(self, f: FragmentView) -> bool:
         """Off the surface (in the jaws): its prism may hide a jaw mark."""
         T = f.T_world_fragment
         return bool(T[2, 3] > 1e-4 + surface_height(self.surface, float(T[0, 3]), float(T[1, 3])))
+
+    def _static(self, view: RenderView) -> _Batch:
+        """The receptacle, fragments and board as one batch. Each one's faces are built (and
+        subdivided) once for as long as it stays where it is: only a carried fragment is built
+        anew from frame to frame."""
+        parts: list[tuple[object, Callable[[Callable[..., None]], None]]] = []
+        if view.receptacle is not None:
+            rec = view.receptacle
+            parts.append((("receptacle", rec), functools.partial(_receptacle_faces, rec)))
+        for frag in view.fragments:
+            where = (frag.outline.tobytes(), frag.height, frag.T_world_fragment.tobytes(), frag.top, frag.side)
+            parts.append((("fragment", where), functools.partial(_fragment_faces, frag)))
+        if view.board is not None:
+            b = view.board
+            parts.append(
+                (("board", b.T_world_board.tobytes(), b.squares, b.square_m), functools.partial(_board_faces, b))
+            )
+        faces: dict[object, _Batch] = {}
+        static = _Batch()
+        for key, build in parts:
+            part = self._faces.get(key)
+            if part is None:
+                part = _Batch()
+                build(part.add)
+            faces[key] = part
+            static.extend(part)
+        self._faces = faces  # what is no longer in view (or has moved) is let go
+        return static
 
     def render(self, view: RenderView, rng: np.random.Generator) -> tuple[Array, Array]:
         """Left and right images (H, W, 3) uint8 BGR of the view."""
@@ -323,13 +357,7 @@ class Renderer:
         for caps in arm_caps.values():
             occ.capsules.extend(caps)
         occ.prisms = [f for f in view.fragments if self._lifted(f)]
-        static = _Batch()
-        if view.receptacle is not None:
-            _receptacle_faces(view.receptacle, static.add)
-        for frag in view.fragments:
-            _fragment_faces(frag, static.add)
-        if view.board is not None:
-            _board_faces(view.board, static.add)
+        static = self._static(view)
         images = []
         for i, cam in enumerate((self.rig.left, self.rig.right)):
             batch = static.copy()
@@ -352,8 +380,9 @@ class Renderer:
                 else:
                     cv2.fillPoly(img, [np.round(uv * _SCALE).astype(np.int32)], colour, cv2.LINE_AA, _SHIFT)
             dy, dx = rng.integers(0, 64, 2)
-            noise = self._noise[i][dy : dy + cam.height, dx : dx + cam.width]
-            cv2.add(img, noise, dst=img, dtype=cv2.CV_8U)
+            up, down = (part[dy : dy + cam.height, dx : dx + cam.width] for part in self._noise[i])
+            cv2.add(img, up, dst=img)
+            cv2.subtract(img, down, dst=img)
             images.append(img)
         return images[0], images[1]
 
@@ -368,12 +397,22 @@ class _Batch:
         self.bias: list[float] = []
         self.precise: list[bool] = []
         self.anchors: list[Array | None] = []
+        self.centres: list[Array | None] = []  # a faced polygon's vertex mean, for culling
 
     def copy(self) -> _Batch:
         b = _Batch()
-        b.polys, b.colours, b.normals = list(self.polys), list(self.colours), list(self.normals)
-        b.bias, b.precise, b.anchors = list(self.bias), list(self.precise), list(self.anchors)
+        b.extend(self)
         return b
+
+    def extend(self, other: _Batch) -> None:
+        """Append another batch's polygons (shared, not copied: polygons are never changed)."""
+        self.polys += other.polys
+        self.colours += other.colours
+        self.normals += other.normals
+        self.bias += other.bias
+        self.precise += other.precise
+        self.anchors += other.anchors
+        self.centres += other.centres
 
     def add(
         self,
@@ -393,7 +432,9 @@ class _Batch:
         decals on one surface (a board's squares) stay together in the depth order.
         """
         self.anchors.append(anchor)
-        self.polys.append(_densify(poly3d, max_len) if max_len else poly3d)
+        poly = _densify(poly3d, max_len) if max_len else poly3d
+        self.polys.append(poly)
+        self.centres.append(None if normal is None else poly.mean(axis=0))
         self.colours.append(colour)
         self.normals.append(normal)
         self.bias.append(bias)
@@ -402,9 +443,7 @@ class _Batch:
     def draw_list(self, cam: CameraModel) -> list[tuple[Array, BGR, bool]]:
         """(pixel polygon, colour, precise) back to front; back faces and polygons behind the camera dropped."""
         eye = cam.centre
-        keep = [
-            k for k, (P, n) in enumerate(zip(self.polys, self.normals)) if n is None or n @ (eye - P.mean(axis=0)) > 0
-        ]
+        keep = [k for k, (c, n) in enumerate(zip(self.centres, self.normals)) if n is None or n @ (eye - c) > 0]
         if not keep:
             return []
         sizes = np.array([len(self.polys[k]) for k in keep])
@@ -505,13 +544,9 @@ def _capsule_polys(a: Array, b: Array, r: float, eye: Array, colour: BGR, face) 
     mids = 0.5 * (P[:-1] + P[1:]) - eye
     n = np.cross(axis[None, :], mids)
     n /= np.linalg.norm(n, axis=1, keepdims=True)
-    for i in range(pieces):
-        face(
-            np.array([P[i] + r * n[i], P[i + 1] + r * n[i], P[i + 1] - r * n[i], P[i] - r * n[i]]),
-            colour,
-            None,
-            max_len=0.0,
-        )
+    rn = r * n
+    for quad in np.stack([P[:-1] + rn, P[1:] + rn, P[1:] - rn, P[:-1] - rn], axis=1):
+        face(quad, colour, None, max_len=0.0)
     for p in (a, b):
         face(_disk(p, (p - eye) / np.linalg.norm(p - eye), r, 14), colour, None, max_len=0.0)
 
