@@ -25,6 +25,15 @@ def make(R: ArrayLike | None = None, p: ArrayLike | None = None) -> Array:
     return T
 
 
+def cross3(a: Array, b: Array) -> Array:
+    """Cross product of 3-vectors along the last axis (broadcast): the products and
+    differences ``np.cross`` makes, in its order (so the same bits), without its axis handling,
+    which costs several times the arithmetic for one or a few vectors."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def invert(T: Array) -> Array:
     """Inverse of a rigid transform, using R^T rather than a general matrix inverse."""
     R = T[:3, :3]

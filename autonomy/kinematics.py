@@ -21,7 +21,7 @@ from typing import Literal
 
 import numpy as np
 
-from autonomy.geometry import Array, invert, log_so3, make, rot_y
+from autonomy.geometry import Array, cross3, invert, log_so3, make, rot_y
 
 ArmSide = Literal["left", "right"]
 ARMS: tuple[ArmSide, ArmSide] = ("left", "right")
@@ -193,7 +193,7 @@ def jacobian(q: Array, arm: ArmSide) -> Array:
         if i == 2:
             J[:3, i] = z
         else:
-            J[:3, i] = np.cross(z, p - T[:3, 3])
+            J[:3, i] = cross3(z, p - T[:3, 3])
             J[3:, i] = z
     return J
 

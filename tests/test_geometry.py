@@ -50,3 +50,16 @@ def test_quaternion_matches_rotation():
             ]
         )
         assert np.allclose(R, Rq, atol=1e-10)
+
+
+def test_cross3_gives_numpys_cross_to_the_last_bit():
+    """The hot paths' cross product (render, Jacobian) equals np.cross exactly, for one vector
+    against one and one against many, over magnitudes from 1e-5 to 1e3."""
+    from autonomy.geometry import cross3
+
+    rng = np.random.default_rng(4)
+    for n in (None, 1, 9):
+        for _ in range(300):
+            a = rng.normal(size=3 if n is None else (1, 3)) * 10 ** rng.uniform(-5, 3)
+            b = rng.normal(size=3 if n is None else (n, 3)) * 10 ** rng.uniform(-5, 3)
+            assert np.array_equal(cross3(a, b), np.cross(a, b))

@@ -20,7 +20,7 @@ import numpy as np
 
 from autonomy.camera import CameraModel, nominal_pair_poses
 from autonomy.config import CameraConfig
-from autonomy.geometry import Array, exp_so3, make
+from autonomy.geometry import Array, cross3, exp_so3, make
 from autonomy.kinematics import (
     JAW_LENGTH,
     JAW_RADIUS,
@@ -542,7 +542,7 @@ def _capsule_polys(a: Array, b: Array, r: float, eye: Array, colour: BGR, face) 
     ts = np.linspace(0.0, 1.0, pieces + 1)[:, None]
     P = a + (b - a) * ts
     mids = 0.5 * (P[:-1] + P[1:]) - eye
-    n = np.cross(axis[None, :], mids)
+    n = cross3(axis[None, :], mids)
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     rn = r * n
     for quad in np.stack([P[:-1] + rn, P[1:] + rn, P[1:] - rn, P[:-1] - rn], axis=1):
