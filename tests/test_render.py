@@ -107,8 +107,9 @@ def test_carried_fragment_hides_the_marks_behind_it():
 
 
 def test_a_renderer_that_drew_a_fragment_in_one_place_draws_it_moved_as_a_new_renderer_would():
-    """The still parts' faces are kept between frames: after a fragment moves (or leaves the
-    view) the picture is exactly that of a renderer that never saw it elsewhere, and the noise
+    """The still parts' faces and the last view's picture are kept between frames: after a
+    fragment moves (or leaves the view) the picture is exactly that of a renderer that never saw
+    it elsewhere; a view seen again gets fresh noise; and the noise
     is the signed noise added with saturation (uint8, clipped at 0 and 255)."""
     from dataclasses import replace
 
@@ -129,8 +130,9 @@ def test_a_renderer_that_drew_a_fragment_in_one_place_draws_it_moved_as_a_new_re
 
     kept = Renderer(world.rig, world.config.camera, world.config.rig.seed, world.scene.surface)
     kept.render(view, np.random.default_rng(3))
-    for v in (moved, gone, view):
+    for v in (moved, gone, view, view):  # the same view twice: drawn again only as its noise
         assert all(np.array_equal(a, b) for a, b in zip(kept.render(v, np.random.default_rng(3)), fresh(v)))
+    assert not np.array_equal(kept.render(view, np.random.default_rng(4))[0], fresh(view)[0])
     assert not np.array_equal(fresh(moved)[0], fresh(view)[0])
 
     quiet = replace(world.config.camera, noise_sigma=0.0)

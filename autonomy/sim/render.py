@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import pickle
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -306,6 +307,7 @@ class Renderer:
         rng = np.random.default_rng([seed, 5])
         self._backgrounds = _backgrounds(rig, seed, surface)
         self._faces: dict[object, _Batch] = {}  # the still parts' faces, by what they are and where
+        self._last: tuple[bytes, tuple[Array, Array]] | None = None  # the last view and its noiseless images
         self._noise: list[tuple[Array, Array]] = []
         for _ in range(2):
             n = np.empty((cfg.height + 64, cfg.width + 64, 3), np.int8)
@@ -351,7 +353,24 @@ class Renderer:
         return static
 
     def render(self, view: RenderView, rng: np.random.Generator) -> tuple[Array, Array]:
-        """Left and right images (H, W, 3) uint8 BGR of the view."""
+        """Left and right images (H, W, 3) uint8 BGR of the view. A view the same as the last
+        one (nothing moved, as while the arms wait for a person) is drawn again only as its
+        fresh sensor noise."""
+        key = pickle.dumps(view, protocol=pickle.HIGHEST_PROTOCOL)
+        if self._last is None or self._last[0] != key:
+            self._last = (key, self._draw(view))
+        images = []
+        for i, cam in enumerate((self.rig.left, self.rig.right)):
+            img = self._last[1][i].copy()
+            dy, dx = rng.integers(0, 64, 2)
+            up, down = (part[dy : dy + cam.height, dx : dx + cam.width] for part in self._noise[i])
+            cv2.add(img, up, dst=img)
+            cv2.subtract(img, down, dst=img)
+            images.append(img)
+        return images[0], images[1]
+
+    def _draw(self, view: RenderView) -> tuple[Array, Array]:
+        """The view's two images before sensor noise."""
         occ = _Occluder()
         arm_caps = {arm.arm: _arm_capsules(arm) for arm in view.arms}
         for caps in arm_caps.values():
@@ -379,10 +398,6 @@ class Renderer:
                     fill_precise(img, uv, colour)
                 else:
                     cv2.fillPoly(img, [np.round(uv * _SCALE).astype(np.int32)], colour, cv2.LINE_AA, _SHIFT)
-            dy, dx = rng.integers(0, 64, 2)
-            up, down = (part[dy : dy + cam.height, dx : dx + cam.width] for part in self._noise[i])
-            cv2.add(img, up, dst=img)
-            cv2.subtract(img, down, dst=img)
             images.append(img)
         return images[0], images[1]
 
