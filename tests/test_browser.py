@@ -45,8 +45,13 @@ def browser():
         b.close()
 
 
-def _open(browser, server, token):
+def _open(browser, server, token, scene: bool = False):
+    """The console page signed in with ``token``. Without ``scene`` the 3D scene's frame is
+    refused: software WebGL redrawing it takes most of a core that the tests not about it need
+    (the tests of the scene in the page ask for it)."""
     page = browser.new_page(viewport={"width": 1400, "height": 1100}, accept_downloads=True)
+    if not scene:
+        page.route("**/scene/**", lambda route: route.abort())
     page.goto(f"http://127.0.0.1:{server.port}/")
     page.fill("#token", token)
     page.dispatch_event("#token", "change")
@@ -394,7 +399,7 @@ def test_a_past_trial_is_replayed_in_the_page_from_its_recording(server, browser
     tid = created["id"]  # type: ignore[index]
     trial = server.wait_for(tid, ("done", "failed"))
     assert trial["status"] == "done" and trial["recording"]
-    page = _open(browser, server, OP)  # the operator watches the 3D scene (serve --scene-viewers)
+    page = _open(browser, server, OP, scene=True)  # the operator watches the 3D scene (serve --scene-viewers)
     page.check(f"#trial-table tbody tr[data-id='{tid}'] input[type=checkbox]")
     page.click("#replay-btn")
     page.wait_for_selector("#replay:not([hidden])")

@@ -18,7 +18,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture
 def page(server, browser):  # noqa: F811 - the shared fixtures, by name
-    pg = _open(browser, server, OP)
+    pg = _open(browser, server, OP, scene=True)
     pg.wait_for_selector("#role.operator")
     pg.locator("#token").blur()
     return pg
@@ -78,6 +78,9 @@ def test_a_question_is_drawn_in_context_and_answered_by_key(server, page):  # no
     # The 3D scene says what waits (its label on the path is drawn in WebGL: test_console_scene).
     page.frame_locator("#console").get_by_text("Waiting for you: plan").first.wait_for(timeout=30000)
     _shot(page, "q2-plan-in-context")
+    # Seen: the rest is about the questions, and software WebGL redrawing the scene would take a core.
+    page.route("**/scene/**", lambda route: route.abort())
+    page.locator("#console").evaluate("(el) => { el.src = 'about:blank'; }")
     _key(page, "r")  # rejected, by key
     for _ in range(100):
         if any(r["action"] == "reject" for r in _events(server, tid, "PlanReviewed")):
