@@ -322,6 +322,9 @@ class ExecutionConfig:
     token_per_side: bool = False
     home_tip_m: tuple[float, float, float] = (-0.045, 0.035, 0.05)  # left arm; the right is mirrored in x
     overlap: bool = False
+    # The paper looks before every move. Ours lifts from the look before the jaws closed: the arm
+    # stood still through the closing, so a new frame would show it where that one did.
+    look_after_close: bool = True
     margin_sigmas: float = 0.0  # keep the arms apart by this many more combined predicted tip errors (the paper: none)
     max_margin_growth_m: float = (
         0.003  # ... at most this much; and the lockstep schedule runs steps apart only this much beyond the margin
@@ -591,6 +594,8 @@ def profile(name: str) -> Config:
             overlap=True,
             watch_period_s=0.2,
             token_per_side=True,
+            look_after_close=False,
+            allocation="planned",
         )
         return replace(base, profile="fast", execution=fast)
     raise ValueError(f"unknown profile {name!r}: choose 'paper' or 'fast'")

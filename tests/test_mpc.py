@@ -386,3 +386,44 @@ def test_two_halves_of_one_plan_approved_later_run_together_in_lockstep(calibrat
     steps = sink.of(StepExecuted)
     assert sorted(e.arm for e in steps) == ["left", "right"] and len({e.t_start for e in steps}) == 1  # in step
     assert len(sink.of(PlanComputed)) == computed and len(sup.asked) == len(plans) + 1  # nothing planned or asked again
+
+
+@pytest.mark.slow
+def test_the_lift_is_planned_from_the_look_before_the_jaws_closed(calibrated_rig, make_world):
+    """``fast`` (``look_after_close`` off) lifts without a new frame after the jaws close: the
+    arm stood still through the closing. Every fragment is still held at the pickup check and
+    removed with no contact; the paper's way looks once in between, and lifts that much later."""
+    from conftest import rect
+
+    from autonomy.events import JawsCommanded, Looked, PickupChecked, StepExecuted
+    from autonomy.scene import Fragment
+
+    frags = [
+        Fragment(0, rect(0.010, 0.007), 0.004, -0.035, 0.035, 0.4),
+        Fragment(1, rect(0.008, 0.008), 0.005, -0.01, 0.01, 1.1),
+    ]
+    gaps = {}
+    for look in (False, True):
+        world = make_world(frags, seed=14)
+        sink = ListSink()
+        cfg = replace(profile("fast").execution, compute_charge="fixed", look_after_close=look)
+        assert executor_for(world, calibrated_rig, sink=sink, cfg=cfg).run(300.0).reason == "clear"
+        assert all(f.status == "receptacle" for f in world.truth.fragments()) and world.truth.contacts() == []
+        assert [c.holding for c in sink.of(PickupChecked)] == [True, True]
+        closes = [e.t for e in sink.of(JawsCommanded) if e.stage == "close"]
+        lifts = [e.t_start for e in sink.of(StepExecuted) if e.stage == "lift"]
+        assert len(closes) == 2 and len(lifts) >= 2
+        for tc in closes:
+            gaps.setdefault(look, []).append(min(t for t in lifts if t > tc) - tc)
+        between, count = [], None  # the looks from each closing to the lift's plan, in the order they came
+        for e in sink.events:
+            if isinstance(e, JawsCommanded) and e.stage == "close":
+                count = 0
+            elif isinstance(e, Looked) and count is not None:
+                count += 1
+            elif isinstance(e, PlanComputed) and count is not None:
+                between.append(count)
+                count = None
+        assert between == ([1, 1] if look else [0, 0])
+    latency = make_world(frags, seed=14).config.camera.latency_s
+    assert all(a + latency < b for a, b in zip(gaps[False], gaps[True]))

@@ -24,6 +24,7 @@ in the same way (``stuck``): it goes on only on the supervisor's word.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -155,7 +156,7 @@ class MPCExecutor:
         t0 = self.clock.now()
         ready = {arm for arm, s in self.slots.items() if not s.driver.is_moving()}
         moving_at_start = set(self.slots) - ready
-        look = self.looker.look(self.slots, ready)
+        look = self._look_again(ready) or self.looker.look(self.slots, ready)
         t_sensed = self.clock.now()
         self._faults(look, t_sensed)
         if look.stale is not None:  # nothing starts on old sight; a step under way runs out
@@ -339,6 +340,23 @@ class MPCExecutor:
         return it
 
     # ---- acting ----------------------------------------------------------------------------
+    def _look_again(self, ready: set[ArmSide]) -> Look | None:
+        """The last look again, without a new frame, when every still arm has only closed its
+        jaws since (``execution.look_after_close`` off): nothing it showed of them has moved, so
+        the lift is planned from it. Its faults and doubts were dealt with when it was taken."""
+        last = self.looker.last
+        still = [self.slots[a] for a in ready]
+        closed = [s for s in still if s.closed_still]
+        for s in closed:
+            s.closed_still = False
+        # An arm with no task (parked) needs no new frame either; any other still arm does.
+        others = [s for s in still if not s.closed_still and s not in closed]
+        if last is None or not closed or any(s.machine is not None or s.mode != "auto" for s in others):
+            return None
+        if not all(s.fault is None and s.mode == "auto" and not s.held for s in closed):
+            return None
+        return replace(last, t=self.clock.now(), doubted=frozenset(), faults={})
+
     def _jaws(self, arm: ArmSide, it: Jaws) -> None:
         now = self.clock.now()
         self.sink.emit(JawsCommanded(now, arm, it.closed, it.stage))  # before: what the jaws held
@@ -346,6 +364,7 @@ class MPCExecutor:
         slot.driver.set_grasp(it.closed)
         slot.jaws_open = not it.closed
         slot.started(now, None)
+        slot.closed_still = it.stage == "close" and not self.cfg.look_after_close
 
     def _give_up(self, slot: ArmSlot, reason: str, t: float, back_off: bool = False) -> None:
         """The arm's move is given up (``back_off``: for its failed plans, see the task)."""
