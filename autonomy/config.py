@@ -595,7 +595,6 @@ def profile(name: str) -> Config:
             watch_period_s=0.2,
             token_per_side=True,
             look_after_close=False,
-            allocation="planned",
         )
         return replace(base, profile="fast", execution=fast)
     raise ValueError(f"unknown profile {name!r}: choose 'paper' or 'fast'")
