@@ -143,5 +143,9 @@ def test_a_renderer_that_drew_a_fragment_in_one_place_draws_it_moved_as_a_new_re
     noise = kept._noise[0]
     dy, dx = np.random.default_rng(3).integers(0, 64, 2)
     signed = noise[0].astype(int) - noise[1].astype(int)
+    field = np.empty_like(noise[0], dtype=np.int8)  # the left camera's field, drawn again as the renderer draws it
+    cv2.setRNGSeed(int(np.random.default_rng([world.config.rig.seed, 5]).integers(2**31 - 1)))
+    cv2.randn(field, 0.0, world.config.camera.noise_sigma)
+    assert np.array_equal(signed, field.astype(int))
     want = np.clip(clean[0].astype(int) + signed[dy : dy + clean[0].shape[0], dx : dx + clean[0].shape[1]], 0, 255)
     assert np.array_equal(noisy[0], want) and np.abs(signed).max() > 0

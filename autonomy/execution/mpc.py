@@ -156,13 +156,14 @@ class MPCExecutor:
         t0 = self.clock.now()
         ready = {arm for arm, s in self.slots.items() if not s.driver.is_moving()}
         moving_at_start = set(self.slots) - ready
-        look = self._look_again(ready) or self.looker.look(self.slots, ready)
+        again, manual = self._look_again(ready)
+        look = again or self.looker.look(self.slots, ready)
         t_sensed = self.clock.now()
         self._faults(look, t_sensed)
         if look.stale is not None:  # nothing starts on old sight; a step under way runs out
             ready = set()
         ready -= look.doubted
-        intents = self._intents(look, ready, t_sensed)
+        intents = self._intents(look, ready, t_sensed, manual)
         acted: set[ArmSide] = set()
         for arm, it in intents.items():
             if isinstance(it, Jaws):
@@ -276,12 +277,15 @@ class MPCExecutor:
         )
 
     # ---- what each arm does next -------------------------------------------------------------
-    def _intents(self, look: Look, ready: set[ArmSide], t: float) -> dict[ArmSide, Intent]:
+    def _intents(
+        self, look: Look, ready: set[ArmSide], t: float, manual: dict[ArmSide, Any] | None = None
+    ) -> dict[ArmSide, Intent]:
         """Each still arm's intent: a manual arm's target, a held arm's answer (if it came), and
         for the others their task's next step, the token's holder first (so that an arm waiting
         for it can take it in the same look)."""
         fragments = look.choices()
-        manual = self.review.modes(self.slots, t, self._jaws)
+        if manual is None:  # (read already when the last look was to be taken again)
+            manual = self.review.modes(self.slots, t, self._jaws)
         intents: dict[ArmSide, Intent] = {}
         for arm, mode in manual.items():
             if arm in ready and self.slots[arm].fault is None:  # a faulty arm moves only once a person lets it
@@ -340,22 +344,32 @@ class MPCExecutor:
         return it
 
     # ---- acting ----------------------------------------------------------------------------
-    def _look_again(self, ready: set[ArmSide]) -> Look | None:
-        """The last look again, without a new frame, when every still arm has only closed its
-        jaws since (``execution.look_after_close`` off): nothing it showed of them has moved, so
-        the lift is planned from it. Its faults and doubts were dealt with when it was taken."""
-        last = self.looker.last
+    def _look_again(self, ready: set[ArmSide]) -> tuple[Look | None, dict[ArmSide, Any] | None]:
+        """The look before the jaws closed, again without a new frame, when every still arm with
+        a task has only closed its jaws since (``execution.look_after_close`` off): nothing it
+        showed of them has moved, so the lift is planned from it. Not when another look came
+        between, when that frame is older than a frame may be, or when a person has taken an arm
+        meanwhile (the modes are read first, and handed on). Its faults and doubts were dealt
+        with when it was taken; the estimators track the encoders as a look's unseen arms do.
+        Returns the look (None: take a new one) and the modes if read."""
+        last, now = self.looker.last, self.clock.now()
         still = [self.slots[a] for a in ready]
-        closed = [s for s in still if s.closed_still]
+        closed = [s for s in still if s.closed_on is not None]
+        candidate = all(s.closed_on is last for s in closed)
         for s in closed:
-            s.closed_still = False
+            s.closed_on = None
+        others = [s for s in still if all(s is not c for c in closed)]
         # An arm with no task (parked) needs no new frame either; any other still arm does.
-        others = [s for s in still if not s.closed_still and s not in closed]
-        if last is None or not closed or any(s.machine is not None or s.mode != "auto" for s in others):
-            return None
-        if not all(s.fault is None and s.mode == "auto" and not s.held for s in closed):
-            return None
-        return replace(last, t=self.clock.now(), doubted=frozenset(), faults={})
+        if last is None or not closed or not candidate or any(s.machine is not None for s in others):
+            return None, None
+        if now - last.frame.t > self.cfg.max_frame_age_s:
+            return None, None
+        manual = self.review.modes(self.slots, now, self._jaws)
+        if manual or not all(s.fault is None and s.mode == "auto" and not s.held for s in still):
+            return None, manual
+        for slot in self.slots.values():
+            slot.est.track(slot.driver.joints())
+        return replace(last, t=now, doubted=frozenset(), faults={}), manual
 
     def _jaws(self, arm: ArmSide, it: Jaws) -> None:
         now = self.clock.now()
@@ -364,7 +378,8 @@ class MPCExecutor:
         slot.driver.set_grasp(it.closed)
         slot.jaws_open = not it.closed
         slot.started(now, None)
-        slot.closed_still = it.stage == "close" and not self.cfg.look_after_close
+        closing = it.stage == "close" and not self.cfg.look_after_close
+        slot.closed_on = self.looker.last if closing else None
 
     def _give_up(self, slot: ArmSlot, reason: str, t: float, back_off: bool = False) -> None:
         """The arm's move is given up (``back_off``: for its failed plans, see the task)."""

@@ -62,7 +62,7 @@ class ArmSlot:
     fault_question: object | None = None  # the :class:`~autonomy.ports.Question` put to a person about it
     tripped: dict[str, tuple[str, float]] = field(default_factory=dict)  # per monitor trip kind: (stage, extra [m])
     lead_next: bool = False  # the monitor's belief leads this arm from the next cycle's planning
-    closed_still: bool = False  # its jaws closed, where the last look saw it standing: it may lift without a look
+    closed_on: object | None = None  # the look its jaws closed on (it may lift without a new one), or None
 
     @property
     def held(self) -> bool:
