@@ -355,10 +355,10 @@ class MPCExecutor:
         last, now = self.looker.last, self.clock.now()
         still = [self.slots[a] for a in ready]
         closed = [s for s in still if s.closed_on is not None]
+        others = [s for s in still if s.closed_on is None]
         candidate = all(s.closed_on is last for s in closed)
         for s in closed:
             s.closed_on = None
-        others = [s for s in still if all(s is not c for c in closed)]
         # An arm with no task (parked) needs no new frame either; any other still arm does.
         if last is None or not closed or not candidate or any(s.machine is not None for s in others):
             return None, None
